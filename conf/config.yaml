@@ -1,0 +1,28 @@
+# fusionlab: one job = find or train the model for this training config, evaluate it under
+# the chosen corruption, write metrics.json. Groups select the parts; see README.
+defaults:
+  - paths: default
+  - data: synthetic
+  - backbone: small
+  - fusion: conv_se
+  - corruption: none
+  - augment: none
+  - schedule: paper
+  - trainer: cpu
+  - _self_
+  - experiment: null
+
+seed: 0            # honoured even when 0
+mode: train        # train: train (or reuse cached) then evaluate; eval: evaluate ckpt only
+ckpt: null         # checkpoint for mode=eval
+fail_fast: false   # true: a failing job raises (stops a sweep) instead of recording status failed
+
+hydra:
+  job:
+    name: fusionlab
+    chdir: false
+  run:
+    dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
+  sweep:
+    dir: ${paths.output_dir}/sweeps/${now:%Y-%m-%d_%H-%M-%S-%f}
+    subdir: ${hydra:job.num}_${hydra:job.override_dirname}
