@@ -1,0 +1,17 @@
+# The paper's protocol (SPEC 3): pretrain a LiDAR-only and a camera-only detector (24:36 epochs
+# in the paper, scaled here), then train the fusion model 6 epochs with the camera frozen.
+name: paper
+pretrain: true              # false: the fusion model trains from scratch, nothing frozen
+epochs: 6                   # fusion model epochs
+lidar_pretrain_epochs: 6    # paper 24 ...
+camera_pretrain_epochs: 9   # ... : 36, same ratio
+freeze_camera: true
+batch_size: 4
+lr: 1.0e-3
+betas: [0.9, 0.999]
+weight_decay: 0.05          # none on norm layers and biases
+grad_clip: 35.0             # L2 norm
+warmup_epochs: 0.5          # paper: 1000 iterations ~ 0.57 of a nuScenes epoch at batch 16
+warmup_ratio: 1.0e-3        # warm-up starts at lr * warmup_ratio
+milestones: [0.5, 0.8333333333]  # fractions of the epoch count: after epochs 3 and 5 of 6
+gamma: 0.1

@@ -1,0 +1,11 @@
+# Lightning Trainer settings. precision: 32-true or bf16-mixed (about 1.5-3x faster on CPUs with bf16).
+name: cpu
+accelerator: cpu
+devices: 1
+num_nodes: 1
+strategy: auto
+precision: 32-true
+num_threads: null           # torch intra-op threads; null = torch's default
+channels_last: true
+log_every_n_steps: 5
+progress: auto              # auto: rich bar when interactive, quiet in sweeps/CI; true/false to force
