@@ -1,0 +1,158 @@
+"""LiDAR corruptions: beam (layer) removal and random point reduction, per sweep.
+
+Both act on every ``Sweep`` separately, in the sweep's own sensor frame, before the sweeps are
+merged (as the authors' loading pipeline does for the keyframe and each sweep). Beams first, then
+points (``fusionlab.corrupt.build_corruption`` composes them in that order).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+
+from ..data.sample import RING, Sample, Sweep
+from ..seeding import rng_for
+
+# --- HDL-32E elevation bins (MIT BEVFusion / bevf `reduce_LiDAR_beams`) -----------------------
+# 32 nominal beams counted from the top: b[0] = 0.1862 rad, b[k] = b[k-1] - 0.023275, b[31] set
+# explicitly to -0.5353. Beam k (k >= 1) holds b[k] - 0.012 < theta < b[k-1] - 0.012 (strict).
+# Beam 0's window in that code is b[0] - 0.012 < theta < b[-1] - 0.012, i.e. empty; no preset
+# keeps it, and we refuse to select it rather than copy an empty bin.
+HDL32E_ELEVATIONS = np.empty(32)
+HDL32E_ELEVATIONS[0] = 0.1862
+for _k in range(1, 31):
+    HDL32E_ELEVATIONS[_k] = HDL32E_ELEVATIONS[_k - 1] - 0.023275
+HDL32E_ELEVATIONS[31] = -0.5353
+HDL32E_MARGIN = 0.012
+
+
+def hdl32e_window(k: int) -> tuple[float, float]:
+    """Open elevation interval (radians) of beam k (1..31) in the HDL-32E table."""
+    if not 1 <= k <= 31:
+        raise ValueError(f"hdl32e_elevation: beam id must be in 1..31, got {k}")
+    return (HDL32E_ELEVATIONS[k] - HDL32E_MARGIN, HDL32E_ELEVATIONS[k - 1] - HDL32E_MARGIN)
+
+
+@dataclass(frozen=True)
+class BeamTable:
+    """Which beams a sensor keeps for each target count, and how a point's beam is found.
+
+    kind "elevation": beams are elevation bins of the HDL-32E table (ring column not read);
+    kind "ring": beams are values of the ring column (``Sweep.points[:, RING]``).
+    ``full`` is the sensor's own count; asking for it keeps everything.
+    """
+
+    name: str
+    kind: str
+    full: int
+    keep: dict[int, tuple[int, ...]]
+
+    def counts(self) -> list[int]:
+        return sorted([*self.keep, self.full], reverse=True)
+
+    def beam_ids(self, count: int) -> tuple[int, ...]:
+        if count == self.full:
+            return tuple(range(self.full))
+        if count not in self.keep:
+            raise ValueError(f"beam table {self.name!r} has no {count}-beam setting "
+                             f"(allowed: {self.counts()})")
+        return self.keep[count]
+
+    def mask(self, points: np.ndarray, count: int) -> np.ndarray:
+        """Boolean mask of the points (sensor frame) that lie on the kept beams."""
+        ids = self.beam_ids(count)
+        if count == self.full:
+            return np.ones(len(points), bool)
+        if self.kind == "ring":
+            ring = np.rint(points[:, RING]).astype(np.int64)
+            return np.isin(ring, np.asarray(ids, np.int64))
+        xyz = points[:, :3].astype(np.float64)
+        r = np.linalg.norm(xyz, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            theta = np.arcsin(xyz[:, 2] / r)  # r == 0 gives nan: in no bin, removed
+        keep = np.zeros(len(points), bool)
+        for k in ids:
+            lo, hi = hdl32e_window(k)
+            keep |= (theta > lo) & (theta < hi)
+        return keep
+
+
+BEAM_TABLES: dict[str, BeamTable] = {
+    # nuScenes HDL-32E by elevation, exactly the authors' (= MIT BEVFusion's) table.
+    "hdl32e_elevation": BeamTable(
+        "hdl32e_elevation", "elevation", 32,
+        {16: tuple(range(1, 32, 2)), 4: (7, 9, 11, 13), 1: (9,)},
+    ),
+    # 64-ring sensor (KITTI HDL-64E) by ring index, ring 0 = top laser (an assumption the
+    # reader must meet). Upper block lasers are ~1/3 deg apart from +2 deg, so rings 1, 9, 17, 25
+    # sit near +1.7, -1.0, -3.7, -6.3 deg: the same band as the 32-beam {7, 9, 11, 13}
+    # (+1.3, -1.3, -4.0, -6.7 deg), and ring 9 (-1.0 deg) stands in for the single -1.3 deg beam.
+    # 16 keeps every fourth ring with the same offset 1, as 32 -> 16 keeps every second.
+    "ring64": BeamTable(
+        "ring64", "ring", 64,
+        {16: tuple(range(1, 64, 4)), 4: (1, 9, 17, 25), 1: (9,)},
+    ),
+}
+
+
+def beam_table(name: str) -> BeamTable:
+    if name not in BEAM_TABLES:
+        raise ValueError(f"unknown beam table {name!r} (known: {sorted(BEAM_TABLES)})")
+    return BEAM_TABLES[name]
+
+
+def remove_beams(sample: Sample, beams: int, table: str = "hdl32e_elevation") -> Sample:
+    """Keep only the points of the table's kept beams, in every sweep (sensor frame).
+
+    Records ``applied["beams"]``: counts in/out, fraction kept, the table's beam ids and the
+    distinct ring-column values among the kept points.
+    """
+    tab = beam_table(table)
+    ids = tab.beam_ids(beams)
+    new_sweeps = []
+    n_in = n_out = 0
+    rings: set[int] = set()
+    for sweep in sample.sweeps:
+        keep = tab.mask(sweep.points, beams)
+        pts = sweep.points[keep]
+        n_in += len(sweep.points)
+        n_out += len(pts)
+        rings.update(np.unique(np.rint(pts[:, RING]).astype(np.int64)).tolist())
+        new_sweeps.append(dataclasses.replace(sweep, points=pts))
+    record = {
+        "table": table, "keep": int(beams), "beam_ids": list(ids),
+        "n_in": n_in, "n_out": n_out, "fraction_kept": n_out / n_in if n_in else 1.0,
+        "rings_kept": sorted(rings),
+    }
+    return dataclasses.replace(sample, sweeps=tuple(new_sweeps),
+                               applied={**sample.applied, "beams": record})
+
+
+def keep_count(n: int, fraction: float) -> int:
+    """round(n * p) with p read as the decimal it was written as, half to even (Python round)."""
+    return int(round(Fraction(n) * Fraction(repr(float(fraction)))))
+
+
+def reduce_sweep(sweep: Sweep, fraction: float, key: str, purpose: str = "points") -> Sweep:
+    """Keep round(N p) points drawn uniformly without replacement; the generator is re-seeded
+    from (key, purpose) for every sweep, like the authors' code, and the kept points come out
+    in the permuted order (as ``pts[randperm(N)[:n_keep]]``)."""
+    n = len(sweep.points)
+    perm = rng_for(key, purpose).permutation(n)
+    return dataclasses.replace(sweep, points=sweep.points[perm[:keep_count(n, fraction)]])
+
+
+def reduce_points(sample: Sample, fraction: float, purpose: str = "points") -> Sample:
+    """Random point reduction per sweep; records ``applied["points"]`` (counts, fraction kept)."""
+    if not 0 < fraction <= 1:
+        raise ValueError(f"reduce_points: fraction must be in (0, 1], got {fraction}")
+    new_sweeps = tuple(reduce_sweep(s, fraction, sample.key, purpose) for s in sample.sweeps)
+    n_in = sum(len(s.points) for s in sample.sweeps)
+    n_out = sum(len(s.points) for s in new_sweeps)
+    record = {"keep": float(fraction), "n_in": n_in, "n_out": n_out,
+              "fraction_kept": n_out / n_in if n_in else 1.0}
+    return dataclasses.replace(sample, sweeps=new_sweeps,
+                               applied={**sample.applied, "points": record})
