@@ -1,0 +1,33 @@
+# Every target creates/updates .venv itself (idempotent), so `make demo` and `make test` work on a
+# fresh machine. The torch pin takes the CPU build on disk instead of a multi-GB CUDA wheel.
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-stamp
+PYTEST_WORKERS ?= 2
+
+.PHONY: install test lint demo bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q torch==2.13.0 -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+test: $(STAMP)
+	OMP_NUM_THREADS=1 $(PY) -m pytest -n $(PYTEST_WORKERS) -q
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check fusionlab tests benchmarks
+
+demo: $(STAMP)
+	$(PY) -m fusionlab fusion=ours corruption=rot3
+
+bench: $(STAMP)
+	$(PY) benchmarks/bench_data.py
+	$(PY) benchmarks/bench_eval.py
+	$(PY) benchmarks/bench_train.py
+
+clean:
+	rm -rf outputs/runs outputs/sweeps

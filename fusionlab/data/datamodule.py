@@ -1,0 +1,76 @@
+"""The LightningDataModule: cached samples -> (augmentation | corruption) -> resize -> collate."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import lightning.pytorch as pl
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from .batch import collate
+from .cache import SampleCache
+from .sample import Sample
+from .transforms import resize_images
+
+Transform = Callable[[Sample], Sample]
+
+
+class SampleDataset(Dataset):
+    """Samples of one split. ``transform`` is a corruption (validation) or the training noise.
+
+    ``noise_on`` is a plain attribute: DataLoader workers are not persistent, so the value set
+    before an epoch's iterator is created reaches the workers of that epoch.
+    """
+
+    def __init__(self, cache: SampleCache, keys: list[str], image_size, transform: Transform | None = None,
+                 noise: Transform | None = None):
+        self.cache, self.keys, self.image_size = cache, list(keys), tuple(image_size)
+        self.transform, self.noise, self.noise_on = transform, noise, False
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def __getitem__(self, i: int) -> Sample:
+        sample = self.cache.get(self.keys[i])
+        if self.noise_on and self.noise is not None:
+            sample = self.noise(sample)
+        if self.transform is not None:
+            sample = self.transform(sample)
+        return resize_images(sample, self.image_size)
+
+
+def _seed_worker(worker_id: int) -> None:
+    """Per-sample draws never use global RNG; this only keeps stray library randomness reproducible."""
+    seed = torch.initial_seed() % 2**32
+    np.random.seed(seed)
+
+
+class FusionDataModule(pl.LightningDataModule):
+    """Train and val loaders over one reader's cached samples; shuffling seeded by ``seed``."""
+
+    def __init__(self, cache: SampleCache, train_keys: list[str], val_keys: list[str], image_size,
+                 batch_size: int, num_workers: int = 0, seed: int = 0,
+                 corruption: Transform | None = None, train_noise: Transform | None = None):
+        super().__init__()
+        self.train_set = SampleDataset(cache, train_keys, image_size, noise=train_noise)
+        self.val_set = SampleDataset(cache, val_keys, image_size, transform=corruption)
+        self.batch_size, self.num_workers, self.seed = batch_size, num_workers, seed
+
+    def set_train_noise(self, on: bool) -> None:
+        self.train_set.noise_on = bool(on)
+
+    def _loader(self, ds: Dataset, shuffle: bool) -> DataLoader:
+        gen = torch.Generator().manual_seed(self.seed)
+        return DataLoader(
+            ds, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers,
+            collate_fn=collate, worker_init_fn=_seed_worker, generator=gen,
+            persistent_workers=False, drop_last=False,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.train_set, shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.val_set, shuffle=False)

@@ -1,0 +1,1 @@
+"""Training: the LightningModule, its callbacks and the content-addressed model cache."""

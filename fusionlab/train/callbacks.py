@@ -1,0 +1,44 @@
+"""Training callbacks: the last-epoch noise switch and the checkpoint kept before the final epoch."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning.pytorch as pl
+
+
+class LastEpochNoise(pl.Callback):
+    """Switch misalignment noise on for the training samples of the final ``epochs`` epochs only.
+
+    Lightning creates an epoch's train iterator (and so its worker processes) before
+    ``on_train_epoch_start`` for the first epoch of a fit, so the flag is set at the end of the
+    previous epoch, and at fit start for a run that starts (or resumes) inside the noisy epochs.
+    Validation samples never get it: the flag lives on the training dataset only.
+    """
+
+    def __init__(self, datamodule, epochs: int = 1):
+        self.datamodule, self.epochs = datamodule, int(epochs)
+
+    def _noisy(self, trainer: pl.Trainer, epoch: int) -> bool:
+        return epoch >= trainer.max_epochs - self.epochs
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        self.datamodule.set_train_noise(self._noisy(trainer, trainer.current_epoch))
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        self.datamodule.set_train_noise(self._noisy(trainer, trainer.current_epoch + 1))
+
+    def on_train_epoch_start(self, trainer, pl_module) -> None:
+        pl_module.log("augment/noise_on", float(self.datamodule.train_set.noise_on), on_epoch=True,
+                      on_step=False)
+
+
+class SaveBeforeFinalEpoch(pl.Callback):
+    """Keep the checkpoint after epoch E-1 so the augmented variant can train only epoch E from it."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        if trainer.current_epoch + 1 == trainer.max_epochs - 1:
+            trainer.save_checkpoint(self.path)
