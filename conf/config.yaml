@@ -9,6 +9,8 @@ defaults:
   - augment: none
   - schedule: paper
   - trainer: cpu
+  - optional method: null     # a table row: fusion step + training variant (sweeps use it)
+  - scale: full               # smoke: the tiniest sizes, for tests and trying commands
   - _self_
   - experiment: null
 
@@ -18,6 +20,9 @@ ckpt: null         # checkpoint for mode=eval
 fail_fast: false   # true: a failing job raises (stops a sweep) instead of recording status failed
 
 hydra:
+  callbacks:
+    report:   # grid.csv/md/tex/png in the sweep root when a multirun ends
+      _target_: fusionlab.sweep_callback.ReportCallback
   job:
     name: fusionlab
     chdir: false

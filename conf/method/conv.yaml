@@ -1,0 +1,5 @@
+# @package _global_
+# Table row "conv": fusion step conv, trained without augmentation.
+defaults:
+  - override /fusion: conv
+  - override /augment: none

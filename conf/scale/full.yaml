@@ -1,0 +1,2 @@
+# @package _global_
+# The configured sizes as they are (the default).
