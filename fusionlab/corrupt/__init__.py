@@ -21,12 +21,12 @@ from .lidar import (
     reduce_points,
     remove_beams,
 )
-from .misalign import draw_misalignment, misalign, rotation_xyz
+from .misalignment import apply_misalignment, draw_misalignment, misalign, rotation_xyz
 from .summary import summarize_applied
 
 __all__ = [
     "Augmentation", "Corruption", "MisalignSpec", "build_augment", "build_corruption",
     "validate_augment", "validate_corruption", "BEAM_TABLES", "HDL32E_ELEVATIONS", "BeamTable",
-    "hdl32e_window", "reduce_points", "remove_beams", "draw_misalignment", "misalign",
+    "hdl32e_window", "reduce_points", "remove_beams", "apply_misalignment", "draw_misalignment", "misalign",
     "rotation_xyz", "summarize_applied",
 ]

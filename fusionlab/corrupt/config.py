@@ -24,7 +24,7 @@ from typing import Any
 
 from ..data.sample import Sample
 from .lidar import BEAM_TABLES, reduce_points, remove_beams
-from .misalign import SPACES, misalign
+from .misalignment import SPACES, misalign
 
 CORRUPTION_KEYS = {"name", "misalign", "beams", "points"}
 MISALIGN_KEYS = {"trans", "rot", "space"}

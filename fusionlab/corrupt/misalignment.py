@@ -89,28 +89,42 @@ def misalign(sample: Sample, trans: float, rot: float, space: str = "metric",
         raise ValueError(f"misalign: magnitudes must be >= 0, got trans={trans}, rot={rot}")
     if trans == 0 and rot == 0:
         return sample
+    offsets, angles = draw_misalignment(sample.key, sample.num_cameras, trans, rot, purpose)
+    out = apply_misalignment(sample, offsets if trans > 0 else None,
+                             angles if rot > 0 else None, space)
+    record = {"trans": float(trans), "rot": float(rot), "purpose": purpose,
+              **out.applied["misalign"]}
+    return dataclasses.replace(out, applied={**out.applied, "misalign": record})
+
+
+def apply_misalignment(sample: Sample, offsets: np.ndarray | None, angles: np.ndarray | None,
+                       space: str = "metric") -> Sample:
+    """Apply given per-camera draws: (C, 3) translation offsets and (C, 3) angles in degrees
+    (None = that part off, left bit for bit as it was)."""
+    if space not in SPACES:
+        raise ValueError(f"misalign: space must be one of {SPACES}, got {space!r}")
     num = sample.num_cameras
-    offsets, angles = draw_misalignment(sample.key, num, trans, rot, purpose)
     lidar2cam = np.array(sample.lidar2cam, dtype=np.float64, copy=True)
     trans_cam = np.zeros((num, 3))
     rot_deg = np.zeros(num)
     for c in range(num):
-        if trans > 0:
+        if offsets is not None:
             if space == "metric":
                 trans_cam[c] = offsets[c]
             else:
                 trans_cam[c] = np.linalg.solve(np.asarray(sample.K[c], np.float64), offsets[c])
             lidar2cam[c, :3, 3] = lidar2cam[c, :3, 3] + trans_cam[c]
-        if rot > 0:
+        if angles is not None:
             m = rotation_xyz(angles[c])
             lidar2cam[c, :3, :3] = lidar2cam[c, :3, :3] @ m
             rot_deg[c] = rotation_angle_deg(m)
+    zeros = np.zeros((num, 3))
     record = {
-        "trans": float(trans), "rot": float(rot), "space": space, "purpose": purpose,
-        "offset": offsets.tolist(),
+        "space": space,
+        "offset": (zeros if offsets is None else np.asarray(offsets, float)).tolist(),
         "trans_cam_m": trans_cam.tolist(),
         "trans_norm_m": np.linalg.norm(trans_cam, axis=1).tolist(),
-        "angles_deg": angles.tolist(),
+        "angles_deg": (zeros if angles is None else np.asarray(angles, float)).tolist(),
         "rot_deg": rot_deg.tolist(),
     }
     return dataclasses.replace(sample, lidar2cam=lidar2cam,
