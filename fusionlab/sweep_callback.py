@@ -1,0 +1,51 @@
+"""Hydra callback: write the sweep's tables and plot when a multirun ends.
+
+Wire it in ``conf/config.yaml``::
+
+    hydra:
+      callbacks:
+        report:
+          _target_: fusionlab.sweep_callback.ReportCallback
+          delta: false
+
+A report problem must never turn a finished sweep into a failed command, so every error is
+logged, not raised; ``python -m fusionlab.report SWEEP_DIR`` redoes the report on demand.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig
+
+log = logging.getLogger(__name__)
+
+
+class ReportCallback(Callback):
+    """Calls :func:`fusionlab.report.write_report` on ``hydra.sweep.dir`` after the last job."""
+
+    def __init__(
+        self, delta: bool = False, metrics: Sequence[str] = ("mAP", "NDS"), plot: bool = True
+    ) -> None:
+        self.delta = bool(delta)
+        self.metrics = tuple(str(m) for m in metrics)
+        self.plot = bool(plot)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        try:
+            from fusionlab.report import write_report
+
+            sweep_dir = Path(str(config.hydra.sweep.dir))
+            paths = write_report(
+                sweep_dir, metrics=self.metrics, delta=self.delta, plot=self.plot, echo=True
+            )
+            log.info("sweep report: %s", ", ".join(str(p) for p in paths.values()))
+        except Exception:  # noqa: BLE001 - a report bug must not fail a finished sweep
+            log.exception(
+                "fusionlab sweep report failed; rerun it with `python -m fusionlab.report "
+                "SWEEP_DIR` once fixed"
+            )
