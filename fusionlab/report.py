@@ -266,6 +266,34 @@ def _fill_unanimous(rows: list[dict[str, Any]]) -> None:
                     r[key] = values[0]
 
 
+def _split_method_name(name: str) -> tuple[str, str]:
+    """conf/method naming: ``ours_aug`` = fusion ``ours`` + ``last_epoch_noise``, else no augment."""
+    if name.endswith("_aug"):
+        return name[: -len("_aug")], "last_epoch_noise"
+    return name, "none"
+
+
+def _method_map(rows: list[dict[str, Any]]) -> dict[str, tuple[str, str]]:
+    """``method`` override value -> (fusion, augment), as recorded by jobs that finished."""
+    out: dict[str, tuple[str, str]] = {}
+    for r in rows:
+        name = r["_overrides"].get("method")
+        if name and r.get("fusion") is not None and r.get("augment") is not None:
+            out.setdefault(name, (str(r["fusion"]), str(r["augment"])))
+    return out
+
+
+def _fill_from_method(rows: list[dict[str, Any]]) -> None:
+    """A job without a record of its fusion/augment gets them from its ``method=`` override."""
+    known = _method_map(rows)
+    for r in rows:
+        name = r["_overrides"].get("method")
+        if name and (r.get("fusion") is None or r.get("augment") is None):
+            fusion, augment = known.get(name) or _split_method_name(name)
+            r["fusion"] = fusion if r.get("fusion") is None else r["fusion"]
+            r["augment"] = augment if r.get("augment") is None else r["augment"]
+
+
 def _method_extras(rows: list[dict[str, Any]]) -> list[str]:
     """Override keys besides the choices whose value differs between jobs (they split methods)."""
     rows = [r for r in rows if r["_has_overrides"]]
@@ -273,7 +301,7 @@ def _method_extras(rows: list[dict[str, Any]]) -> list[str]:
     for r in rows:
         for key, value in r["_overrides"].items():
             keys.setdefault(key, set()).add(value)
-    skip = set(CHOICE_KEYS) | {"experiment"}
+    skip = set(CHOICE_KEYS) | {"experiment", "method"}  # method = fusion + augment
     extras = []
     for key, values in keys.items():
         if key in skip or key.startswith("hydra"):
@@ -312,6 +340,7 @@ def collect(sweep_dir: str | Path) -> list[dict[str, Any]]:
         raise FileNotFoundError(f"sweep directory not found: {root}")
     rows = [_read_job(root, d) for d in _find_job_dirs(root)]
     rows.sort(key=lambda r: _job_sort_key(r["job"]))
+    _fill_from_method(rows)
     _fill_unanimous(rows)
     extras = _method_extras(rows)
     pairs = {(r.get("data"), r.get("backbone")) for r in rows}
@@ -342,26 +371,35 @@ def _expected_cells(root: Path, rows: list[dict[str, Any]]) -> set[tuple[str, st
         if parsed is None:
             continue
         key, value = parsed
-        if key not in ("fusion", "corruption", "augment"):
+        if key not in ("method", "fusion", "corruption", "augment"):
             continue
         if re.search(r"[()\[\]{}'\"$]", value):
             return set()
         axes[key] = [v.strip() for v in value.split(",") if v.strip()]
-    if "fusion" not in axes and "corruption" not in axes:
+    if not axes.keys() & {"method", "fusion", "corruption"}:
         return set()
-    defaults = {}
-    for key in ("fusion", "corruption", "augment"):
-        seen = {r.get(key) for r in rows if r.get(key) is not None}
-        defaults[key] = [seen.pop()] if len(seen) == 1 else None
-    combos: list[dict[str, Any]] = [{}]
-    for key in ("fusion", "corruption", "augment"):
-        values = axes.get(key) or defaults[key]
-        if values is None:
-            return set()
-        combos = [dict(c, **{key: v}) for c in combos for v in values]
     if any(r["method"] != method_label(r) for r in rows):
         return set()  # methods split by extra keys: cannot name the expected ones safely
-    return {(method_label(c), c["corruption"]) for c in combos}
+
+    def default(key: str) -> list[Any] | None:
+        seen = {r.get(key) for r in rows if r.get(key) is not None}
+        return [seen.pop()] if len(seen) == 1 else None
+
+    corruptions = axes.get("corruption") or default("corruption")
+    if "method" in axes:
+        known = _method_map(rows)
+        pairs = [known.get(m) or _split_method_name(m) for m in axes["method"]]
+    else:
+        fusions, augments = axes.get("fusion") or default("fusion"), (
+            axes.get("augment") or default("augment") or ["none"])
+        if fusions is None:
+            return set()
+        pairs = [(f, a) for f in fusions for a in augments]
+    if corruptions is None:
+        return set()
+    return {
+        (method_label({"fusion": f, "augment": a}), c) for f, a in pairs for c in corruptions
+    }
 
 
 # --------------------------------------------------------------------------------------------

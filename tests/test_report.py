@@ -6,6 +6,7 @@ import csv
 import json
 import logging
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -44,10 +45,15 @@ PAPER_METHODS = ["add", "concat", "fc", "conv", "conv_encdec", "conv_se", "ours"
 
 def make_job(root: Path, num: int, fusion: str, corruption: str, augment: str = "none",
              seed: int = 0, mAP: float | None = 0.5, NDS: float | None = 0.5,
-             status: str = "ok", write_metrics: bool = True, extra: dict | None = None) -> Path:
-    """One Hydra-like job dir: .hydra/overrides.yaml and (unless told not to) metrics.json."""
-    overrides = [f"fusion={fusion}", f"corruption={corruption}", f"augment={augment}",
-                 f"seed={seed}"]
+             status: str = "ok", write_metrics: bool = True, extra: dict | None = None,
+             method: str | None = None) -> Path:
+    """One Hydra-like job dir: .hydra/overrides.yaml and (unless told not to) metrics.json.
+
+    With ``method`` the overrides name a conf/method row (as the grids do) instead of
+    fusion and augment.
+    """
+    picks = [f"method={method}"] if method else [f"fusion={fusion}", f"augment={augment}"]
+    overrides = picks + [f"corruption={corruption}", f"seed={seed}"]
     job = root / f"{num}_{','.join(overrides)}"
     (job / ".hydra").mkdir(parents=True)
     (job / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
@@ -151,10 +157,26 @@ def test_latex_is_booktabs_and_escaped(tmp_path):
         assert token in tex
     assert r"conv\_se &" in tex and "conv_se &" not in tex
     assert tex.count(r"\textbf{") >= 12 and r"$\Delta$mAP" in tex
-    # Each body row has exactly 2 + 6 cells.
+    # Each body row has exactly 2 + 6 cells; braces balance on every line.
     for ln in tex.split(r"\midrule", 1)[1].split(r"\bottomrule")[0].splitlines():
         if " & " in ln:
             assert ln.count(" & ") == 7, ln
+    for ln in tex.splitlines():
+        if not ln.startswith("%"):
+            assert ln.replace(r"\{", "").count("{") == ln.replace(r"\}", "").count("}"), ln
+
+
+def test_latex_family_header_spans_all_columns(tmp_path):
+    for num, corr in enumerate(["none", "rot3", "layers4", "points50", "custom"]):
+        make_job(tmp_path, num, "ours", corr)
+    tex = report.format_latex(report.build_table(report.collect(tmp_path)))
+    lines = tex.splitlines()
+    top = lines.index(r"\toprule")
+    spans = [int(n) for n in re.findall(r"\\multicolumn\{(\d+)\}", lines[top + 1])]
+    assert lines[top + 1].startswith(" & & ") and sum(spans) == 5
+    assert "Clean" in lines[top + 1] and "Other" in lines[top + 1]
+    rules = re.findall(r"cmidrule\(lr\)\{(\d+)-(\d+)\}", lines[top + 2])
+    assert rules == [("3", "3"), ("4", "4"), ("5", "5"), ("6", "6"), ("7", "7")]
 
 
 def test_corruption_order_known_then_unknown():
@@ -253,6 +275,37 @@ def test_expected_cells_from_multirun_yaml(tmp_path):
                                expected=report._expected_cells(tmp_path, report.collect(tmp_path)))
     assert table.corruptions == ["none", "rot3"]
     assert "missing: ours / rot3: no job in the sweep" in table.issues
+
+
+def test_method_overrides_as_in_the_grid_configs(tmp_path):
+    """The grids sweep ``method=`` (fusion + training variant); it must not split rows."""
+    (tmp_path / "multirun.yaml").write_text(textwrap.dedent("""\
+        hydra:
+          sweeper:
+            params:
+              method: conv_se,ours,ours_aug
+              corruption: none,rot3
+          overrides:
+            task:
+            - experiment=misalignment_grid
+            - scale=smoke
+        """))
+    make_job(tmp_path, 0, "conv_se", "none", method="conv_se", mAP=0.57)
+    make_job(tmp_path, 1, "conv_se", "rot3", method="conv_se", mAP=0.46)
+    make_job(tmp_path, 2, "ours", "none", "last_epoch_noise", method="ours_aug", mAP=0.56)
+    make_job(tmp_path, 3, "ours", "rot3", "last_epoch_noise", method="ours_aug",
+             write_metrics=False)
+    make_job(tmp_path, 4, "conv_se", "rot3", method="ours", write_metrics=False)
+    rows = report.collect(tmp_path)
+    assert [r["method"] for r in rows] == ["conv_se", "conv_se", "ours + aug", "ours + aug",
+                                           "ours"]
+    assert rows[4]["fusion"] == "ours" and rows[4]["augment"] == "none"
+    table = report.build_table(rows, expected=report._expected_cells(tmp_path, rows))
+    assert table.methods == ["conv_se", "ours", "ours + aug"]
+    _, body = parse_md(report.format_markdown(table))
+    assert body[("ours + aug", "mAP")] == ["<u>56.00</u>", report.MISSING]
+    assert body[("ours", "mAP")] == [report.MISSING, report.MISSING]
+    assert "missing: ours / none: no job in the sweep" in table.issues
 
 
 def test_varying_extra_override_splits_methods(tmp_path):
