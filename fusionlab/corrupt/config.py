@@ -19,6 +19,7 @@ Schema of an ``augment`` node::
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -69,7 +70,7 @@ def _check_keys(cfg: dict, allowed: set[str], where: str) -> None:
 def _magnitude(value: Any, path: str) -> float:
     if value is None:
         return 0.0
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ValueError(f"{path}: expected a number, got {value!r}")
     if not math.isfinite(value) or value < 0:
         raise ValueError(f"{path}: must be a finite magnitude >= 0, got {value!r}")
@@ -165,7 +166,7 @@ def validate_corruption(cfg: Any, where: str = "corruption") -> Corruption:
         raise ValueError(f"{where}.beams.sensor: unknown beam table {sensor!r} "
                          f"(known: {sorted(BEAM_TABLES)})")
     if keep is not None:
-        if isinstance(keep, bool) or not isinstance(keep, int):
+        if isinstance(keep, bool) or not isinstance(keep, numbers.Integral):
             raise ValueError(f"{where}.beams.keep: expected a beam count (int) or null, got {keep!r}")
         if keep < 0:
             raise ValueError(f"{where}.beams.keep: must be >= 0, got {keep}")
@@ -180,12 +181,12 @@ def validate_corruption(cfg: Any, where: str = "corruption") -> Corruption:
     points_sec = _section(cfg, "points", POINTS_KEYS, where)
     frac = points_sec.get("keep")
     if frac is not None:
-        if isinstance(frac, bool) or not isinstance(frac, int | float) or not math.isfinite(frac):
+        if isinstance(frac, bool) or not isinstance(frac, numbers.Real) or not math.isfinite(frac):
             raise ValueError(f"{where}.points.keep: expected a fraction in (0, 1], got {frac!r}")
         if not 0 < frac <= 1:
             raise ValueError(f"{where}.points.keep: fraction must be in (0, 1], got {frac!r}")
         frac = float(frac)
-    return Corruption(name=name, misalign=spec, beams=keep,
+    return Corruption(name=name, misalign=spec, beams=None if keep is None else int(keep),
                       sensor=sensor or "hdl32e_elevation", points=frac)
 
 
@@ -227,13 +228,13 @@ def validate_augment(cfg: Any, where: str = "augment") -> Augmentation:
     if not isinstance(name, str) or not name:
         raise ValueError(f"{where}.name: expected a non-empty string, got {name!r}")
     epochs = cfg.get("epochs", 0)
-    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 0:
+    if isinstance(epochs, bool) or not isinstance(epochs, numbers.Integral) or epochs < 0:
         raise ValueError(f"{where}.epochs: expected an integer >= 0, got {epochs!r}")
     purpose = cfg.get("purpose", "misalign")
     if not isinstance(purpose, str) or not purpose:
         raise ValueError(f"{where}.purpose: expected a non-empty string, got {purpose!r}")
     spec = _misalign_spec(cfg, where, purpose)
-    return Augmentation(name, epochs, Corruption(name=f"augment:{name}", misalign=spec))
+    return Augmentation(name, int(epochs), Corruption(name=f"augment:{name}", misalign=spec))
 
 
 def build_augment(cfg: Any) -> Augmentation:
