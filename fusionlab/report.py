@@ -203,6 +203,12 @@ def _flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
         out[prefix] = value
 
 
+_HANDLED_KEYS = {
+    "status", "error", "traceback", "choices", "metrics", "applied", "num_val_samples", "timing",
+    "config", "git_commit",
+}
+
+
 def _read_job(root: Path, job_dir: Path) -> dict[str, Any]:
     rel = job_dir.relative_to(root).as_posix() if job_dir != root else "."
     overrides = _overrides_of(job_dir)
@@ -236,9 +242,14 @@ def _read_job(root: Path, job_dir: Path) -> dict[str, Any]:
         row[key] = choices.get(key, fallback.get(key))
     row["seed"] = _coerce_seed(row["seed"])
     status = doc.get("status")
-    row["status"] = "ok" if status == "ok" else "failed"
-    if row["status"] == "failed":
+    row["status"] = {"ok": "ok", "running": "missing"}.get(status, "failed")
+    if status == "running":
+        row["error"] = "metrics.json says running (job still running or was killed)"
+    elif row["status"] == "failed":
         row["error"] = str(doc.get("error") or f"status {status!r} in {path}")
+    for key, value in doc.items():  # other scalar records, e.g. trained, checkpoint
+        if key not in _HANDLED_KEYS and not isinstance(value, (dict, list)):
+            row.setdefault(key, value)
     for key, value in (doc.get("metrics") or {}).items():
         if key != "per_class" and not isinstance(value, dict):
             row[key] = value

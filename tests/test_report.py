@@ -412,3 +412,12 @@ def test_callback_in_a_real_hydra_multirun(tmp_path):
 def test_no_jobs_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="no job directories"):
         report.write_report(tmp_path)
+
+
+def test_running_status_counts_as_missing_and_extra_scalars_kept(tmp_path):
+    make_job(tmp_path, 0, "ours", "none", extra={"trained": True, "checkpoint": "/c/model.ckpt"})
+    make_job(tmp_path, 1, "ours", "rot3", status="running")
+    rows = report.collect(tmp_path)
+    assert rows[0]["trained"] is True and rows[0]["checkpoint"] == "/c/model.ckpt"
+    assert rows[1]["status"] == "missing" and "running" in rows[1]["error"]
+    assert "config" not in rows[0] and "traceback" not in rows[1]
