@@ -1,0 +1,31 @@
+# The CPU default: the paper's model (backbone=paper) scaled down with the same ratios.
+# Cl = 3 x 32 = 96 (SECOND 16/32/64 + FPN 32 each), Cc = 64; 1 m BEV cells (64x64 over the
+# synthetic [-32, 32] m square), 0.5 m pillars; four 96x256 cameras. Forward GFLOP per sample
+# per fusion step: see fusionlab/model/README in the report (benchmarks measure wall time).
+name: small
+bev_cell: 1.0
+image_size: [96, 256]     # (H, W) the images are resized to; K is scaled with them
+channels_last: true       # channels-last convs are faster on CPU (oneDNN)
+lidar:
+  pfn_channels: 32
+  second_channels: [16, 32, 64]
+  second_layers: [3, 5, 5]
+  second_strides: [2, 2, 2]
+  fpn_channels: [32, 32, 32]
+  fpn_upsample: [1, 2, 4]
+  use_intensity: false    # the paper uses x, y, z, dt only
+  max_points_per_pillar: null   # keep every point (no sort); paper: 64
+camera:
+  image_channels: [16, 32, 64, 128]   # stages at strides 2, 4, 8, 16
+  image_blocks: [0, 1, 1, 1]          # extra 3x3 CBRs per stage
+  neck_channels: 64                   # stride-8 features
+  depth: [1.0, 45.8, 1.4]             # 32 depth bins out to the square's corners
+  z_bins: 8
+  context_channels: 16                # 8 z bins x 16 = 128 channels into the BEV stack
+  bev_channels: [64, 64]              # 3x3 CBRs; the last is Cc
+head:
+  channels: 32
+  min_radius: 2
+  min_overlap: 0.1
+  max_detections: 200
+  score_threshold: 0.05

@@ -1,0 +1,28 @@
+# For tests only: 4 m cells (16x16 over the synthetic square), a handful of channels, 32x88 images.
+name: tiny
+bev_cell: 4.0
+image_size: [32, 88]
+channels_last: false
+lidar:
+  pfn_channels: 8
+  second_channels: [8, 8, 16]
+  second_layers: [1, 1, 1]
+  second_strides: [2, 2, 2]
+  fpn_channels: [8, 8, 8]
+  fpn_upsample: [1, 2, 4]
+  use_intensity: false
+  max_points_per_pillar: 16
+camera:
+  image_channels: [8, 8, 16]
+  image_blocks: [0, 0, 1]
+  neck_channels: 16
+  depth: [1.0, 45.0, 4.0]
+  z_bins: 2
+  context_channels: 4
+  bev_channels: [16]
+head:
+  channels: 8
+  min_radius: 1
+  min_overlap: 0.1
+  max_detections: 50
+  score_threshold: 0.05

@@ -1,0 +1,87 @@
+"""The detector and its parts; ``build_detector`` composes one from the config nodes.
+
+``backbone_cfg`` is a node of ``conf/backbone/<size>.yaml`` (sections ``lidar``, ``camera``,
+``head``, plus ``bev_cell``, ``image_size``, ``channels_last``); the fusion step is a name of
+``FUSION_STEPS`` or a ``conf/fusion/<name>.yaml`` node with a ``name``.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Mapping, Sequence
+
+import torch
+
+from ..grid import BEVGrid
+from .camera import CameraStream
+from .detector import Detector
+from .fusion import FUSION_STEPS, FusionStep, build_fusion
+from .head import CenterHead
+from .lidar import LidarStream
+
+__all__ = [
+    "FUSION_STEPS", "CameraStream", "CenterHead", "Detector", "FusionStep", "LidarStream",
+    "build_detector", "build_fusion",
+]
+
+
+def _plain(node):
+    """DictConfig/ListConfig (or plain containers) -> dicts, lists and scalars."""
+    if isinstance(node, Mapping) or hasattr(node, "items"):
+        return {str(k): _plain(v) for k, v in node.items()}
+    if isinstance(node, Sequence) and not isinstance(node, str | bytes):
+        return [_plain(v) for v in node]
+    return node
+
+
+def _kwargs(cls, section: Mapping | None, where: str, fixed: Sequence[str]) -> dict:
+    """Config section -> constructor kwargs; an unknown key raises naming ``where.key``."""
+    section = dict(section or {})
+    known = set(inspect.signature(cls.__init__).parameters) - {"self", *fixed}
+    unknown = sorted(set(section) - known)
+    if unknown:
+        raise ValueError(f"unknown key(s) {[f'{where}.{k}' for k in unknown]}; known: {sorted(known)}")
+    return section
+
+
+def build_detector(
+    backbone_cfg: Mapping,
+    fusion: str | Mapping,
+    grid: BEVGrid,
+    classes: Sequence[str],
+) -> Detector:
+    """The detector for a model size, a fusion step, the shared BEV grid and the class list.
+
+    ``lidar_only`` gets no camera stream and ``camera_only`` no LiDAR stream. With
+    ``backbone.channels_last`` the whole model uses channels-last memory (faster convs on CPU).
+    """
+    cfg = _plain(backbone_cfg)
+    fcfg = {"name": fusion} if isinstance(fusion, str) else _plain(fusion)
+    name = fcfg.pop("name", None)
+    if name not in FUSION_STEPS:
+        raise ValueError(f"fusion.name={name!r} is not one of {sorted(FUSION_STEPS)}")
+    if fcfg:
+        raise ValueError(f"unknown key(s) {[f'fusion.{k}' for k in fcfg]} for fusion {name!r}")
+    cell = cfg.get("bev_cell")
+    if cell is not None and abs(float(cell) - grid.cell) > 1e-9:
+        raise ValueError(f"backbone.bev_cell={cell} but the BEV grid was built with cell {grid.cell}")
+    cl = bool(cfg.get("channels_last", False))
+    step = FUSION_STEPS[name]
+
+    lidar = camera = None
+    lidar_ch = cam_ch = 0
+    if step.needs_lidar:
+        kw = _kwargs(LidarStream, cfg.get("lidar"), "backbone.lidar", ("grid", "channels_last"))
+        lidar = LidarStream(grid, channels_last=cl, **kw)
+        lidar_ch = lidar.out_channels
+    if step.needs_camera:
+        kw = _kwargs(CameraStream, cfg.get("camera"), "backbone.camera", ("grid", "channels_last"))
+        camera = CameraStream(grid, channels_last=cl, **kw)
+        cam_ch = camera.out_channels
+    fusion_step = build_fusion(name, cam_ch, lidar_ch)
+    kw = _kwargs(CenterHead, cfg.get("head"), "backbone.head", ("in_channels", "grid", "classes"))
+    head = CenterHead(fusion_step.out_channels, grid, list(classes), **kw)
+    model = Detector(lidar, camera, fusion_step, head)
+    if cl:
+        model = model.to(memory_format=torch.channels_last)
+    return model

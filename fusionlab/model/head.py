@@ -1,0 +1,268 @@
+"""Centre-heatmap detection head (CenterPoint-style): targets, losses and decoding on the BEV grid.
+
+The paper's code uses an anchor head; fusionlab uses a centre head because it needs no anchor
+tuning per dataset and decodes without NMS. Per class a Gaussian heatmap marks object centres
+(penalty-reduced focal loss, CenterNet); at each object's centre cell the head regresses the
+sub-cell offset, z, log size, yaw as (sin, cos) and velocity (L1). Decoding keeps 3x3 max-pool
+peaks, takes the top k over classes and cells and drops scores below a threshold.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812
+from torch import nn
+
+from ..grid import BEVGrid
+from .fusion import cbr, init_weights
+
+# Regression channels, in order.
+REG_SLICES = {"offset": slice(0, 2), "z": slice(2, 3), "size": slice(3, 6), "yaw": slice(6, 8),
+              "velocity": slice(8, 10)}
+REG_CHANNELS = 10
+LOSS_TERMS = ("heatmap", "offset", "z", "size", "yaw", "velocity")
+# CenterPoint's weighting: heatmap 1, box regression 0.25 per term (velocity 0.2 x 0.25).
+DEFAULT_WEIGHTS = {"heatmap": 1.0, "offset": 0.25, "z": 0.25, "size": 0.25, "yaw": 0.25,
+                   "velocity": 0.05}
+
+# Attributes from predicted speed, as nuScenes methods (mmdet3d's CenterPoint/PointPillars export)
+# do: an object faster than MOVING_SPEED m/s is moving. Vehicles: vehicle.moving / vehicle.parked
+# (bus: vehicle.moving / vehicle.stopped); cycles: cycle.with_rider / cycle.without_rider;
+# pedestrians: pedestrian.moving / pedestrian.standing; cones, barriers and any class not listed: ''.
+MOVING_SPEED = 0.2
+ATTRIBUTES = {  # class: (moving, still)
+    "car": ("vehicle.moving", "vehicle.parked"),
+    "truck": ("vehicle.moving", "vehicle.parked"),
+    "trailer": ("vehicle.moving", "vehicle.parked"),
+    "construction_vehicle": ("vehicle.moving", "vehicle.parked"),
+    "bus": ("vehicle.moving", "vehicle.stopped"),
+    "bicycle": ("cycle.with_rider", "cycle.without_rider"),
+    "motorcycle": ("cycle.with_rider", "cycle.without_rider"),
+    "pedestrian": ("pedestrian.moving", "pedestrian.standing"),
+}
+
+
+def attributes_for(labels: np.ndarray, velocity: np.ndarray, classes: Sequence[str]) -> np.ndarray:
+    """(K,) attribute strings from class labels and (K, 2) predicted velocities (see MOVING_SPEED)."""
+    speed = np.hypot(velocity[:, 0], velocity[:, 1]) if len(velocity) else np.zeros(0)
+    out = np.full(len(labels), "", dtype="<U32")
+    for i, (lab, s) in enumerate(zip(labels, speed)):
+        pair = ATTRIBUTES.get(classes[int(lab)])
+        if pair is not None:
+            out[i] = pair[0] if s > MOVING_SPEED else pair[1]
+    return out
+
+
+def gaussian_radius(length: torch.Tensor, width: torch.Tensor, min_overlap: float) -> torch.Tensor:
+    """CenterNet's radius rule (the form CenterNet and CenterPoint ship), sizes in cells.
+
+    The smallest of the three radii for which a box whose corners are shifted by the radius still
+    overlaps the true box by ``min_overlap`` IoU (cases: both corners out, both in, one each).
+    """
+    h, w, m = length, width, min_overlap
+    b1 = h + w
+    c1 = w * h * (1 - m) / (1 + m)
+    r1 = (b1 + torch.sqrt(b1 ** 2 - 4 * c1)) / 2
+    b2 = 2 * (h + w)
+    c2 = (1 - m) * w * h
+    r2 = (b2 + torch.sqrt(b2 ** 2 - 16 * c2)) / 2
+    b3 = -2 * m * (h + w)
+    c3 = (m - 1) * w * h
+    r3 = (b3 + torch.sqrt(b3 ** 2 - 16 * m * c3)) / 2
+    return torch.minimum(torch.minimum(r1, r2), r3)
+
+
+class CenterHead(nn.Module):
+    """Fused BEV (B, in_channels, H, W) -> heatmap logits (B, K, H, W) and regression (B, 10, H, W).
+
+    Layers: a shared 3x3 CBR, then one 3x3 CBR + 1x1 conv per output (heatmap, regression).
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        grid: BEVGrid,
+        classes: Sequence[str],
+        channels: int = 64,
+        min_radius: int = 2,
+        min_overlap: float = 0.1,
+        max_detections: int = 500,
+        score_threshold: float = 0.05,
+        weights: Mapping[str, float] | None = None,
+    ):
+        super().__init__()
+        if not classes:
+            raise ValueError("head: the dataset's class list is empty")
+        unknown = set(weights or {}) - set(LOSS_TERMS)
+        if unknown:
+            raise ValueError(f"backbone.head.weights: unknown terms {sorted(unknown)}; known {LOSS_TERMS}")
+        self.in_channels = int(in_channels)
+        self.grid = grid
+        self.classes = list(classes)
+        self.min_radius = int(min_radius)
+        self.min_overlap = float(min_overlap)
+        self.max_detections = int(max_detections)
+        self.score_threshold = float(score_threshold)
+        self.weights = {**DEFAULT_WEIGHTS, **dict(weights or {})}
+        k = len(self.classes)
+        self.shared = cbr(in_channels, channels, 3)
+        self.heatmap = nn.Sequential(cbr(channels, channels, 3), nn.Conv2d(channels, k, 1))
+        self.regression = nn.Sequential(cbr(channels, channels, 3), nn.Conv2d(channels, REG_CHANNELS, 1))
+        init_weights(self)
+        # Near-zero output layers: every cell starts at p = 0.1 (CenterNet's prior) and every box
+        # at offset 0, size e^0 = 1 m, so the first steps' losses are moderate whatever the input.
+        for conv in (self.heatmap[-1], self.regression[-1]):
+            nn.init.normal_(conv.weight, std=0.01)
+            nn.init.zeros_(conv.bias)
+        nn.init.constant_(self.heatmap[-1].bias, -math.log((1 - 0.1) / 0.1))
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if features.shape[1] != self.in_channels:
+            raise ValueError(
+                f"head expects {self.in_channels} channels (the fusion step's out_channels), got "
+                f"{features.shape[1]}"
+            )
+        x = self.shared(features)
+        return self.heatmap(x), self.regression(x)
+
+    # ---------------------------------------------------------------- targets
+    def targets(self, gt_boxes: Sequence[torch.Tensor], gt_labels: Sequence[torch.Tensor]) -> dict:
+        """Training targets for a batch, vectorised over all boxes of all samples.
+
+        Returns heatmap (B, K, H, W); and per kept object (centre inside the grid, known label):
+        ``batch`` (N,), ``cell`` (N,) flat y * W + x index, ``label`` (N,), ``reg`` (N, 10) targets
+        [dx, dy, z, log l, log w, log h, sin yaw, cos yaw, vx, vy] and ``vel_ok`` (N,) (finite
+        velocity; nuScenes has NaN velocities).
+        """
+        g = self.grid
+        k = len(self.classes)
+        bsz = len(gt_boxes)
+        dev = gt_boxes[0].device if bsz else torch.device("cpu")
+        for i, (bx, lb) in enumerate(zip(gt_boxes, gt_labels)):
+            if bx.ndim != 2 or bx.shape[1] != 9 or len(lb) != len(bx):
+                raise ValueError(
+                    f"gt_boxes[{i}] must be (M, 9) with M labels, got {tuple(bx.shape)} and {tuple(lb.shape)}"
+                )
+        boxes = torch.cat([b.to(dev, torch.float32) for b in gt_boxes]) if bsz else torch.zeros(0, 9)
+        labels = torch.cat([lb.to(dev).long() for lb in gt_labels]) if bsz else torch.zeros(0, dtype=torch.long)
+        batch = torch.cat([torch.full((len(b),), i, dtype=torch.long, device=dev)
+                           for i, b in enumerate(gt_boxes)]) if bsz else labels
+
+        fx = (boxes[:, 0] - g.x_min) / g.cell
+        fy = (boxes[:, 1] - g.y_min) / g.cell
+        ix, iy = torch.floor(fx).long(), torch.floor(fy).long()
+        keep = ((ix >= 0) & (ix < g.W) & (iy >= 0) & (iy < g.H) & (labels >= 0) & (labels < k)
+                & torch.isfinite(boxes[:, :7]).all(1) & (boxes[:, 3:6] > 0).all(1))
+        boxes, labels, batch, fx, fy, ix, iy = (t[keep] for t in (boxes, labels, batch, fx, fy, ix, iy))
+
+        heat = torch.zeros(bsz * k * g.H * g.W, device=dev)
+        if len(boxes):
+            radius = gaussian_radius(boxes[:, 3] / g.cell, boxes[:, 4] / g.cell, self.min_overlap)
+            radius = torch.clamp(torch.floor(radius).long(), min=self.min_radius)
+            rmax = int(radius.max())
+            off = torch.arange(-rmax, rmax + 1, device=dev)
+            dy, dx = torch.meshgrid(off, off, indexing="ij")
+            dy, dx = dy.reshape(1, -1), dx.reshape(1, -1)
+            sigma = (2 * radius + 1).float().unsqueeze(1) / 6
+            val = torch.exp(-(dx ** 2 + dy ** 2).float() / (2 * sigma ** 2))
+            cx, cy = ix.unsqueeze(1) + dx, iy.unsqueeze(1) + dy
+            r = radius.unsqueeze(1)
+            ok = (dx.abs() <= r) & (dy.abs() <= r) & (cx >= 0) & (cx < g.W) & (cy >= 0) & (cy < g.H)
+            flat = ((batch * k + labels).unsqueeze(1) * g.H + cy) * g.W + cx
+            heat.scatter_reduce_(0, flat[ok], val[ok], "amax")
+        heat = heat.view(bsz, k, g.H, g.W)
+
+        reg = torch.stack([
+            fx - ix, fy - iy, boxes[:, 2],
+            torch.log(boxes[:, 3]), torch.log(boxes[:, 4]), torch.log(boxes[:, 5]),
+            torch.sin(boxes[:, 6]), torch.cos(boxes[:, 6]),
+            torch.nan_to_num(boxes[:, 7]), torch.nan_to_num(boxes[:, 8]),
+        ], 1) if len(boxes) else torch.zeros(0, REG_CHANNELS, device=dev)
+        vel_ok = torch.isfinite(boxes[:, 7:9]).all(1)
+        return {"heatmap": heat, "batch": batch, "cell": iy * g.W + ix, "label": labels,
+                "reg": reg, "vel_ok": vel_ok}
+
+    # ---------------------------------------------------------------- losses
+    def loss_maps(self, heat_logits: torch.Tensor, reg: torch.Tensor, targets: dict) -> dict[str, torch.Tensor]:
+        """Weighted loss terms (LOSS_TERMS) from the head's maps and ``targets()``."""
+        w = self.weights
+        bsz, k, h, wd = heat_logits.shape
+        p = heat_logits.float().sigmoid().clamp(1e-4, 1 - 1e-4)
+        t = targets["heatmap"]
+        pos = torch.zeros(p.numel(), dtype=torch.bool, device=p.device)
+        pos[((targets["batch"] * k + targets["label"]) * h * wd + targets["cell"])] = True
+        pos = pos.view(p.shape)
+        num_pos = max(int(pos.sum()), 1)
+        pos_loss = (torch.log(p) * (1 - p) ** 2)[pos].sum()
+        neg_loss = (torch.log(1 - p) * p ** 2 * (1 - t) ** 4)[~pos].sum()
+        out = {"heatmap": w["heatmap"] * -(pos_loss + neg_loss) / num_pos}
+
+        n = len(targets["batch"])
+        flat = reg.float().permute(0, 2, 3, 1).reshape(bsz * h * wd, REG_CHANNELS)
+        pred = flat[targets["batch"] * h * wd + targets["cell"]]  # (N, 10)
+        err = (pred - targets["reg"]).abs()
+        for name, sl in REG_SLICES.items():
+            e = err[:, sl].sum(1)
+            if name == "velocity":
+                e = e * targets["vel_ok"].to(e.dtype)
+            # `+ 0 * reg.sum()` keeps the graph connected when a batch has no objects.
+            out[name] = w[name] * e.sum() / max(n, 1) + 0.0 * reg.sum()
+        return out
+
+    def loss(self, features: torch.Tensor, batch) -> dict[str, torch.Tensor]:
+        """Weighted loss terms for a ``Batch`` (reads only ``gt_boxes`` and ``gt_labels``)."""
+        heat, reg = self(features)
+        return self.loss_maps(heat, reg, self.targets(batch.gt_boxes, batch.gt_labels))
+
+    # ---------------------------------------------------------------- decoding
+    @torch.no_grad()
+    def decode_maps(
+        self,
+        heat_logits: torch.Tensor,
+        reg: torch.Tensor,
+        score_threshold: float | None = None,
+        max_detections: int | None = None,
+    ) -> list[dict]:
+        """Boxes per sample from the maps: 3x3 max-pool peaks, top-k, score threshold.
+
+        Each dict holds numpy arrays center (K, 3), size (K, 3) l/w/h, yaw (K,), velocity (K, 2),
+        label (K,), score (K,), attribute (K,) str, in the LiDAR frame.
+        """
+        g = self.grid
+        thr = self.score_threshold if score_threshold is None else float(score_threshold)
+        kmax = self.max_detections if max_detections is None else int(max_detections)
+        bsz, k, h, w = heat_logits.shape
+        heat = heat_logits.float().sigmoid()
+        peaks = heat * (F.max_pool2d(heat, 3, stride=1, padding=1) == heat)
+        scores, idx = peaks.reshape(bsz, -1).topk(min(kmax, k * h * w), dim=1)
+        label, cell = idx // (h * w), idx % (h * w)
+        r = reg.float().reshape(bsz, REG_CHANNELS, h * w).gather(
+            2, cell.unsqueeze(1).expand(-1, REG_CHANNELS, -1))  # (B, 10, K)
+        cx = ((cell % w).float() + r[:, 0]) * g.cell + g.x_min
+        cy = ((cell // w).float() + r[:, 1]) * g.cell + g.y_min
+        center = torch.stack([cx, cy, r[:, 2]], -1)
+        size = torch.exp(r[:, 3:6].clamp(max=10)).permute(0, 2, 1)
+        yaw = torch.atan2(r[:, 6], r[:, 7])
+        vel = r[:, 8:10].permute(0, 2, 1)
+        out = []
+        for i in range(bsz):
+            m = scores[i] >= thr
+            d = {
+                "center": center[i][m].cpu().numpy(),
+                "size": size[i][m].cpu().numpy(),
+                "yaw": yaw[i][m].cpu().numpy(),
+                "velocity": vel[i][m].cpu().numpy(),
+                "label": label[i][m].cpu().numpy(),
+                "score": scores[i][m].cpu().numpy(),
+            }
+            d["attribute"] = attributes_for(d["label"], d["velocity"], self.classes)
+            out.append(d)
+        return out
+
+    def decode(self, features: torch.Tensor, **kw) -> list[dict]:
+        heat, reg = self(features)
+        return self.decode_maps(heat, reg, **kw)

@@ -1,0 +1,210 @@
+"""LiDAR stream (PointPillars): pillar feature net, dense scatter, SECOND backbone, SECOND-FPN neck.
+
+Points come from ``Batch.points`` (P, 6) [batch_index, x, y, z, intensity, dt]. Pillars are
+``grid.pillar`` = cell/2 metres, so the pillar canvas is 2H x 2W and SECOND's first stride 2 brings
+it to the output grid H x W; the FPN brings every stage back to H x W and concatenates them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from torch import nn
+
+from ..grid import BEVGrid
+from .fusion import BN_EPS, BN_MOMENTUM, deconv_bn_relu, init_weights, second_stage
+
+
+class PillarFeatureNet(nn.Module):
+    """Per point: features -> Linear + BN1d + ReLU; per pillar: max over its points, on a dense canvas.
+
+    Point features are (x, y, z, dt) [+ intensity if ``use_intensity``], the offsets to the mean of
+    the pillar's points (3) and to the pillar's centre (3; z centre = middle of the z range), as
+    the paper's HardVFE. Everything is vectorised: pillar ids are flat canvas indices, means come
+    from ``index_add_`` and the max from ``scatter_reduce('amax')``; no loop over pillars or points.
+
+    ``max_points_per_pillar``: None keeps every point (the default for small grids: nothing is
+    thrown away and no sort is needed); an int keeps the first N points of each pillar in input
+    order (the paper's 64), found with one stable sort. Unlike hard voxelisation there is no cap on
+    the number of pillars, and BN statistics are taken over real points only (no zero padding).
+    """
+
+    def __init__(
+        self,
+        grid: BEVGrid,
+        out_channels: int,
+        use_intensity: bool = False,
+        max_points_per_pillar: int | None = None,
+    ):
+        super().__init__()
+        if max_points_per_pillar is not None and max_points_per_pillar < 1:
+            raise ValueError(
+                f"backbone.lidar.max_points_per_pillar must be >= 1 or null, got {max_points_per_pillar}"
+            )
+        self.grid = grid
+        self.use_intensity = bool(use_intensity)
+        self.max_points = max_points_per_pillar
+        self.in_features = (5 if use_intensity else 4) + 6
+        self.out_channels = int(out_channels)
+        self.linear = nn.Linear(self.in_features, out_channels, bias=False)
+        self.norm = nn.BatchNorm1d(out_channels, eps=BN_EPS, momentum=BN_MOMENTUM)
+        self.canvas_hw = (2 * grid.H, 2 * grid.W)
+
+    def _cap(self, pid: torch.Tensor) -> torch.Tensor:
+        """Mask keeping the first ``max_points`` points (input order) of every pillar."""
+        order = torch.argsort(pid, stable=True)
+        _, counts = torch.unique_consecutive(pid[order], return_counts=True)
+        starts = torch.cumsum(counts, 0) - counts
+        rank_sorted = torch.arange(len(pid), device=pid.device) - torch.repeat_interleave(starts, counts)
+        rank = torch.empty_like(rank_sorted)
+        rank[order] = rank_sorted
+        return rank < self.max_points
+
+    def forward(self, points: torch.Tensor, batch_size: int) -> torch.Tensor:
+        """(P, 6) points -> (B, C, 2H, 2W) pillar canvas (channels-last memory layout)."""
+        if points.ndim != 2 or points.shape[1] != 6:
+            raise ValueError(f"Batch.points must be (P, 6) [b, x, y, z, intensity, dt], got {tuple(points.shape)}")
+        g = self.grid
+        hp, wp = self.canvas_hw
+        b = points[:, 0]
+        xyz = points[:, 1:4]
+        keep = (
+            torch.isfinite(points).all(1)
+            & (b >= 0) & (b < batch_size)
+            & (xyz[:, 0] >= g.x_min) & (xyz[:, 0] < g.x_max)
+            & (xyz[:, 1] >= g.y_min) & (xyz[:, 1] < g.y_max)
+            & (xyz[:, 2] >= g.z_min) & (xyz[:, 2] < g.z_max)
+        )
+        points = points[keep]
+        b, xyz = points[:, 0].long(), points[:, 1:4]
+        px = ((xyz[:, 0] - g.x_min) / g.pillar).long().clamp_(0, wp - 1)
+        py = ((xyz[:, 1] - g.y_min) / g.pillar).long().clamp_(0, hp - 1)
+        pid = (b * hp + py) * wp + px
+        if self.max_points is not None and len(pid):
+            m = self._cap(pid)
+            points, xyz, px, py, pid = points[m], xyz[m], px[m], py[m], pid[m]
+
+        n = batch_size * hp * wp
+        counts = torch.zeros(n, device=points.device, dtype=xyz.dtype).index_add_(
+            0, pid, torch.ones_like(pid, dtype=xyz.dtype)
+        )
+        sums = torch.zeros(n, 3, device=points.device, dtype=xyz.dtype).index_add_(0, pid, xyz)
+        mean = sums[pid] / counts[pid, None]
+        centre = torch.stack(
+            [
+                (px.to(xyz.dtype) + 0.5) * g.pillar + g.x_min,
+                (py.to(xyz.dtype) + 0.5) * g.pillar + g.y_min,
+                torch.full_like(xyz[:, 0], (g.z_min + g.z_max) / 2),
+            ],
+            1,
+        )
+        own = [xyz, points[:, 4:5], points[:, 5:6]] if self.use_intensity else [xyz, points[:, 5:6]]
+        feats = torch.cat([*own, xyz - mean, xyz - centre], 1)
+
+        h = self.linear(feats)
+        if self.training and len(h) < 2:
+            # BN cannot take batch statistics of fewer than two points; use the running ones.
+            h = F.batch_norm(h, self.norm.running_mean, self.norm.running_var,
+                             self.norm.weight, self.norm.bias, False, 0.0, self.norm.eps)
+        else:
+            h = self.norm(h)
+        h = F.relu(h)
+        # ReLU output >= 0, so max with the zero canvas equals the max over the pillar's points,
+        # and empty pillars stay 0.
+        canvas = torch.zeros(n, self.out_channels, device=h.device, dtype=h.dtype)
+        canvas = canvas.scatter_reduce(0, pid[:, None].expand(-1, self.out_channels), h, "amax")
+        return canvas.view(batch_size, hp, wp, self.out_channels).permute(0, 3, 1, 2)
+
+
+class SECOND(nn.Module):
+    """SECOND 2D backbone: stages of one strided 3x3 CBR + ``layers[i]`` 3x3 CBRs, each on the last."""
+
+    def __init__(self, in_channels: int, channels: Sequence[int], layers: Sequence[int],
+                 strides: Sequence[int]):
+        super().__init__()
+        if not (len(channels) == len(layers) == len(strides)):
+            raise ValueError(
+                f"backbone.lidar.second_channels/second_layers/second_strides must have equal "
+                f"lengths, got {list(channels)}, {list(layers)}, {list(strides)}"
+            )
+        cins = [in_channels, *channels[:-1]]
+        self.stages = nn.ModuleList(
+            second_stage(ci, co, s, n) for ci, co, s, n in zip(cins, channels, strides, layers)
+        )
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        outs = []
+        for stage in self.stages:
+            x = stage(x)
+            outs.append(x)
+        return outs
+
+
+class SECONDFPN(nn.Module):
+    """SECOND-FPN neck: ConvTranspose(k = s, stride s) + BN + ReLU per stage, then concatenation."""
+
+    def __init__(self, in_channels: Sequence[int], channels: Sequence[int], upsample: Sequence[int]):
+        super().__init__()
+        if not (len(in_channels) == len(channels) == len(upsample)):
+            raise ValueError(
+                f"backbone.lidar.fpn_channels/fpn_upsample must match the SECOND stages, got "
+                f"{list(channels)}, {list(upsample)} for {len(in_channels)} stages"
+            )
+        self.blocks = nn.ModuleList(
+            deconv_bn_relu(ci, co, s) for ci, co, s in zip(in_channels, channels, upsample)
+        )
+        self.out_channels = int(sum(channels))
+
+    def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
+        ups = [blk(f) for blk, f in zip(self.blocks, feats)]
+        h, w = ups[0].shape[-2:]
+        return torch.cat([u[..., :h, :w] for u in ups], 1)
+
+
+class LidarStream(nn.Module):
+    """Points -> LiDAR BEV (B, Cl, H, W) on the shared grid; Cl = sum of the FPN widths."""
+
+    def __init__(
+        self,
+        grid: BEVGrid,
+        pfn_channels: int = 64,
+        second_channels: Sequence[int] = (64, 128, 256),
+        second_layers: Sequence[int] = (3, 5, 5),
+        second_strides: Sequence[int] = (2, 2, 2),
+        fpn_channels: Sequence[int] = (128, 128, 128),
+        fpn_upsample: Sequence[int] = (1, 2, 4),
+        use_intensity: bool = False,
+        max_points_per_pillar: int | None = None,
+        channels_last: bool = False,
+    ):
+        super().__init__()
+        total = 1
+        for i, (s, u) in enumerate(zip(second_strides, fpn_upsample)):
+            total *= s
+            if total != 2 * u:
+                raise ValueError(
+                    f"backbone.lidar: stage {i} is at stride {total} of the pillar canvas (2x the "
+                    f"BEV grid) so fpn_upsample[{i}] must be {total / 2:g}, got {u}"
+                )
+        if grid.H % (total // 2) or grid.W % (total // 2):
+            raise ValueError(
+                f"BEV grid {grid.H}x{grid.W} must be divisible by {total // 2} for the SECOND strides "
+                f"{list(second_strides)} (choose data.bev_range / backbone.bev_cell accordingly)"
+            )
+        self.grid = grid
+        self.channels_last = channels_last
+        self.pfn = PillarFeatureNet(grid, pfn_channels, use_intensity, max_points_per_pillar)
+        self.backbone = SECOND(pfn_channels, list(second_channels), list(second_layers),
+                               list(second_strides))
+        self.neck = SECONDFPN(list(second_channels), list(fpn_channels), list(fpn_upsample))
+        self.out_channels = self.neck.out_channels
+        init_weights(self)
+
+    def forward(self, points: torch.Tensor, batch_size: int) -> torch.Tensor:
+        canvas = self.pfn(points, batch_size)
+        canvas = canvas.contiguous(
+            memory_format=torch.channels_last if self.channels_last else torch.contiguous_format
+        )
+        return self.neck(self.backbone(canvas))
