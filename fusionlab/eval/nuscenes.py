@@ -1,0 +1,502 @@
+"""nuScenes detection metrics (mAP, TP errors, NDS): the official devkit's algorithm, vectorised.
+
+Reproduces ``nuscenes.eval.detection`` (devkit 1.2.0) operation by operation, so the numbers
+agree with ``DetectionEval.evaluate`` to the last bit on the 10 nuScenes classes, and the same
+algorithm runs on any class list (the devkit fixes its 10 classes):
+
+- filtering: boxes with ego distance ``hypot(x, y) >= class_range`` are dropped (GT and
+  predictions), GT with ``num_pts == 0`` is dropped; at most ``max_boxes_per_sample``
+  predictions per sample (the devkit asserts; so do we, unless ``truncate=True``);
+- matching per class and distance threshold: predictions by descending score (equal scores: the
+  later box first), each takes the nearest untaken GT of its class in its sample (first GT wins a
+  distance tie) if the xy centre distance is strictly below the threshold;
+- precision/recall on 101 recall points by ``np.interp(..., right=0)`` (no envelope), AP = mean
+  of ``max(p - min_precision, 0)`` over recall indices 11..100 divided by ``1 - min_precision``;
+- TP errors at ``dist_th_tp``: NaN-aware cumulative means interpolated on the confidence grid,
+  averaged over indices 11..max_recall_ind (1.0 if empty); traffic_cone has no AOE/AVE/AAE and
+  barrier no AVE/AAE (NaN); barrier yaw has period pi; AP 0 and errors 1 without GT or matches;
+- NDS = (w mAP + sum of max(0, 1 - mTP)) / (w + 5), w = ``mean_ap_weight``.
+
+Input format (one dict per sample key, numpy arrays, boxes in the ego/LiDAR frame, x forward,
+y left, z up, so the ego distance is ``hypot(x, y)``):
+``center (N, 3)``, ``size (N, 3)`` as (l, w, h), ``yaw (N,)`` from +x towards +y,
+``velocity (N, 2)`` m/s (NaN allowed), ``name (N,)`` class names, ``attribute (N,)`` str
+('' = none); predictions add ``score (N,)``, ground truth adds ``num_pts (N,)`` int (negative =
+unknown, kept; 0 = dropped).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .geometry import scale_iou, yaw_diff
+
+NUSCENES_CLASSES = (
+    "car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle",
+    "bicycle", "traffic_cone", "barrier",
+)
+SYNTHETIC_CLASSES = ("car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier")
+
+# (devkit metric name, fusionlab summary name), in the devkit's TP_METRICS order.
+TP_METRICS = (("trans_err", "ATE"), ("scale_err", "ASE"), ("orient_err", "AOE"),
+              ("vel_err", "AVE"), ("attr_err", "AAE"))
+# Per-class TP metrics the devkit does not compute (set to NaN in DetectionEval.evaluate).
+NAN_TP = {"traffic_cone": ("attr_err", "vel_err", "orient_err"), "barrier": ("attr_err", "vel_err")}
+# Classes whose orientation is only defined up to 180 degrees.
+HALF_PERIOD_YAW = ("barrier",)
+NELEM = 101  # recall sampling points of DetectionMetricData
+
+
+@dataclass(frozen=True)
+class DetectionConfig:
+    """What the devkit's ``DetectionConfig`` holds, for any class list (in the order given)."""
+
+    classes: tuple[str, ...]
+    class_range: dict[str, float]
+    dist_ths: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+    dist_th_tp: float = 2.0
+    min_recall: float = 0.1
+    min_precision: float = 0.1
+    max_boxes_per_sample: int = 500
+    mean_ap_weight: float = 5
+    name: str = field(default="custom", compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "classes", tuple(str(c) for c in self.classes))
+        object.__setattr__(self, "dist_ths", tuple(float(t) for t in self.dist_ths))
+        object.__setattr__(self, "class_range", {str(k): float(v) for k, v in self.class_range.items()})
+        if not self.classes or len(set(self.classes)) != len(self.classes):
+            raise ValueError(f"DetectionConfig {self.name}: classes must be non-empty and unique, "
+                             f"got {self.classes}")
+        if set(self.class_range) != set(self.classes):
+            raise ValueError(f"DetectionConfig {self.name}: class_range keys {sorted(self.class_range)} "
+                             f"!= classes {sorted(self.classes)}")
+        if not self.dist_ths or len(set(self.dist_ths)) != len(self.dist_ths):
+            raise ValueError(f"DetectionConfig {self.name}: dist_ths must be non-empty and unique")
+        if self.dist_th_tp not in self.dist_ths:
+            raise ValueError(f"DetectionConfig {self.name}: dist_th_tp {self.dist_th_tp} not in "
+                             f"dist_ths {self.dist_ths}")
+        if not 0 <= self.min_precision < 1 or not 0 <= self.min_recall <= 1:
+            raise ValueError(f"DetectionConfig {self.name}: need 0 <= min_precision < 1 and "
+                             f"0 <= min_recall <= 1")
+        if self.max_boxes_per_sample < 1:
+            raise ValueError(f"DetectionConfig {self.name}: max_boxes_per_sample must be >= 1")
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> DetectionConfig:
+        """From a plain mapping (e.g. a Hydra node); ``classes`` defaults to class_range's keys."""
+        d = dict(d)
+        d.setdefault("classes", tuple(d["class_range"]))
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "classes": list(self.classes), "class_range": dict(self.class_range),
+                "dist_ths": list(self.dist_ths), "dist_th_tp": self.dist_th_tp,
+                "min_recall": self.min_recall, "min_precision": self.min_precision,
+                "max_boxes_per_sample": self.max_boxes_per_sample,
+                "mean_ap_weight": self.mean_ap_weight}
+
+
+_CVPR_RANGE = {"car": 50, "truck": 50, "bus": 50, "trailer": 50, "construction_vehicle": 50,
+               "pedestrian": 40, "motorcycle": 40, "bicycle": 40, "traffic_cone": 30, "barrier": 30}
+_SYNTH_RANGE = {"car": 32, "truck": 32, "pedestrian": 28, "bicycle": 28, "traffic_cone": 24,
+                "barrier": 24}
+
+PRESETS: dict[str, DetectionConfig] = {
+    # The devkit's detection_cvpr_2019.json.
+    "detection_cvpr_2019": DetectionConfig(NUSCENES_CLASSES, _CVPR_RANGE, name="detection_cvpr_2019"),
+    # The synthetic world covers [-32, 32] m; ranges scaled down like the nuScenes ones.
+    "synthetic": DetectionConfig(SYNTHETIC_CLASSES, _SYNTH_RANGE, name="synthetic"),
+}
+
+
+def get_config(config: DetectionConfig | str | Mapping | None) -> DetectionConfig:
+    """A DetectionConfig from an instance, a preset name or a mapping (None = cvpr_2019)."""
+    if config is None:
+        return PRESETS["detection_cvpr_2019"]
+    if isinstance(config, DetectionConfig):
+        return config
+    if isinstance(config, str):
+        if config not in PRESETS:
+            raise ValueError(f"unknown metric preset {config!r}; known: {sorted(PRESETS)}")
+        return PRESETS[config]
+    if isinstance(config, Mapping):
+        return DetectionConfig.from_dict(config)
+    raise ValueError(f"config must be a DetectionConfig, preset name or mapping, got {type(config)}")
+
+
+# ------------------------------------------------------------------------------------------
+# input validation and flattening
+
+
+@dataclass
+class _Table:
+    """All boxes of one kind, concatenated over samples (sample order = prediction dict order)."""
+
+    sample: np.ndarray   # (N,) int sample index
+    cls: np.ndarray      # (N,) int class index
+    xy: np.ndarray       # (N, 2)
+    size: np.ndarray     # (N, 3) (l, w, h)
+    yaw: np.ndarray
+    vel: np.ndarray      # (N, 2)
+    attr: np.ndarray     # (N,) str
+    score: np.ndarray    # (N,) predictions only
+    num_pts: np.ndarray  # (N,) ground truth only
+
+    def take(self, idx: np.ndarray) -> _Table:
+        return _Table(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
+
+
+def _field(boxes: Mapping, key: str, name: str, kind: str, shape_tail: tuple, dtype=np.float64):
+    if name not in boxes:
+        raise ValueError(f"{kind} sample {key!r}: missing field {name!r}")
+    try:
+        arr = np.asarray(boxes[name], dtype=dtype)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{kind} sample {key!r}: field {name!r} is not {np.dtype(dtype).name}: {err}") from None
+    if arr.size == 0:
+        arr = arr.reshape((0, *shape_tail))
+    if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail:
+        want = "(N)" if not shape_tail else f"(N, {', '.join(map(str, shape_tail))})"
+        raise ValueError(f"{kind} sample {key!r}: field {name!r} has shape {arr.shape}, expected {want}")
+    return arr
+
+
+def _flatten(boxes: Mapping, keys: Sequence, kind: str, cfg: DetectionConfig, truncate: bool) -> _Table:
+    cls_index = {c: i for i, c in enumerate(cfg.classes)}
+    parts: dict[str, list] = {f: [] for f in _Table.__dataclass_fields__}
+    for s, key in enumerate(keys):
+        b = boxes[key]
+        if not isinstance(b, Mapping):
+            raise ValueError(f"{kind} sample {key!r}: expected a dict of arrays, got {type(b).__name__}")
+        center = _field(b, key, "center", kind, (3,))
+        n = len(center)
+        size = _field(b, key, "size", kind, (3,))
+        yaw = _field(b, key, "yaw", kind, ())
+        vel = _field(b, key, "velocity", kind, (2,))
+        names = _field(b, key, "name", kind, (), dtype=object)
+        attr = _field(b, key, "attribute", kind, (), dtype=object) if "attribute" in b \
+            else np.full(n, "", dtype=object)
+        if kind == "pred":
+            score = _field(b, key, "score", kind, ())
+            num_pts = np.full(n, -1, np.int64)
+        else:
+            score = np.full(n, -1.0)
+            raw = _field(b, key, "num_pts", kind, ())
+            if not np.all(raw == np.round(raw)):
+                raise ValueError(f"{kind} sample {key!r}: field 'num_pts' must hold integers")
+            num_pts = raw.astype(np.int64)
+        for name, arr in (("size", size), ("yaw", yaw), ("velocity", vel), ("name", names),
+                          ("attribute", attr), ("score", score), ("num_pts", num_pts)):
+            if len(arr) != n:
+                raise ValueError(f"{kind} sample {key!r}: field {name!r} has {len(arr)} rows, "
+                                 f"'center' has {n}")
+        for name, arr in (("center", center), ("size", size), ("yaw", yaw), ("score", score)):
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{kind} sample {key!r}: field {name!r} has NaN or inf")
+        if np.any(size <= 0):
+            raise ValueError(f"{kind} sample {key!r}: field 'size' has non-positive entries")
+        if np.any(np.isinf(vel)):
+            raise ValueError(f"{kind} sample {key!r}: field 'velocity' has inf (NaN is allowed)")
+        try:
+            cls = np.array([cls_index[str(x)] for x in names], dtype=np.int64)
+        except KeyError as err:
+            raise ValueError(f"{kind} sample {key!r}: field 'name' has unknown class {err.args[0]!r}; "
+                             f"config {cfg.name} knows {list(cfg.classes)}") from None
+        attr = np.array([str(x) for x in attr], dtype=object)
+        if kind == "pred" and n > cfg.max_boxes_per_sample:
+            if not truncate:
+                raise ValueError(f"pred sample {key!r}: {n} predictions > max_boxes_per_sample="
+                                 f"{cfg.max_boxes_per_sample} (the devkit refuses this too); keep "
+                                 f"the top-scoring ones or call evaluate(..., truncate=True)")
+            keep = np.sort(np.argsort(-score, kind="stable")[:cfg.max_boxes_per_sample])
+            center, size, yaw, vel, cls, attr, score, num_pts = (
+                x[keep] for x in (center, size, yaw, vel, cls, attr, score, num_pts))
+            n = len(keep)
+        parts["sample"].append(np.full(n, s, np.int64))
+        parts["cls"].append(cls)
+        parts["xy"].append(center[:, :2])
+        parts["size"].append(size)
+        parts["yaw"].append(yaw)
+        parts["vel"].append(vel)
+        parts["attr"].append(attr)
+        parts["score"].append(score)
+        parts["num_pts"].append(num_pts)
+    if not keys:
+        return _Table(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 3)),
+                      np.zeros(0), np.zeros((0, 2)), np.zeros(0, object), np.zeros(0),
+                      np.zeros(0, np.int64))
+    return _Table(**{f: np.concatenate(v) for f, v in parts.items()})
+
+
+def _sample_keys(gt: Mapping, pred: Mapping) -> list:
+    if not isinstance(gt, Mapping) or not isinstance(pred, Mapping):
+        raise ValueError("gt and pred must be dicts {sample_key: {field: array}}")
+    gk, pk = set(gt), set(pred)
+    if gk != pk:
+        missing = sorted(map(str, gk - pk))[:5]
+        extra = sorted(map(str, pk - gk))[:5]
+        raise ValueError(f"gt and pred sample sets differ: {len(gk - pk)} samples without "
+                         f"predictions (e.g. {missing}), {len(pk - gk)} prediction samples without "
+                         f"ground truth (e.g. {extra}); give every sample, possibly with no boxes")
+    return list(pred)  # the devkit iterates predictions in the result file's order
+
+
+def _norm2(v: np.ndarray) -> np.ndarray:
+    """Row-wise L2 norm of (..., 2) exactly as ``np.linalg.norm`` of each 2-vector (BLAS dot)."""
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    if v.size == 0:
+        return np.zeros(v.shape[:-1])
+    return np.sqrt(np.matmul(v[..., None, :], v[..., :, None])[..., 0, 0])
+
+
+# ------------------------------------------------------------------------------------------
+# matching
+
+
+def _match(gt: _Table, pred: _Table, n_samples: int, n_classes: int, ths: np.ndarray,
+           budget: int = 1 << 21) -> np.ndarray:
+    """Greedy matching for every threshold at once: (T, n_pred) matched GT row or -1.
+
+    Groups = (class, sample). Within a group the predictions are visited in the devkit's order;
+    groups are independent, so step k handles the k-th prediction of every group together.
+    """
+    n_th = len(ths)
+    out = np.full((n_th, len(pred.cls)), -1, np.int64)
+    if len(pred.cls) == 0 or len(gt.cls) == 0:
+        return out
+    n_groups = n_classes * n_samples
+    pg = pred.cls * n_samples + pred.sample
+    gg = gt.cls * n_samples + gt.sample
+    pidx = np.arange(len(pg))
+    p_order = np.lexsort((-pidx, -pred.score, pg))  # group, then score desc, later box first
+    g_order = np.argsort(gg, kind="stable")
+    p_cnt = np.bincount(pg, minlength=n_groups)
+    g_cnt = np.bincount(gg, minlength=n_groups)
+    p_start = np.concatenate([[0], np.cumsum(p_cnt)[:-1]])
+    g_start = np.concatenate([[0], np.cumsum(g_cnt)[:-1]])
+    groups = np.nonzero((p_cnt > 0) & (g_cnt > 0))[0]
+    groups = groups[np.lexsort((-p_cnt[groups], g_cnt[groups]))]
+
+    # Chunks of groups whose padded (B, Pmax, Gmax) distance tensor stays within the budget.
+    chunks, cur, pmax = [], [], 0
+    for g in groups.tolist():
+        new_pmax = max(pmax, int(p_cnt[g]))
+        if cur and (len(cur) + 1) * new_pmax * int(g_cnt[g]) > budget:
+            chunks.append(cur)
+            cur, new_pmax = [], int(p_cnt[g])
+        cur.append(g)
+        pmax = new_pmax
+    if cur:
+        chunks.append(cur)
+
+    for chunk in chunks:
+        ch = np.array(chunk)
+        ch = ch[np.argsort(-p_cnt[ch], kind="stable")]  # active groups form a prefix at each step
+        npc, ngc = p_cnt[ch], g_cnt[ch]
+        b_n, p_max, g_max = len(ch), int(npc.max()), int(ngc.max())
+        # Prediction rows (B, Pmax) and GT rows (B, Gmax) of the chunk, -1 = padding.
+        prow = np.full((b_n, p_max), -1, np.int64)
+        bi = np.repeat(np.arange(b_n), npc)
+        ki = np.arange(bi.size) - np.repeat(np.cumsum(npc) - npc, npc)
+        prow[bi, ki] = p_order[np.repeat(p_start[ch], npc) + ki]
+        grow = np.full((b_n, g_max), -1, np.int64)
+        bj = np.repeat(np.arange(b_n), ngc)
+        ji = np.arange(bj.size) - np.repeat(np.cumsum(ngc) - ngc, ngc)
+        grow[bj, ji] = g_order[np.repeat(g_start[ch], ngc) + ji]
+        dist = np.full((b_n, p_max, g_max), np.inf)
+        valid = (prow[:, :, None] >= 0) & (grow[:, None, :] >= 0)
+        vb, vk, vj = np.nonzero(valid)
+        dist[vb, vk, vj] = _norm2(pred.xy[prow[vb, vk]] - gt.xy[grow[vb, vj]])
+        taken = np.zeros((n_th, b_n, g_max), bool)
+        # Number of groups with more than k predictions (npc is descending).
+        n_active = b_n - np.searchsorted(npc[::-1], np.arange(p_max), side="right")
+        for k in range(p_max):
+            nb = int(n_active[k])
+            cand = np.where(taken[:, :nb], np.inf, dist[None, :nb, k, :])   # (T, nb, Gmax)
+            j = cand.argmin(axis=2)
+            best = np.take_along_axis(cand, j[..., None], axis=2)[..., 0]
+            hit = best < ths[:, None]
+            t_i, b_i = np.nonzero(hit)
+            j_i = j[t_i, b_i]
+            taken[t_i, b_i, j_i] = True
+            out[t_i, prow[b_i, k]] = grow[b_i, j_i]
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# metric data (DetectionMetricData), AP and TP errors
+
+
+def _cummean(x: np.ndarray) -> np.ndarray:
+    """The devkit's NaN-aware cumulative mean (all NaN -> ones)."""
+    if np.isnan(x).sum() == len(x):
+        return np.ones(len(x))
+    sum_vals = np.nancumsum(x.astype(float))
+    count_vals = np.cumsum(~np.isnan(x))
+    return np.divide(sum_vals, count_vals, out=np.zeros_like(sum_vals), where=count_vals != 0)
+
+
+def _no_predictions() -> dict:
+    z, o = np.zeros(NELEM), np.ones(NELEM)
+    return {"precision": z, "confidence": z, **{m: o for m, _ in TP_METRICS}}
+
+
+def _metric_data(is_tp: np.ndarray, conf: np.ndarray, npos: int, errors: dict | None) -> dict:
+    """The devkit's ``accumulate`` after the matching loop, for one class and threshold."""
+    if npos == 0 or not is_tp.any():
+        return _no_predictions()
+    tp = np.cumsum(is_tp).astype(float)
+    fp = np.cumsum(~is_tp).astype(float)
+    prec = tp / (fp + tp)
+    rec = tp / float(npos)
+    rec_interp = np.linspace(0, 1, NELEM)
+    md = {"precision": np.interp(rec_interp, rec, prec, right=0),
+          "confidence": np.interp(rec_interp, rec, conf, right=0)}
+    if errors is not None:
+        match_conf = conf[is_tp]
+        for m, _ in TP_METRICS:
+            tmp = _cummean(errors[m])
+            md[m] = np.interp(md["confidence"][::-1], match_conf[::-1], tmp[::-1])[::-1]
+    return md
+
+
+def calc_ap(precision: np.ndarray, min_recall: float, min_precision: float) -> float:
+    """The devkit's ``calc_ap`` on a 101-point precision curve."""
+    prec = np.copy(precision)[round(100 * min_recall) + 1:]
+    prec -= min_precision
+    prec[prec < 0] = 0
+    return float(np.mean(prec)) / (1.0 - min_precision)
+
+
+def calc_tp(curve: np.ndarray, confidence: np.ndarray, min_recall: float) -> float:
+    """The devkit's ``calc_tp``: mean error from recall index 11 up to the max achieved recall."""
+    first = round(100 * min_recall) + 1
+    nz = np.nonzero(confidence)[0]
+    last = nz[-1] if len(nz) else 0
+    if last < first:
+        return 1.0
+    return float(np.mean(curve[first:last + 1]))
+
+
+def _errors(gt: _Table, pred: _Table, p_rows: np.ndarray, g_rows: np.ndarray, cls_name: str) -> dict:
+    """Per-match TP errors in descending-score order (devkit ``accumulate`` match_data)."""
+    period = np.pi if cls_name in HALF_PERIOD_YAW else 2 * np.pi
+    g_attr = gt.attr[g_rows]
+    acc = np.where(g_attr == "", np.nan, (g_attr == pred.attr[p_rows]).astype(float))
+    # devkit DetectionBox sizes are (w, l, h); reorder so the floating-point products match.
+    return {
+        "trans_err": _norm2(pred.xy[p_rows] - gt.xy[g_rows]),
+        "vel_err": _norm2(pred.vel[p_rows] - gt.vel[g_rows]),
+        "scale_err": 1 - scale_iou(gt.size[g_rows][:, [1, 0, 2]], pred.size[p_rows][:, [1, 0, 2]]),
+        "orient_err": yaw_diff(gt.yaw[g_rows], pred.yaw[p_rows], period),
+        "attr_err": 1 - acc,
+    }
+
+
+def _ego_dist(xy: np.ndarray) -> np.ndarray:
+    """EvalBox.ego_dist: sqrt(x**2 + y**2) (not hypot, to match the devkit bit for bit)."""
+    return np.sqrt(xy[:, 0] ** 2 + xy[:, 1] ** 2)
+
+
+def evaluate(gt: Mapping, pred: Mapping, config: DetectionConfig | str | Mapping | None = None, *,
+             truncate: bool = False, return_curves: bool = False) -> dict:
+    """nuScenes-style detection metrics of ``pred`` against ``gt`` (see the module docstring).
+
+    gt, pred: ``{sample_key: {field: array}}`` with the same keys. config: a DetectionConfig or
+    a preset name (default ``detection_cvpr_2019``). truncate: keep the top
+    ``max_boxes_per_sample`` predictions of a sample instead of raising.
+    Returns plain floats: ``mAP, NDS, mATE, mASE, mAOE, mAVE, mAAE``, ``per_class`` {name: {AP,
+    AP@<th> per threshold, ATE, ASE, AOE, AVE, AAE}} (NaN where the devkit skips a metric),
+    ``num_gt`` / ``num_pred`` (boxes left after filtering), ``config``; with ``return_curves``
+    also ``curves`` {name: {th: 101-point precision list}}.
+    Raises ValueError naming the sample and field for malformed input.
+    """
+    cfg = get_config(config)
+    keys = _sample_keys(gt, pred)
+    g = _flatten(gt, keys, "gt", cfg, truncate)
+    p = _flatten(pred, keys, "pred", cfg, truncate)
+    rng = np.array([cfg.class_range[c] for c in cfg.classes])
+    g = g.take(np.nonzero((_ego_dist(g.xy) < rng[g.cls]) & (g.num_pts != 0))[0])
+    p = p.take(np.nonzero(_ego_dist(p.xy) < rng[p.cls])[0])
+
+    ths = np.array(cfg.dist_ths)
+    matched = _match(g, p, len(keys), len(cfg.classes), ths)
+    t_tp = cfg.dist_ths.index(cfg.dist_th_tp)
+    npos_all = np.bincount(g.cls, minlength=len(cfg.classes))
+    per_class, curves, label_tp = {}, {}, {}
+    mean_dist_aps = []
+    for c, name in enumerate(cfg.classes):
+        rows = np.nonzero(p.cls == c)[0]
+        order = rows[np.lexsort((rows, p.score[rows]))[::-1]]
+        conf = p.score[order]
+        npos = int(npos_all[c])
+        aps, mds = [], {}
+        for t, th in enumerate(cfg.dist_ths):
+            m = matched[t, order]
+            is_tp = m >= 0
+            errors = None
+            if t == t_tp and npos > 0 and is_tp.any():
+                errors = _errors(g, p, order[is_tp], m[is_tp], name)
+            mds[th] = _metric_data(is_tp, conf, npos, errors)
+            aps.append(calc_ap(mds[th]["precision"], cfg.min_recall, cfg.min_precision))
+        md = mds[cfg.dist_th_tp]
+        tps = {}
+        for metric, _ in TP_METRICS:
+            if metric in NAN_TP.get(name, ()):
+                tps[metric] = np.nan
+            else:
+                tps[metric] = calc_tp(md[metric], md["confidence"], cfg.min_recall)
+        label_tp[name] = tps
+        mean_ap_c = np.mean(aps)
+        mean_dist_aps.append(mean_ap_c)
+        per_class[name] = {"AP": float(mean_ap_c),
+                           **{f"AP@{th!r}": float(a) for th, a in zip(cfg.dist_ths, aps)},
+                           **{short: float(tps[metric]) for metric, short in TP_METRICS}}
+        if return_curves:
+            curves[name] = {repr(th): mds[th]["precision"].tolist() for th in cfg.dist_ths}
+
+    mean_ap = float(np.mean(mean_dist_aps))
+    tp_errors, tp_scores = {}, []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN column -> NaN, as the devkit
+        for metric, short in TP_METRICS:
+            tp_errors[short] = float(np.nanmean([label_tp[n][metric] for n in cfg.classes]))
+    for _, short in TP_METRICS:
+        tp_scores.append(max(0.0, 1.0 - tp_errors[short]))
+    nds = float(cfg.mean_ap_weight * mean_ap + np.sum(tp_scores))
+    nds = nds / float(cfg.mean_ap_weight + len(tp_scores))
+    out = {"mAP": mean_ap, "NDS": nds, **{f"m{k}": v for k, v in tp_errors.items()},
+           "per_class": per_class, "num_gt": int(len(g.cls)), "num_pred": int(len(p.cls)),
+           "config": cfg.name}
+    if return_curves:
+        out["curves"] = curves
+    return out
+
+
+def format_table(metrics: Mapping) -> str:
+    """A plain-text table of ``evaluate``'s result, like the devkit's summary printout."""
+    lines = []
+    pc = metrics["per_class"]
+    th_keys = [k for k in next(iter(pc.values())) if k.startswith("AP@")] if pc else []
+    head = f"{'class':<22}" + "".join(f"{k:>9}" for k in ["AP", *th_keys]) + \
+        "".join(f"{s:>8}" for _, s in TP_METRICS)
+    lines.append(head)
+    lines.append("-" * len(head))
+    for name, row in pc.items():
+        vals = "".join(f"{row[k]:9.4f}" for k in ["AP", *th_keys])
+        errs = "".join(f"{row[s]:8.4f}" if not math.isnan(row[s]) else f"{'nan':>8}"
+                       for _, s in TP_METRICS)
+        lines.append(f"{name:<22}{vals}{errs}")
+    lines.append("-" * len(head))
+    lines.append(f"mAP:  {metrics['mAP']:.4f}")
+    for _, s in TP_METRICS:
+        lines.append(f"m{s}: {metrics['m' + s]:.4f}")
+    lines.append(f"NDS:  {metrics['NDS']:.4f}")
+    lines.append(f"boxes evaluated: {metrics['num_gt']} ground truth, {metrics['num_pred']} predictions")
+    return "\n".join(lines)
