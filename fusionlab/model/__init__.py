@@ -20,8 +20,14 @@ from .head import CenterHead
 from .lidar import LidarStream
 
 __all__ = [
-    "FUSION_STEPS", "CameraStream", "CenterHead", "Detector", "FusionStep", "LidarStream",
-    "build_detector", "build_fusion",
+    "FUSION_STEPS",
+    "CameraStream",
+    "CenterHead",
+    "Detector",
+    "FusionStep",
+    "LidarStream",
+    "build_detector",
+    "build_fusion",
 ]
 
 
@@ -40,7 +46,9 @@ def _kwargs(cls, section: Mapping | None, where: str, fixed: Sequence[str]) -> d
     known = set(inspect.signature(cls.__init__).parameters) - {"self", *fixed}
     unknown = sorted(set(section) - known)
     if unknown:
-        raise ValueError(f"unknown key(s) {[f'{where}.{k}' for k in unknown]}; known: {sorted(known)}")
+        raise ValueError(
+            f"unknown key(s) {[f'{where}.{k}' for k in unknown]}; known: {sorted(known)}"
+        )
     return section
 
 
@@ -64,7 +72,9 @@ def build_detector(
         raise ValueError(f"unknown key(s) {[f'fusion.{k}' for k in fcfg]} for fusion {name!r}")
     cell = cfg.get("bev_cell")
     if cell is not None and abs(float(cell) - grid.cell) > 1e-9:
-        raise ValueError(f"backbone.bev_cell={cell} but the BEV grid was built with cell {grid.cell}")
+        raise ValueError(
+            f"backbone.bev_cell={cell} but the BEV grid was built with cell {grid.cell}"
+        )
     cl = bool(cfg.get("channels_last", False))
     step = FUSION_STEPS[name]
 

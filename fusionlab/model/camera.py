@@ -34,7 +34,8 @@ class ImageBackbone(nn.Module):
         super().__init__()
         if len(channels) != len(blocks) or len(channels) < 3:
             raise ValueError(
-                f"backbone.camera.image_channels and image_blocks need equal lengths >= 3 (stride 8 "
+                f"backbone.camera.image_channels and image_blocks need equal lengths >= 3 "
+                f"(stride 8 "
                 f"is stage 3), got {list(channels)} and {list(blocks)}"
             )
         cins = [3, *channels[:-1]]
@@ -54,7 +55,7 @@ class ImageBackbone(nn.Module):
 
 
 class ImageNeck(nn.Module):
-    """FPN-lite to stride 8: 1x1 CBR laterals, deeper levels resized bilinearly and summed, 3x3 CBR."""
+    """FPN-lite to stride 8: 1x1 CBR laterals, deeper levels resized and summed, a 3x3 CBR."""
 
     def __init__(self, in_channels: Sequence[int], out_channels: int):
         super().__init__()
@@ -88,10 +89,13 @@ class LiftSplat(nn.Module):
     ):
         super().__init__()
         if len(depth) != 3 or not (0 < depth[0] < depth[1]) or depth[2] <= 0:
-            raise ValueError(f"backbone.camera.depth must be [min > 0, max > min, step > 0], got {list(depth)}")
+            raise ValueError(
+                f"backbone.camera.depth must be [min > 0, max > min, step > 0], got {list(depth)}"
+            )
         if z_bins < 1 or context_channels < 1 or not bev_channels:
             raise ValueError(
-                f"backbone.camera: z_bins ({z_bins}), context_channels ({context_channels}) must be "
+                f"backbone.camera: z_bins ({z_bins}), context_channels ({context_channels}) "
+                f"must be "
                 f">= 1 and bev_channels ({list(bev_channels)}) non-empty"
             )
         self.grid = grid
@@ -106,7 +110,9 @@ class LiftSplat(nn.Module):
         self.out_channels = int(bev_channels[-1])
         self._frustums: dict[tuple, torch.Tensor] = {}
 
-    def frustum(self, image_hw: tuple[int, int], feat_hw: tuple[int, int], device, dtype) -> torch.Tensor:
+    def frustum(
+        self, image_hw: tuple[int, int], feat_hw: tuple[int, int], device, dtype
+    ) -> torch.Tensor:
         """(D * fh * fw, 4) homogeneous image points (u d, v d, d, 1); cached per size and device.
 
         u, v are the centres of the feature cells in the pixels of the input images.
@@ -148,7 +154,7 @@ class LiftSplat(nn.Module):
         fh, fw = feats.shape[-2:]
         x = self.depth_net(feats)
         depth = x[:, : self.num_depth].softmax(1)  # (BC, D, fh, fw)
-        ctx = x[:, self.num_depth:]  # (BC, Cctx, fh, fw)
+        ctx = x[:, self.num_depth :]  # (BC, Cctx, fh, fw)
         # (BC, D, fh, fw, Cctx): frustum order d, v, u matches voxel_index.
         vol = depth.unsqueeze(-1) * ctx.permute(0, 2, 3, 1).unsqueeze(1)
         idx = self.voxel_index(lidar2img, tuple(image_hw), (fh, fw)).reshape(-1)
@@ -180,11 +186,16 @@ class CameraStream(nn.Module):
         self.channels_last = channels_last
         self.backbone = ImageBackbone(list(image_channels), list(image_blocks))
         self.neck = ImageNeck(self.backbone.out_channels, neck_channels)
-        self.lss = LiftSplat(grid, neck_channels, list(depth), z_bins, context_channels,
-                             list(bev_channels))
+        self.lss = LiftSplat(
+            grid, neck_channels, list(depth), z_bins, context_channels, list(bev_channels)
+        )
         self.out_channels = self.lss.out_channels
-        self.register_buffer("mean", torch.tensor(IMAGE_MEAN).view(1, 3, 1, 1) * 255, persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGE_STD).view(1, 3, 1, 1) * 255, persistent=False)
+        self.register_buffer(
+            "mean", torch.tensor(IMAGE_MEAN).view(1, 3, 1, 1) * 255, persistent=False
+        )
+        self.register_buffer(
+            "std", torch.tensor(IMAGE_STD).view(1, 3, 1, 1) * 255, persistent=False
+        )
         init_weights(self)
 
     def forward(self, images: torch.Tensor, lidar2img: torch.Tensor) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""The detector: LiDAR stream, camera stream, fusion step and head, composed by constructor injection.
+"""The detector: LiDAR stream, camera stream, fusion step and head, by constructor injection.
 
 Reads a ``fusionlab.data.batch.Batch`` and nothing else (the model never reads files). Training
 returns a dict of named losses with ``total``; ``predict`` returns boxes per sample, as
@@ -35,8 +35,10 @@ class Detector(nn.Module):
     ):
         super().__init__()
         name = fusion.name
-        for stream, needed, what in ((lidar, fusion.needs_lidar, "LiDAR"),
-                                     (camera, fusion.needs_camera, "camera")):
+        for stream, needed, what in (
+            (lidar, fusion.needs_lidar, "LiDAR"),
+            (camera, fusion.needs_camera, "camera"),
+        ):
             if needed and stream is None:
                 raise ValueError(f"fusion {name!r} needs a {what} stream, got None")
             if not needed and stream is not None:
@@ -53,7 +55,8 @@ class Detector(nn.Module):
             )
         if head.in_channels != fusion.out_channels:
             raise ValueError(
-                f"head takes {head.in_channels} channels, fusion {name!r} gives {fusion.out_channels}"
+                f"head takes {head.in_channels} channels, fusion {name!r} gives "
+                f"{fusion.out_channels}"
             )
         self.lidar = lidar
         self.camera = camera
@@ -77,19 +80,19 @@ class Detector(nn.Module):
         return out
 
     def forward(self, batch) -> dict[str, torch.Tensor]:
-        """Named, weighted loss terms (heatmap, offset, z, size, yaw, velocity) and their ``total``."""
+        """Named, weighted losses (heatmap, offset, z, size, yaw, velocity) and their ``total``."""
         losses = self.head.loss(self.bev_features(batch)["fused"], batch)
         losses["total"] = torch.stack(list(losses.values())).sum()
         return losses
 
     @torch.no_grad()
     def predict(self, batch, **decode_kw) -> list[dict]:
-        """Boxes per sample (numpy dicts, see ``CenterHead.decode_maps``); call ``.eval()`` first."""
+        """Boxes per sample (numpy dicts, ``CenterHead.decode_maps``); call ``.eval()`` first."""
         return self.head.decode(self.bev_features(batch)["fused"], **decode_kw)
 
     # ---------------------------------------------------------------- staged training
     def freeze_camera(self) -> None:
-        """No gradients into the camera stream, and keep it in eval mode so BN statistics never move."""
+        """No gradients into the camera stream; keep it in eval mode so BN statistics never move."""
         if self.camera is None:
             raise ValueError(f"fusion {self.fusion.name!r} has no camera stream to freeze")
         for p in self.camera.parameters():
@@ -136,7 +139,8 @@ class Detector(nn.Module):
                     missing = sorted(set(want) - set(keys))[:5]
                     extra = sorted(set(keys) - set(want))[:5]
                     raise ValueError(
-                        f"{where} does not hold this model's {prefix[:-1]} stream (missing {missing}, "
+                        f"{where} does not hold this model's {prefix[:-1]} stream "
+                        f"(missing {missing}, "
                         f"unexpected {extra}); was it saved by a Detector of another size?"
                     )
             for k in keys:
@@ -149,7 +153,9 @@ class Detector(nn.Module):
                             f"{where}[{k!r}] has shape {tuple(v.shape)}, this model needs "
                             f"{tuple(own[k].shape)} (another backbone size?)"
                         )
-                    report["skipped"].append(f"{k}: shape {tuple(v.shape)} != {tuple(own[k].shape)}")
+                    report["skipped"].append(
+                        f"{k}: shape {tuple(v.shape)} != {tuple(own[k].shape)}"
+                    )
                 else:
                     new[k] = v
                     report["loaded"].append(k)
@@ -184,8 +190,15 @@ class Detector(nn.Module):
             if s != v:
                 diffs.append(f"{k}: checkpoint {s!r} vs model {v!r}")
         if diffs:
-            order = ("fusion", "lidar_channels", "camera_channels", "fused_channels", "grid",
-                     "classes", "layout")
+            order = (
+                "fusion",
+                "lidar_channels",
+                "camera_channels",
+                "fused_channels",
+                "grid",
+                "classes",
+                "layout",
+            )
             diffs.sort(key=lambda d: order.index(d.split(":")[0]))
             raise ValueError(
                 "checkpoint does not fit this model (another fusion step, size, grid or class "

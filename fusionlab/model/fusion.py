@@ -17,9 +17,7 @@ BN_EPS = 1e-3
 BN_MOMENTUM = 0.01
 
 
-def cbr(
-    cin: int, cout: int, k: int = 3, stride: int = 1, bias: bool = False
-) -> nn.Sequential:
+def cbr(cin: int, cout: int, k: int = 3, stride: int = 1, bias: bool = False) -> nn.Sequential:
     """Conv2d(k, padding k//2) + BatchNorm2d(eps 1e-3, momentum 0.01) + ReLU, as mmcv ConvModule."""
     return nn.Sequential(
         nn.Conv2d(cin, cout, k, stride=stride, padding=k // 2, bias=bias),
@@ -43,7 +41,7 @@ def second_stage(cin: int, cout: int, stride: int, extra: int) -> nn.Sequential:
 
 
 def init_weights(module: nn.Module) -> None:
-    """Kaiming-normal (fan_out, relu) for every (transposed) conv, zero conv bias; BN weight 1, bias 0."""
+    """Kaiming-normal (fan_out, relu) for (transposed) convs, zero bias; BN weight 1, bias 0."""
     for m in module.modules():
         if isinstance(m, nn.Conv2d | nn.ConvTranspose2d):
             nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
@@ -60,7 +58,7 @@ def match_size(x: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
 
 
 class SE(nn.Module):
-    """Liang's squeeze-excitation: global average pool, ONE 1x1 conv c->c with bias, sigmoid, x * gate.
+    """Liang's squeeze-excitation: global average pool, ONE 1x1 conv c->c + bias, sigmoid, x * gate.
 
     No channel reduction and no FC-ReLU-FC pair: this is the variant in the BEVFusion-Liang code.
     """
@@ -119,7 +117,7 @@ class FusionStep(nn.Module):
 
 
 class Add(FusionStep):
-    """Element-wise add (MVXNet row): ``CBR(Cc->Cl, 3)(cam) + lid``; nothing after the sum. Out Cl."""
+    """Element-wise add (MVXNet): ``CBR(Cc->Cl, 3)(cam) + lid``, nothing after the sum. Out Cl."""
 
     name = "add"
 
@@ -135,7 +133,7 @@ class Add(FusionStep):
 
 
 class Concat(FusionStep):
-    """Concatenation (PointPainting row): ``[cam, lid]`` along channels, no parameters. Out Cc+Cl."""
+    """Concatenation (PointPainting row): ``[cam, lid]`` on channels, no parameters. Out Cc+Cl."""
 
     name = "concat"
 
@@ -149,7 +147,7 @@ class Concat(FusionStep):
 
 
 class FC(FusionStep):
-    """"Fully connected" (PointFusion row): a per-cell FC = 1x1 Conv2d(Cc+Cl -> Cl, bias) + BN + ReLU."""
+    """Fully connected (PointFusion row): per-cell FC, 1x1 Conv2d(Cc+Cl -> Cl, bias) + BN + ReLU."""
 
     name = "fc"
 
@@ -181,7 +179,7 @@ class Conv(FusionStep):
 
 
 class ConvSE(Conv):
-    """Convolution + SE (BEVFusion-Liang, the paper's baseline): ``SE(Cl)(CBR(Cc+Cl -> Cl, 3)(cat))``."""
+    """Convolution + SE (BEVFusion-Liang, the baseline): ``SE(Cl)(CBR(Cc+Cl -> Cl, 3)(cat))``."""
 
     name = "conv_se"
 

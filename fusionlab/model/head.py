@@ -21,18 +21,29 @@ from ..grid import BEVGrid
 from .fusion import cbr, init_weights
 
 # Regression channels, in order.
-REG_SLICES = {"offset": slice(0, 2), "z": slice(2, 3), "size": slice(3, 6), "yaw": slice(6, 8),
-              "velocity": slice(8, 10)}
+REG_SLICES = {
+    "offset": slice(0, 2),
+    "z": slice(2, 3),
+    "size": slice(3, 6),
+    "yaw": slice(6, 8),
+    "velocity": slice(8, 10),
+}
 REG_CHANNELS = 10
 LOSS_TERMS = ("heatmap", "offset", "z", "size", "yaw", "velocity")
 # CenterPoint's weighting: heatmap 1, box regression 0.25 per term (velocity 0.2 x 0.25).
-DEFAULT_WEIGHTS = {"heatmap": 1.0, "offset": 0.25, "z": 0.25, "size": 0.25, "yaw": 0.25,
-                   "velocity": 0.05}
+DEFAULT_WEIGHTS = {
+    "heatmap": 1.0,
+    "offset": 0.25,
+    "z": 0.25,
+    "size": 0.25,
+    "yaw": 0.25,
+    "velocity": 0.05,
+}
 
 # Attributes from predicted speed, as nuScenes methods (mmdet3d's CenterPoint/PointPillars export)
 # do: an object faster than MOVING_SPEED m/s is moving. Vehicles: vehicle.moving / vehicle.parked
 # (bus: vehicle.moving / vehicle.stopped); cycles: cycle.with_rider / cycle.without_rider;
-# pedestrians: pedestrian.moving / pedestrian.standing; cones, barriers and any class not listed: ''.
+# pedestrians: pedestrian.moving / pedestrian.standing; cones, barriers, classes not listed: ''.
 MOVING_SPEED = 0.2
 ATTRIBUTES = {  # class: (moving, still)
     "car": ("vehicle.moving", "vehicle.parked"),
@@ -47,7 +58,7 @@ ATTRIBUTES = {  # class: (moving, still)
 
 
 def attributes_for(labels: np.ndarray, velocity: np.ndarray, classes: Sequence[str]) -> np.ndarray:
-    """(K,) attribute strings from class labels and (K, 2) predicted velocities (see MOVING_SPEED)."""
+    """(K,) attribute strings from class labels and (K, 2) predicted velocities (MOVING_SPEED)."""
     speed = np.hypot(velocity[:, 0], velocity[:, 1]) if len(velocity) else np.zeros(0)
     out = np.full(len(labels), "", dtype="<U32")
     for i, (lab, s) in enumerate(zip(labels, speed)):
@@ -66,13 +77,13 @@ def gaussian_radius(length: torch.Tensor, width: torch.Tensor, min_overlap: floa
     h, w, m = length, width, min_overlap
     b1 = h + w
     c1 = w * h * (1 - m) / (1 + m)
-    r1 = (b1 + torch.sqrt(b1 ** 2 - 4 * c1)) / 2
+    r1 = (b1 + torch.sqrt(b1**2 - 4 * c1)) / 2
     b2 = 2 * (h + w)
     c2 = (1 - m) * w * h
-    r2 = (b2 + torch.sqrt(b2 ** 2 - 16 * c2)) / 2
+    r2 = (b2 + torch.sqrt(b2**2 - 16 * c2)) / 2
     b3 = -2 * m * (h + w)
     c3 = (m - 1) * w * h
-    r3 = (b3 + torch.sqrt(b3 ** 2 - 16 * m * c3)) / 2
+    r3 = (b3 + torch.sqrt(b3**2 - 16 * m * c3)) / 2
     return torch.minimum(torch.minimum(r1, r2), r3)
 
 
@@ -99,7 +110,9 @@ class CenterHead(nn.Module):
             raise ValueError("head: the dataset's class list is empty")
         unknown = set(weights or {}) - set(LOSS_TERMS)
         if unknown:
-            raise ValueError(f"backbone.head.weights: unknown terms {sorted(unknown)}; known {LOSS_TERMS}")
+            raise ValueError(
+                f"backbone.head.weights: unknown terms {sorted(unknown)}; known {LOSS_TERMS}"
+            )
         self.in_channels = int(in_channels)
         self.grid = grid
         self.classes = list(classes)
@@ -111,7 +124,9 @@ class CenterHead(nn.Module):
         k = len(self.classes)
         self.shared = cbr(in_channels, channels, 3)
         self.heatmap = nn.Sequential(cbr(channels, channels, 3), nn.Conv2d(channels, k, 1))
-        self.regression = nn.Sequential(cbr(channels, channels, 3), nn.Conv2d(channels, REG_CHANNELS, 1))
+        self.regression = nn.Sequential(
+            cbr(channels, channels, 3), nn.Conv2d(channels, REG_CHANNELS, 1)
+        )
         init_weights(self)
         # Near-zero output layers: every cell starts at p = 0.1 (CenterNet's prior) and every box
         # at offset 0, size e^0 = 1 m, so the first steps' losses are moderate whatever the input.
@@ -145,19 +160,44 @@ class CenterHead(nn.Module):
         for i, (bx, lb) in enumerate(zip(gt_boxes, gt_labels)):
             if bx.ndim != 2 or bx.shape[1] != 9 or len(lb) != len(bx):
                 raise ValueError(
-                    f"gt_boxes[{i}] must be (M, 9) with M labels, got {tuple(bx.shape)} and {tuple(lb.shape)}"
+                    f"gt_boxes[{i}] must be (M, 9) with M labels, got {tuple(bx.shape)} and "
+                    f"{tuple(lb.shape)}"
                 )
-        boxes = torch.cat([b.to(dev, torch.float32) for b in gt_boxes]) if bsz else torch.zeros(0, 9)
-        labels = torch.cat([lb.to(dev).long() for lb in gt_labels]) if bsz else torch.zeros(0, dtype=torch.long)
-        batch = torch.cat([torch.full((len(b),), i, dtype=torch.long, device=dev)
-                           for i, b in enumerate(gt_boxes)]) if bsz else labels
+        boxes = (
+            torch.cat([b.to(dev, torch.float32) for b in gt_boxes]) if bsz else torch.zeros(0, 9)
+        )
+        labels = (
+            torch.cat([lb.to(dev).long() for lb in gt_labels])
+            if bsz
+            else torch.zeros(0, dtype=torch.long)
+        )
+        batch = (
+            torch.cat(
+                [
+                    torch.full((len(b),), i, dtype=torch.long, device=dev)
+                    for i, b in enumerate(gt_boxes)
+                ]
+            )
+            if bsz
+            else labels
+        )
 
         fx = (boxes[:, 0] - g.x_min) / g.cell
         fy = (boxes[:, 1] - g.y_min) / g.cell
         ix, iy = torch.floor(fx).long(), torch.floor(fy).long()
-        keep = ((ix >= 0) & (ix < g.W) & (iy >= 0) & (iy < g.H) & (labels >= 0) & (labels < k)
-                & torch.isfinite(boxes[:, :7]).all(1) & (boxes[:, 3:6] > 0).all(1))
-        boxes, labels, batch, fx, fy, ix, iy = (t[keep] for t in (boxes, labels, batch, fx, fy, ix, iy))
+        keep = (
+            (ix >= 0)
+            & (ix < g.W)
+            & (iy >= 0)
+            & (iy < g.H)
+            & (labels >= 0)
+            & (labels < k)
+            & torch.isfinite(boxes[:, :7]).all(1)
+            & (boxes[:, 3:6] > 0).all(1)
+        )
+        boxes, labels, batch, fx, fy, ix, iy = (
+            t[keep] for t in (boxes, labels, batch, fx, fy, ix, iy)
+        )
 
         heat = torch.zeros(bsz * k * g.H * g.W, device=dev)
         if len(boxes):
@@ -168,7 +208,7 @@ class CenterHead(nn.Module):
             dy, dx = torch.meshgrid(off, off, indexing="ij")
             dy, dx = dy.reshape(1, -1), dx.reshape(1, -1)
             sigma = (2 * radius + 1).float().unsqueeze(1) / 6
-            val = torch.exp(-(dx ** 2 + dy ** 2).float() / (2 * sigma ** 2))
+            val = torch.exp(-(dx**2 + dy**2).float() / (2 * sigma**2))
             cx, cy = ix.unsqueeze(1) + dx, iy.unsqueeze(1) + dy
             r = radius.unsqueeze(1)
             ok = (dx.abs() <= r) & (dy.abs() <= r) & (cx >= 0) & (cx < g.W) & (cy >= 0) & (cy < g.H)
@@ -176,18 +216,39 @@ class CenterHead(nn.Module):
             heat.scatter_reduce_(0, flat[ok], val[ok], "amax")
         heat = heat.view(bsz, k, g.H, g.W)
 
-        reg = torch.stack([
-            fx - ix, fy - iy, boxes[:, 2],
-            torch.log(boxes[:, 3]), torch.log(boxes[:, 4]), torch.log(boxes[:, 5]),
-            torch.sin(boxes[:, 6]), torch.cos(boxes[:, 6]),
-            torch.nan_to_num(boxes[:, 7]), torch.nan_to_num(boxes[:, 8]),
-        ], 1) if len(boxes) else torch.zeros(0, REG_CHANNELS, device=dev)
+        reg = (
+            torch.stack(
+                [
+                    fx - ix,
+                    fy - iy,
+                    boxes[:, 2],
+                    torch.log(boxes[:, 3]),
+                    torch.log(boxes[:, 4]),
+                    torch.log(boxes[:, 5]),
+                    torch.sin(boxes[:, 6]),
+                    torch.cos(boxes[:, 6]),
+                    torch.nan_to_num(boxes[:, 7]),
+                    torch.nan_to_num(boxes[:, 8]),
+                ],
+                1,
+            )
+            if len(boxes)
+            else torch.zeros(0, REG_CHANNELS, device=dev)
+        )
         vel_ok = torch.isfinite(boxes[:, 7:9]).all(1)
-        return {"heatmap": heat, "batch": batch, "cell": iy * g.W + ix, "label": labels,
-                "reg": reg, "vel_ok": vel_ok}
+        return {
+            "heatmap": heat,
+            "batch": batch,
+            "cell": iy * g.W + ix,
+            "label": labels,
+            "reg": reg,
+            "vel_ok": vel_ok,
+        }
 
     # ---------------------------------------------------------------- losses
-    def loss_maps(self, heat_logits: torch.Tensor, reg: torch.Tensor, targets: dict) -> dict[str, torch.Tensor]:
+    def loss_maps(
+        self, heat_logits: torch.Tensor, reg: torch.Tensor, targets: dict
+    ) -> dict[str, torch.Tensor]:
         """Weighted loss terms (LOSS_TERMS) from the head's maps and ``targets()``."""
         w = self.weights
         bsz, k, h, wd = heat_logits.shape
@@ -198,7 +259,7 @@ class CenterHead(nn.Module):
         pos = pos.view(p.shape)
         num_pos = max(int(pos.sum()), 1)
         pos_loss = (torch.log(p) * (1 - p) ** 2)[pos].sum()
-        neg_loss = (torch.log(1 - p) * p ** 2 * (1 - t) ** 4)[~pos].sum()
+        neg_loss = (torch.log(1 - p) * p**2 * (1 - t) ** 4)[~pos].sum()
         out = {"heatmap": w["heatmap"] * -(pos_loss + neg_loss) / num_pos}
 
         n = len(targets["batch"])
@@ -240,8 +301,11 @@ class CenterHead(nn.Module):
         peaks = heat * (F.max_pool2d(heat, 3, stride=1, padding=1) == heat)
         scores, idx = peaks.reshape(bsz, -1).topk(min(kmax, k * h * w), dim=1)
         label, cell = idx // (h * w), idx % (h * w)
-        r = reg.float().reshape(bsz, REG_CHANNELS, h * w).gather(
-            2, cell.unsqueeze(1).expand(-1, REG_CHANNELS, -1))  # (B, 10, K)
+        r = (
+            reg.float()
+            .reshape(bsz, REG_CHANNELS, h * w)
+            .gather(2, cell.unsqueeze(1).expand(-1, REG_CHANNELS, -1))
+        )  # (B, 10, K)
         cx = ((cell % w).float() + r[:, 0]) * g.cell + g.x_min
         cy = ((cell // w).float() + r[:, 1]) * g.cell + g.y_min
         center = torch.stack([cx, cy, r[:, 2]], -1)

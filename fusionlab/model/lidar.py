@@ -17,8 +17,28 @@ from ..grid import BEVGrid
 from .fusion import BN_EPS, BN_MOMENTUM, deconv_bn_relu, init_weights, second_stage
 
 
+class _PillarMax(torch.autograd.Function):
+    """Max of point features per pillar: (P, C) values, (P,) pillar ids -> (n, C), -inf if empty.
+
+    torch's own ``scatter_reduce('amax')`` backward costs ~10x its forward on CPU (it counts ties);
+    here the gradient goes to every point equal to its pillar's max (exact ties are rare).
+    """
+
+    @staticmethod
+    def forward(ctx, h: torch.Tensor, pid: torch.Tensor, n: int) -> torch.Tensor:
+        out = h.new_full((n, h.shape[1]), float("-inf"))
+        out.scatter_reduce_(0, pid[:, None].expand(-1, h.shape[1]), h, "amax")
+        ctx.save_for_backward(h, pid, out)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        h, pid, out = ctx.saved_tensors
+        return grad[pid] * (h == out[pid]).to(grad.dtype), None, None
+
+
 class PillarFeatureNet(nn.Module):
-    """Per point: features -> Linear + BN1d + ReLU; per pillar: max over its points, on a dense canvas.
+    """Per point: features -> Linear + BN1d + ReLU; per pillar: max over its points, dense canvas.
 
     Point features are (x, y, z, dt) [+ intensity if ``use_intensity``], the offsets to the mean of
     the pillar's points (3) and to the pillar's centre (3; z centre = middle of the z range), as
@@ -41,7 +61,8 @@ class PillarFeatureNet(nn.Module):
         super().__init__()
         if max_points_per_pillar is not None and max_points_per_pillar < 1:
             raise ValueError(
-                f"backbone.lidar.max_points_per_pillar must be >= 1 or null, got {max_points_per_pillar}"
+                f"backbone.lidar.max_points_per_pillar must be >= 1 or null, got "
+                f"{max_points_per_pillar}"
             )
         self.grid = grid
         self.use_intensity = bool(use_intensity)
@@ -57,7 +78,9 @@ class PillarFeatureNet(nn.Module):
         order = torch.argsort(pid, stable=True)
         _, counts = torch.unique_consecutive(pid[order], return_counts=True)
         starts = torch.cumsum(counts, 0) - counts
-        rank_sorted = torch.arange(len(pid), device=pid.device) - torch.repeat_interleave(starts, counts)
+        rank_sorted = torch.arange(len(pid), device=pid.device) - torch.repeat_interleave(
+            starts, counts
+        )
         rank = torch.empty_like(rank_sorted)
         rank[order] = rank_sorted
         return rank < self.max_points
@@ -65,17 +88,24 @@ class PillarFeatureNet(nn.Module):
     def forward(self, points: torch.Tensor, batch_size: int) -> torch.Tensor:
         """(P, 6) points -> (B, C, 2H, 2W) pillar canvas (channels-last memory layout)."""
         if points.ndim != 2 or points.shape[1] != 6:
-            raise ValueError(f"Batch.points must be (P, 6) [b, x, y, z, intensity, dt], got {tuple(points.shape)}")
+            raise ValueError(
+                f"Batch.points must be (P, 6) [b, x, y, z, intensity, dt], got "
+                f"{tuple(points.shape)}"
+            )
         g = self.grid
         hp, wp = self.canvas_hw
         b = points[:, 0]
         xyz = points[:, 1:4]
         keep = (
             torch.isfinite(points).all(1)
-            & (b >= 0) & (b < batch_size)
-            & (xyz[:, 0] >= g.x_min) & (xyz[:, 0] < g.x_max)
-            & (xyz[:, 1] >= g.y_min) & (xyz[:, 1] < g.y_max)
-            & (xyz[:, 2] >= g.z_min) & (xyz[:, 2] < g.z_max)
+            & (b >= 0)
+            & (b < batch_size)
+            & (xyz[:, 0] >= g.x_min)
+            & (xyz[:, 0] < g.x_max)
+            & (xyz[:, 1] >= g.y_min)
+            & (xyz[:, 1] < g.y_max)
+            & (xyz[:, 2] >= g.z_min)
+            & (xyz[:, 2] < g.z_max)
         )
         points = points[keep]
         b, xyz = points[:, 0].long(), points[:, 1:4]
@@ -106,23 +136,34 @@ class PillarFeatureNet(nn.Module):
         h = self.linear(feats)
         if self.training and len(h) < 2:
             # BN cannot take batch statistics of fewer than two points; use the running ones.
-            h = F.batch_norm(h, self.norm.running_mean, self.norm.running_var,
-                             self.norm.weight, self.norm.bias, False, 0.0, self.norm.eps)
+            h = F.batch_norm(
+                h,
+                self.norm.running_mean,
+                self.norm.running_var,
+                self.norm.weight,
+                self.norm.bias,
+                False,
+                0.0,
+                self.norm.eps,
+            )
         else:
             h = self.norm(h)
-        h = F.relu(h)
-        # ReLU output >= 0, so max with the zero canvas equals the max over the pillar's points,
-        # and empty pillars stay 0.
-        canvas = torch.zeros(n, self.out_channels, device=h.device, dtype=h.dtype)
-        canvas = canvas.scatter_reduce(0, pid[:, None].expand(-1, self.out_channels), h, "amax")
+        # max over points of ReLU(h) = ReLU(max over points of h): take the max first (empty
+        # pillars give -inf -> 0), so the ReLU runs on the canvas, not on every point.
+        canvas = F.relu(_PillarMax.apply(h, pid, n))
         return canvas.view(batch_size, hp, wp, self.out_channels).permute(0, 3, 1, 2)
 
 
 class SECOND(nn.Module):
-    """SECOND 2D backbone: stages of one strided 3x3 CBR + ``layers[i]`` 3x3 CBRs, each on the last."""
+    """SECOND 2D backbone: stages of one strided 3x3 CBR + ``layers[i]`` 3x3 CBRs, in a chain."""
 
-    def __init__(self, in_channels: int, channels: Sequence[int], layers: Sequence[int],
-                 strides: Sequence[int]):
+    def __init__(
+        self,
+        in_channels: int,
+        channels: Sequence[int],
+        layers: Sequence[int],
+        strides: Sequence[int],
+    ):
         super().__init__()
         if not (len(channels) == len(layers) == len(strides)):
             raise ValueError(
@@ -145,7 +186,9 @@ class SECOND(nn.Module):
 class SECONDFPN(nn.Module):
     """SECOND-FPN neck: ConvTranspose(k = s, stride s) + BN + ReLU per stage, then concatenation."""
 
-    def __init__(self, in_channels: Sequence[int], channels: Sequence[int], upsample: Sequence[int]):
+    def __init__(
+        self, in_channels: Sequence[int], channels: Sequence[int], upsample: Sequence[int]
+    ):
         super().__init__()
         if not (len(in_channels) == len(channels) == len(upsample)):
             raise ValueError(
@@ -190,14 +233,16 @@ class LidarStream(nn.Module):
                 )
         if grid.H % (total // 2) or grid.W % (total // 2):
             raise ValueError(
-                f"BEV grid {grid.H}x{grid.W} must be divisible by {total // 2} for the SECOND strides "
+                f"BEV grid {grid.H}x{grid.W} must be divisible by {total // 2} for the SECOND "
+                f"strides "
                 f"{list(second_strides)} (choose data.bev_range / backbone.bev_cell accordingly)"
             )
         self.grid = grid
         self.channels_last = channels_last
         self.pfn = PillarFeatureNet(grid, pfn_channels, use_intensity, max_points_per_pillar)
-        self.backbone = SECOND(pfn_channels, list(second_channels), list(second_layers),
-                               list(second_strides))
+        self.backbone = SECOND(
+            pfn_channels, list(second_channels), list(second_layers), list(second_strides)
+        )
         self.neck = SECONDFPN(list(second_channels), list(fpn_channels), list(fpn_upsample))
         self.out_channels = self.neck.out_channels
         init_weights(self)

@@ -1,0 +1,429 @@
+"""The detector at the tiny size: every fusion step trains and predicts, freezing, misalignment
+reaching the camera stream only, the head's encode/decode round trip, streams and checkpoints."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from fusionlab.data.batch import collate
+from fusionlab.data.sample import Boxes, Sample, Sweep
+from fusionlab.grid import BEVGrid
+from fusionlab.model import FUSION_STEPS, build_detector
+from fusionlab.model.head import ATTRIBUTES, MOVING_SPEED
+from fusionlab.model.lidar import PillarFeatureNet
+
+ROOT = Path(__file__).resolve().parents[1]
+CLASSES = ["car", "pedestrian", "traffic_cone"]
+GRID = BEVGrid(-32, -32, 32, 32, -3, 5, 4.0)  # 16 x 16 cells, as backbone=tiny
+HW = (32, 88)
+
+
+def tiny_cfg(**over) -> dict:
+    cfg = yaml.safe_load((ROOT / "conf" / "backbone" / "tiny.yaml").read_text())
+    cfg.update(over)
+    return cfg
+
+
+def cameras(n: int, hw=HW, fov_deg: float = 100.0):
+    """n pinhole cameras 1.5 m up on the LiDAR, looking outwards at yaw 2 pi i / n."""
+    h, w = hw
+    f = (w / 2) / np.tan(np.radians(fov_deg) / 2)
+    k = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
+    l2c = []
+    for i in range(n):
+        a = 2 * np.pi * i / n
+        fwd, right, down = [np.cos(a), np.sin(a), 0], [np.sin(a), -np.cos(a), 0], [0, 0, -1]
+        r = np.array([right, down, fwd], float)  # rows: camera axes in the LiDAR frame
+        m = np.eye(4)
+        m[:3, :3], m[:3, 3] = r, -r @ np.array([0, 0, 1.5])
+        l2c.append(m)
+    return np.tile(k, (n, 1, 1)), np.stack(l2c)
+
+
+def make_sample(key: str, seed: int, ncam: int = 2, nbox: int = 3, npts: int = 1500) -> Sample:
+    rng = np.random.default_rng(seed)
+    k, l2c = cameras(ncam)
+    centre = np.c_[rng.uniform(-24, 24, (nbox, 2)), rng.uniform(-1, 0.5, nbox)]
+    size = np.c_[rng.uniform(3, 5, nbox), rng.uniform(1.5, 2.2, nbox), rng.uniform(1.4, 2, nbox)]
+    boxes = Boxes(
+        centre,
+        size,
+        rng.uniform(-np.pi, np.pi, nbox),
+        rng.normal(0, 2, (nbox, 2)),
+        rng.integers(0, len(CLASSES), nbox),
+        np.array([""] * nbox),
+        np.full(nbox, 10),
+    )
+    pts = np.c_[
+        rng.uniform(-34, 34, (npts, 2)),
+        rng.uniform(-3.5, 5.5, npts),
+        rng.uniform(0, 1, npts),
+        np.zeros(npts),
+    ].astype(np.float32)
+    sensor2key = np.eye(4)
+    sensor2key[:3, 3] = [0.3, 0.0, 0.0]
+    sweeps = (Sweep(pts, np.eye(4), 0.0), Sweep(pts[: npts // 2], sensor2key, 0.05))
+    images = rng.integers(0, 256, (ncam, *HW, 3), dtype=np.uint8)
+    return Sample(key, sweeps, images, k, l2c, boxes)
+
+
+@pytest.fixture(scope="module")
+def batch():
+    return collate([make_sample("a", 0), make_sample("b", 1)])
+
+
+def build(name: str, **over):
+    torch.manual_seed(0)
+    return build_detector(tiny_cfg(**over), name, GRID, CLASSES)
+
+
+@pytest.mark.parametrize("name", sorted(FUSION_STEPS))
+def test_every_fusion_step_trains_and_predicts(name, batch):
+    det = build(name)
+    det.train()
+    losses = det(batch)
+    assert set(losses) == {"heatmap", "offset", "z", "size", "yaw", "velocity", "total"}
+    assert all(torch.isfinite(v) for v in losses.values())
+    assert torch.allclose(losses["total"], sum(v for k, v in losses.items() if k != "total"))
+    losses["total"].backward()
+    for part in ("lidar", "camera", "fusion", "head"):
+        mod = getattr(det, part)
+        if mod is None:
+            continue
+        grads = [p.grad for p in mod.parameters()]
+        if not grads:  # concat, lidar_only, camera_only have no parameters
+            continue
+        assert any(g is not None and g.abs().sum() > 0 for g in grads), (
+            f"{name}: {part} got no gradient"
+        )
+    assert (det.lidar is None) == (name == "camera_only")
+    assert (det.camera is None) == (name == "lidar_only")
+
+    det.eval()
+    preds = det.predict(batch, score_threshold=0.0)
+    assert len(preds) == batch.size
+    for p in preds:
+        k = len(p["score"])
+        assert k == det.head.max_detections
+        shapes = {
+            "center": (k, 3),
+            "size": (k, 3),
+            "yaw": (k,),
+            "velocity": (k, 2),
+            "label": (k,),
+            "score": (k,),
+            "attribute": (k,),
+        }
+        assert {key: v.shape for key, v in p.items()} == shapes
+        assert all(isinstance(v, np.ndarray) for v in p.values())
+        assert p["attribute"].dtype.kind == "U"
+        assert np.all(np.diff(p["score"]) <= 0)
+
+    feats = det.bev_features(batch)
+    assert tuple(feats["fused"].shape) == (2, det.fusion.out_channels, GRID.H, GRID.W)
+    for part, width in (("lidar", 24), ("camera", 16)):
+        if part in feats:
+            assert tuple(feats[part].shape) == (2, width, GRID.H, GRID.W)
+
+
+def test_a_few_steps_reduce_the_loss(batch):
+    det = build("conv_se").train()
+    opt = torch.optim.Adam(det.parameters(), lr=3e-3)
+    first = None
+    for _ in range(8):
+        loss = det(batch)["total"]
+        first = float(loss.detach()) if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(det(batch)["total"]) < 0.8 * first
+
+
+def test_frozen_camera_gets_no_gradient_and_keeps_bn_statistics(batch):
+    det = build("conv_se")
+    det.freeze_camera()
+    det.train()
+    assert not det.camera.training and det.lidar.training and det.fusion.training
+    bn_before = {k: v.clone() for k, v in det.camera.state_dict().items()}
+    lidar_before = {k: v.clone() for k, v in det.lidar.state_dict().items() if "running_mean" in k}
+    opt = torch.optim.AdamW([p for p in det.parameters() if p.requires_grad], lr=1e-2)
+    loss = det(batch)["total"]
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    assert all(p.grad is None and not p.requires_grad for p in det.camera.parameters())
+    after = det.camera.state_dict()
+    assert all(torch.equal(bn_before[k], after[k]) for k in bn_before)
+    # ... while the trained LiDAR stream's statistics do move.
+    assert any(not torch.equal(v, det.lidar.state_dict()[k]) for k, v in lidar_before.items())
+    det.train(False)
+    det.train(True)
+    assert not det.camera.training
+    with pytest.raises(ValueError, match="no camera stream"):
+        build("lidar_only").freeze_camera()
+
+
+def rotate_lidar2img(l2i: torch.Tensor, deg: float) -> torch.Tensor:
+    """Right-multiply the rotation block by Rz(deg), as the paper's misalignment does."""
+    a = np.radians(deg)
+    rz = torch.tensor(
+        [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]], dtype=l2i.dtype
+    )
+    out = l2i.clone()
+    out[..., :3, :3] = out[..., :3, :3] @ rz
+    return out
+
+
+def test_misalignment_moves_camera_bev_only(batch):
+    det = build("conv_se").eval()
+    moved = collate(batch.samples)
+    moved.lidar2img = rotate_lidar2img(batch.lidar2img, 3.0)
+    with torch.no_grad():
+        a, b = det.bev_features(batch), det.bev_features(moved)
+    assert torch.equal(a["lidar"], b["lidar"])
+    assert (a["camera"] - b["camera"]).abs().max() > 1e-3
+    assert (a["fused"] - b["fused"]).abs().max() > 1e-3
+
+
+def test_view_transform_lifts_pixels_through_the_reported_calibration(batch):
+    """Frustum samples land in the voxel of the 3D point that projects to them (numpy solve)."""
+    lss = build("camera_only").camera.lss
+    l2i = rotate_lidar2img(batch.lidar2img, 10.0)
+    fh, fw = HW[0] // 8, HW[1] // 8
+    idx = lss.voxel_index(l2i, HW, (fh, fw))  # (B, C, D * fh * fw)
+    frustum = lss.frustum(HW, (fh, fw), "cpu", torch.float32).double().numpy()
+    rng = np.random.default_rng(0)
+    dump = 2 * GRID.H * GRID.W * lss.z_bins
+    checked = 0
+    for n in rng.choice(len(frustum), 60, replace=False):
+        for b in range(2):
+            for c in range(l2i.shape[1]):
+                p = np.linalg.solve(l2i[b, c].double().numpy(), frustum[n])[:3]
+                ix = int(np.floor((p[0] - GRID.x_min) / GRID.cell))
+                iy = int(np.floor((p[1] - GRID.y_min) / GRID.cell))
+                iz = int(np.floor((p[2] - GRID.z_min) / ((GRID.z_max - GRID.z_min) / lss.z_bins)))
+                inside = 0 <= ix < GRID.W and 0 <= iy < GRID.H and 0 <= iz < lss.z_bins
+                want = ((b * GRID.H + iy) * GRID.W + ix) * lss.z_bins + iz if inside else dump
+                assert int(idx[b, c, n]) == want
+                checked += inside
+    assert checked > 20
+
+
+def naive_pillars(pfn: PillarFeatureNet, points: torch.Tensor, batch_size: int) -> torch.Tensor:
+    """Loop reference of the pillar feature net (eval mode): one pillar at a time."""
+    g = pfn.grid
+    hp, wp = pfn.canvas_hw
+    out = torch.zeros(batch_size, pfn.out_channels, hp, wp)
+    groups: dict[tuple, list] = {}
+    for p in points.tolist():
+        b, x, y, z = int(p[0]), p[1], p[2], p[3]
+        if not (g.x_min <= x < g.x_max and g.y_min <= y < g.y_max and g.z_min <= z < g.z_max):
+            continue
+        key = (b, int((y - g.y_min) // g.pillar), int((x - g.x_min) // g.pillar))
+        if pfn.max_points is None or len(groups.get(key, [])) < pfn.max_points:
+            groups.setdefault(key, []).append(p)
+    for (b, py, px), pts in groups.items():
+        t = torch.tensor(pts)
+        xyz = t[:, 1:4]
+        centre = torch.tensor(
+            [
+                (px + 0.5) * g.pillar + g.x_min,
+                (py + 0.5) * g.pillar + g.y_min,
+                (g.z_min + g.z_max) / 2,
+            ]
+        )
+        f = torch.cat([xyz, t[:, 5:6], xyz - xyz.mean(0), xyz - centre], 1)
+        h = torch.relu(pfn.norm(pfn.linear(f)))
+        out[b, :, py, px] = h.max(0).values
+    return out
+
+
+@pytest.mark.parametrize("cap", [None, 2])
+def test_vectorised_pillars_match_a_loop(cap):
+    torch.manual_seed(0)
+    grid = BEVGrid(-4, -4, 4, 4, -2, 2, 2.0)  # 8 x 8 pillars of 1 m
+    pfn = PillarFeatureNet(grid, 5, max_points_per_pillar=cap).eval()
+    pfn.norm.running_mean.uniform_(-0.5, 0.5)
+    pfn.norm.running_var.uniform_(0.5, 2)
+    n = 1000  # ~4 points per pillar, so a cap of 2 drops points
+    pts = torch.cat(
+        [
+            torch.randint(0, 2, (n, 1)).float(),
+            torch.rand(n, 3) * 10 - 5,
+            torch.rand(n, 1),
+            torch.rand(n, 1) * 0.1,
+        ],
+        1,
+    )
+    with torch.no_grad():
+        got = pfn(pts, 2)
+    assert torch.allclose(got, naive_pillars(pfn, pts, 2), atol=1e-5)
+
+
+def test_pillar_gradient_reaches_the_points():
+    grid = BEVGrid(-4, -4, 4, 4, -2, 2, 2.0)
+    pfn = PillarFeatureNet(grid, 4).train()
+    pts = torch.cat([torch.zeros(50, 1), torch.rand(50, 3) * 6 - 3, torch.rand(50, 2)], 1)
+    pfn(pts, 1).sum().backward()
+    assert pfn.linear.weight.grad.abs().sum() > 0
+
+
+def separated_boxes() -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    # [x, y, z, l, w, h, yaw, vx, vy]
+    b0 = torch.tensor(
+        [
+            [-20.3, 10.7, -0.4, 4.2, 1.8, 1.6, 0.3, 5.0, -1.0],
+            [6.1, -13.9, 0.2, 0.6, 0.7, 1.8, -2.5, 0.05, 0.0],
+            [21.0, 21.9, -1.0, 0.4, 0.4, 0.9, 1.2, 0.0, 0.0],
+        ]
+    )
+    b1 = torch.tensor(
+        [
+            [1.5, 2.5, -0.5, 4.6, 2.0, 1.7, -1.4, 0.1, 0.1],
+            [40.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0, 0.0, 0.0],
+        ]
+    )  # outside the grid
+    return [b0, b1], [torch.tensor([0, 1, 2]), torch.tensor([0, 0])]
+
+
+def test_head_targets_decode_round_trip():
+    """Encode ground truth as perfect head outputs, decode them, get the ground truth back."""
+    head = build("conv_se").head
+    boxes, labels = separated_boxes()
+    t = head.targets(boxes, labels)
+    assert len(t["batch"]) == 4  # the box outside the grid is dropped
+    heat = t["heatmap"]
+    assert heat.shape == (2, len(CLASSES), GRID.H, GRID.W)
+    assert int((heat == 1).sum()) == 4 and float(heat.max()) == 1.0
+    logits = torch.logit(heat.clamp(1e-6, 1 - 1e-6))
+    reg = torch.zeros(2, 10, GRID.H * GRID.W)
+    reg[t["batch"], :, t["cell"]] = t["reg"]
+    preds = head.decode_maps(logits, reg.view(2, 10, GRID.H, GRID.W), score_threshold=0.5)
+    for p, b, lab in zip(preds, boxes, labels):
+        inside = (b[:, 0].abs() < 32) & (b[:, 1].abs() < 32)
+        b, lab = b[inside].numpy(), lab[inside].numpy()
+        assert len(p["score"]) == len(b)
+        order = np.argsort(p["center"][:, 0])
+        ref = np.argsort(b[:, 0])
+        np.testing.assert_allclose(p["center"][order], b[ref, :3], atol=1e-4)
+        np.testing.assert_allclose(p["size"][order], b[ref, 3:6], rtol=1e-5)
+        np.testing.assert_allclose(np.cos(p["yaw"][order] - b[ref, 6]), 1.0, atol=1e-6)
+        np.testing.assert_allclose(p["velocity"][order], b[ref, 7:9], atol=1e-5)
+        np.testing.assert_array_equal(p["label"][order], lab[ref])
+        assert np.all(p["score"] > 0.99)
+    assert list(preds[0]["attribute"][np.argsort(preds[0]["center"][:, 0])]) == [
+        "vehicle.moving",
+        "pedestrian.standing",
+        "",
+    ]
+    # Perfect maps score far lower than the initial head's on the same targets.
+    perfect = head.loss_maps(logits, reg.view(2, 10, GRID.H, GRID.W), t)
+    initial = head.loss_maps(*head(torch.randn(2, head.in_channels, GRID.H, GRID.W)), t)
+    for term in ("heatmap", "offset", "size", "yaw", "velocity"):
+        assert float(perfect[term]) < 0.2 * float(initial[term]), term
+
+
+def test_attributes_follow_speed():
+    from fusionlab.model.head import attributes_for
+
+    labels = np.array([0, 0, 1, 2])
+    vel = np.array([[MOVING_SPEED * 2, 0], [0, MOVING_SPEED / 2], [0, 1.0], [3.0, 0]])
+    assert list(attributes_for(labels, vel, CLASSES)) == [
+        ATTRIBUTES["car"][0],
+        ATTRIBUTES["car"][1],
+        "pedestrian.moving",
+        "",
+    ]
+
+
+def test_empty_scene_and_nan_velocity(batch):
+    det = build("conv_se").train()
+    b = collate(batch.samples)
+    b.gt_boxes = [torch.zeros(0, 9), batch.gt_boxes[1].clone()]
+    b.gt_labels = [torch.zeros(0, dtype=torch.long), batch.gt_labels[1]]
+    b.gt_boxes[1][:, 7:9] = float("nan")
+    losses = det(b)
+    assert all(torch.isfinite(v) for v in losses.values())
+    assert float(losses["velocity"]) == 0.0
+    losses["total"].backward()
+
+
+def test_load_streams_from_single_sensor_detectors(batch):
+    lid = build("lidar_only")
+    cam = build("camera_only")
+    for m in (lid, cam):  # make the pretrained weights distinguishable from a fresh init
+        with torch.no_grad():
+            for p in m.parameters():
+                p.add_(0.5)
+    det = build("ours")
+    report = det.load_streams(lid.state_dict(), cam.state_dict())
+    for k, v in lid.lidar.state_dict().items():
+        assert torch.equal(det.lidar.state_dict()[k], v)
+    for k, v in cam.camera.state_dict().items():
+        assert torch.equal(det.camera.state_dict()[k], v)
+    # ours gives 2 Cl channels: the head's first conv does not fit and starts fresh.
+    assert "head.shared.0.weight" in "".join(report["skipped"])
+    assert "head.heatmap.1.weight" in report["loaded"]
+    assert not torch.equal(det.head.shared[0].weight, lid.head.shared[0].weight)
+    fits = build("conv_se")
+    report = fits.load_streams(lid.state_dict(), None)
+    assert not [s for s in report["skipped"] if s.startswith("head.")]
+    with pytest.raises(ValueError, match="another backbone size|does not hold"):
+        other = build_detector(
+            tiny_cfg(lidar={**tiny_cfg()["lidar"], "pfn_channels": 4}), "lidar_only", GRID, CLASSES
+        )
+        fits.load_streams(other.state_dict(), None)
+
+
+def test_checkpoint_signature(tmp_path):
+    det = build("conv_se")
+    path = tmp_path / "ckpt.pt"
+    torch.save({"state_dict": det.state_dict(), "signature": det.signature()}, path)
+    saved = torch.load(path, weights_only=True)
+    fresh = build("conv_se")
+    fresh.check_compatible(saved["signature"])
+    fresh.load_state_dict(saved["state_dict"])
+    with pytest.raises(ValueError, match="fusion: checkpoint 'conv_se' vs model 'ours'"):
+        build("ours").check_compatible(saved["signature"])
+    bigger = build_detector(
+        tiny_cfg(head={**tiny_cfg()["head"], "channels": 16}), "conv_se", GRID, CLASSES
+    )
+    with pytest.raises(ValueError, match="layout"):
+        bigger.check_compatible(saved["signature"])
+    with pytest.raises(ValueError, match="classes"):
+        build_detector(tiny_cfg(), "conv_se", GRID, ["car"]).check_compatible(saved["signature"])
+    with pytest.raises(ValueError, match="no model signature"):
+        fresh.check_compatible(None)
+
+
+def test_channels_last_gives_the_same_model(batch):
+    a, b = build("ours"), build("ours", channels_last=True)
+    b.load_state_dict(a.state_dict())
+    a.eval()
+    b.eval()
+    with torch.no_grad():
+        fa, fb = a.bev_features(batch)["fused"], b.bev_features(batch)["fused"]
+    assert fb.is_contiguous(memory_format=torch.channels_last)
+    assert torch.allclose(fa, fb, atol=1e-4, rtol=1e-4)
+
+
+def test_bad_input_and_config_raise_clear_errors(batch):
+    with pytest.raises(ValueError, match="backbone.lidar.second_chanels"):
+        build_detector(
+            tiny_cfg(lidar={**tiny_cfg()["lidar"], "second_chanels": [1]}), "conv", GRID, CLASSES
+        )
+    with pytest.raises(ValueError, match="backbone.bev_cell"):
+        build_detector(tiny_cfg(bev_cell=1.0), "conv", GRID, CLASSES)
+    with pytest.raises(ValueError, match="fusion.name='sum'"):
+        build_detector(tiny_cfg(), {"name": "sum"}, GRID, CLASSES)
+    det = build("lidar_only")
+    with pytest.raises(ValueError, match=r"Batch.points must be \(P, 6\)"):
+        det.lidar(batch.points[:, :5], 2)
+    cam = build("camera_only")
+    with pytest.raises(ValueError, match="Batch.lidar2img"):
+        cam.camera(batch.images, batch.lidar2img[:, :1])
