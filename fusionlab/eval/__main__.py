@@ -1,0 +1,48 @@
+"""``python -m fusionlab.eval --gt GT.json --pred PRED.json [--preset synthetic]``: print metrics."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .io import load_boxes
+from .nuscenes import PRESETS, evaluate, format_table
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m fusionlab.eval", description=__doc__)
+    ap.add_argument("--gt", required=True, help="ground-truth boxes (JSON, fusionlab.eval.io format)")
+    ap.add_argument("--pred", required=True, help="predicted boxes (same format, with 'score')")
+    ap.add_argument("--preset", default="detection_cvpr_2019",
+                    help=f"nuScenes metric preset: {', '.join(PRESETS)} (default detection_cvpr_2019)")
+    ap.add_argument("--kitti", action="store_true",
+                    help="KITTI AP_R40/AP_R11 instead (boxes in the KITTI camera-frame fields)")
+    ap.add_argument("--truncate", action="store_true",
+                    help="keep the top max_boxes_per_sample predictions instead of failing")
+    ap.add_argument("--out", help="also write the metrics as JSON here")
+    args = ap.parse_args(argv)
+    try:
+        gt, pred = load_boxes(args.gt), load_boxes(args.pred)
+        if args.kitti:
+            from .kitti import evaluate_kitti, format_kitti_table
+
+            metrics = evaluate_kitti(gt, pred)
+            text = format_kitti_table(metrics)
+        else:
+            if args.preset not in PRESETS:
+                raise ValueError(f"unknown preset {args.preset!r}; known: {', '.join(PRESETS)}")
+            metrics = evaluate(gt, pred, PRESETS[args.preset], truncate=args.truncate)
+            text = format_table(metrics)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(text)
+    if args.out:
+        Path(args.out).write_text(json.dumps(metrics, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

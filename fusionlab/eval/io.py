@@ -1,0 +1,83 @@
+"""Boxes on disk: one JSON file ``{sample_key: {field: list}}`` in the evaluator's format.
+
+Arrays become (nested) lists; NaN (e.g. an unknown velocity) is written as ``null`` so the file
+is strict JSON, and read back as NaN. Text fields (``name``, ``attribute``) load as object
+arrays, integer fields (``num_pts``, ``occluded``) as int64, everything else as float64.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+TEXT_FIELDS = ("name", "attribute")
+INT_FIELDS = ("num_pts", "occluded")
+# Trailing shapes of the 2D fields, so empty samples load with the right shape.
+SHAPES = {"center": (3,), "size": (3,), "velocity": (2,), "bbox": (4,), "dimensions": (3,),
+          "location": (3,)}
+
+
+def _to_json(value):
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    if isinstance(value, list):
+        return [_to_json(v) for v in value]
+    return value
+
+
+def save_boxes(path: str | Path, boxes: Mapping) -> None:
+    """Write ``{sample_key: {field: array}}`` to ``path`` (atomic: temp file + rename)."""
+    path = Path(path)
+    out = {}
+    for key, fields in boxes.items():
+        if not isinstance(fields, Mapping):
+            raise ValueError(f"save_boxes: sample {key!r} is not a dict of arrays")
+        row = {}
+        for name, arr in fields.items():
+            arr = np.asarray(arr)
+            if name in TEXT_FIELDS or arr.dtype.kind in "OUS":
+                row[name] = [str(x) for x in arr.tolist()]
+            else:
+                row[name] = _to_json(arr.tolist())
+        out[str(key)] = row
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(out, allow_nan=False))
+    os.replace(tmp, path)
+
+
+def load_boxes(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """Read a file written by ``save_boxes`` (or by hand in the same format)."""
+    path = Path(path)
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such file") from None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected an object {{sample_key: {{field: list}}}}")
+    out = {}
+    for key, fields in data.items():
+        if not isinstance(fields, dict):
+            raise ValueError(f"{path}: sample {key!r} is not an object of fields")
+        row = {}
+        for name, values in fields.items():
+            try:
+                if name in TEXT_FIELDS:
+                    arr = np.array([str(v) for v in values], dtype=object)
+                elif name in INT_FIELDS:
+                    arr = np.array(values, dtype=np.int64)
+                else:
+                    arr = np.array(values, dtype=np.float64)  # None -> nan
+                    if arr.size == 0 and name in SHAPES:
+                        arr = arr.reshape((0, *SHAPES[name]))
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"{path}: sample {key!r} field {name!r}: {err}") from None
+            row[name] = arr
+        out[key] = row
+    return out
