@@ -1,0 +1,41 @@
+# The embedded synthetic camera+LiDAR dataset (fusionlab/data/synthetic.py): procedural driving
+# scenes rebuilt bit for bit from each sample key; nothing to download.
+name: synthetic
+classes: [car, truck, pedestrian, bicycle, traffic_cone, barrier]
+bev_range: [-32, -32, 32, 32]   # x_min, y_min, x_max, y_max (m): labelled objects lie inside
+z_range: [-5, 3]                # m, LiDAR frame (ground at -lidar_height)
+eval: synthetic                 # metric preset (class ranges etc.)
+splits: {train: 400, val: 100}  # samples per split
+max_samples: {train: null, val: null}   # truncate the key lists (smoke runs)
+num_workers: 2                  # processes generating / loading samples
+
+reader:
+  _target_: fusionlab.data.synthetic.SyntheticReader
+  _convert_: all
+  classes: ${data.classes}
+  bev_range: ${data.bev_range}
+  z_range: ${data.z_range}
+  splits: ${data.splits}
+  seed: 0                       # world seed: a different seed gives different scenes per key
+  # LiDAR: spinning 32 beams at the HDL-32E elevations of SPEC 4.1
+  num_sweeps: 3                 # keyframe + 2 earlier sweeps
+  sweep_interval: 0.05          # s between sweeps
+  lidar_height: 1.84            # m above the ground
+  azimuth_res_deg: 0.4
+  max_range: 70.0               # m
+  min_range: 1.0                # m
+  range_noise: 0.02             # m (std)
+  dropout: 0.02                 # base probability a return is lost (rises with range)
+  elevation_jitter_deg: 0.05    # per-ray elevation noise (stays inside the beam's bin)
+  # cameras (evenly spaced yaws unless camera_yaws_deg is given; 0 = forward, 90 = left)
+  num_cameras: 4
+  image_hw: [96, 256]
+  camera_hfov_deg: 100.0
+  camera_height: 1.5            # m above the ground
+  camera_offset: 0.5            # m from the LiDAR axis, along each camera's yaw
+  camera_pitch_deg: 0.0
+  camera_yaws_deg: null
+  image_noise: 3.0              # std of the pixel noise (0-255 scale)
+  # scene content
+  density: 1.0                  # scales the number of labelled objects
+  lookalikes: 3.0               # mean number of unlabelled LiDAR look-alikes per scene

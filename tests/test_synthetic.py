@@ -1,0 +1,324 @@
+"""The synthetic dataset: determinism, the Sample contract, LiDAR geometry, camera agreement."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from shapely.geometry import Polygon
+
+from fusionlab.data.reader import Reader
+from fusionlab.data.sample import RING
+from fusionlab.data.synthetic import CLASSES, RING_BIN_HI, RING_BIN_LO, SyntheticReader
+from fusionlab.viz import box_corners_bev, project_points
+
+REPO = Path(__file__).resolve().parent.parent
+KEYS = [f"synthetic-val-{i:06d}" for i in range(3)]
+ATTRIBUTES = {
+    "car": {"vehicle.moving", "vehicle.parked"},
+    "truck": {"vehicle.moving", "vehicle.parked"},
+    "pedestrian": {"pedestrian.moving", "pedestrian.standing"},
+    "bicycle": {"cycle.with_rider", "cycle.without_rider"},
+    "traffic_cone": {""},
+    "barrier": {""},
+}
+
+
+@pytest.fixture(scope="module")
+def reader():
+    return SyntheticReader()
+
+
+@pytest.fixture(scope="module")
+def renders(reader):
+    return [reader.render(k) for k in KEYS]
+
+
+def arrays(sample) -> list[np.ndarray]:
+    out = [sample.images, sample.K, sample.lidar2cam]
+    for sw in sample.sweeps:
+        out += [sw.points, sw.sensor2key, np.array(sw.dt)]
+    b = sample.boxes
+    return out + [b.center, b.size, b.yaw, b.velocity, b.label, b.attribute, b.num_pts]
+
+
+def digest(sample) -> str:
+    h = hashlib.sha256()
+    for a in arrays(sample):
+        h.update(str(a.dtype).encode() + str(a.shape).encode() + np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def test_same_key_gives_identical_arrays_other_keys_differ(reader, renders):
+    again = SyntheticReader().load(KEYS[0])
+    first = renders[0].sample
+    assert len(arrays(first)) == len(arrays(again))
+    for a, b in zip(arrays(first), arrays(again)):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    other = renders[1].sample
+    assert not np.array_equal(first.images, other.images)
+    assert not np.array_equal(first.boxes.center[:3], other.boxes.center[:3])
+    assert (
+        reader.load("synthetic-train-000000").boxes.center.tolist() != first.boxes.center.tolist()
+    )
+    # A fresh process (no caches, other hash seeds) rebuilds the same bits.
+    tests = str(REPO / "tests")
+    code = (
+        f"import sys; sys.path.insert(0, {tests!r}); from test_synthetic import digest; "
+        "from fusionlab.data.synthetic import SyntheticReader; "
+        f"print(digest(SyntheticReader().load({KEYS[0]!r})))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env={"PYTHONHASHSEED": "123", "OMP_NUM_THREADS": "1", "PATH": ""},
+        check=True,
+    )
+    assert out.stdout.strip() == digest(first)
+    # A different world seed gives a different world for the same key.
+    assert not np.array_equal(SyntheticReader(seed=1).load(KEYS[0]).images, first.images)
+
+
+def test_sample_follows_the_contract(reader, renders):
+    assert isinstance(reader, Reader)
+    assert reader.classes == list(CLASSES)
+    assert reader.keys("train")[17] == "synthetic-train-000017"
+    assert len(reader.keys("train")) == 400 and len(reader.keys("val")) == 100
+    with pytest.raises(ValueError, match="no split 'test'"):
+        reader.keys("test")
+    with pytest.raises(KeyError, match="not a synthetic sample key"):
+        reader.load("nuscenes-123")
+    for r in renders:
+        s = r.sample
+        assert s.images.shape == (4, 96, 256, 3) and s.images.dtype == np.uint8
+        assert s.K.shape == (4, 3, 3) and s.lidar2cam.shape == (4, 4, 4) and s.K.dtype == np.float64
+        assert [sw.dt for sw in s.sweeps] == [0.0, 0.05, 0.1]
+        assert np.array_equal(s.sweeps[0].sensor2key, np.eye(4))
+        for sw in s.sweeps:
+            assert (
+                sw.points.dtype == np.float32 and sw.points.shape[1] == 5 and len(sw.points) > 5000
+            )
+            assert sw.sensor2key.shape == (4, 4) and sw.sensor2key.dtype == np.float64
+        b = s.boxes
+        assert 8 <= len(b) <= 60
+        assert b.label.dtype == np.int64 and b.num_pts.dtype == np.int64
+        assert np.all((b.center[:, :2] > -32) & (b.center[:, :2] < 32))
+        assert np.allclose(b.center[:, 2] - b.size[:, 2] / 2, -1.84)  # standing on the ground
+        assert np.all(b.center[:, 2] + b.size[:, 2] / 2 < 3)
+        assert np.all(np.abs(b.yaw) <= np.pi)
+        for label, attr, vel in zip(b.label, b.attribute, b.velocity):
+            cls = CLASSES[label]
+            assert attr in ATTRIBUTES[cls], (cls, attr)
+            speed = np.hypot(*vel)
+            if attr in ("vehicle.moving", "pedestrian.moving"):
+                assert speed > 0.5
+            if attr in ("vehicle.parked", "pedestrian.standing", "cycle.without_rider", ""):
+                assert speed == 0
+    # Over a few scenes every class and both states of the vehicles occur.
+    labels = np.concatenate([r.sample.boxes.label for r in renders])
+    attrs = set(np.concatenate([r.sample.boxes.attribute for r in renders]))
+    assert {"car", "pedestrian"} <= {CLASSES[i] for i in labels}
+    assert {"vehicle.moving", "vehicle.parked"} <= attrs
+
+
+def test_ring_elevations_fall_in_their_spec_bins(renders):
+    # SPEC 4.1, written out independently of the generator.
+    b = [0.1862]
+    for _ in range(30):
+        b.append(b[-1] - 0.023275)
+    b.append(-0.5353)
+    b = np.array(b)
+    assert np.allclose(RING_BIN_LO, b - 0.012)
+    assert np.allclose(RING_BIN_HI[1:], b[:-1] - 0.012)
+    for r in renders:
+        for sw in r.sample.sweeps:
+            p = sw.points.astype(np.float64)
+            theta = np.arcsin(p[:, 2] / np.linalg.norm(p[:, :3], axis=1))
+            ring = p[:, RING].astype(np.int64)
+            assert np.array_equal(ring, p[:, RING])
+            assert set(np.unique(ring)) <= set(range(32)) and len(np.unique(ring)) >= 28
+            for k in (1, 31):
+                assert (
+                    (ring == k) & (theta > b[k] - 0.012) & (theta < b[k - 1] - 0.012)
+                ).sum() == (ring == k).sum()
+            assert np.all((theta > RING_BIN_LO[ring]) & (theta < RING_BIN_HI[ring]))
+
+
+def test_lidar_hits_project_onto_the_hit_objects_pixels(renders):
+    exact = total = 0
+    for r in renders:
+        s = r.sample
+        H, W = s.images.shape[1:3]
+        pts = s.sweeps[0].points[:, :3].astype(np.float64)  # keyframe: sensor frame = LiDAR frame
+        owner = r.point_owner[0]
+        labelled = (owner >= 0) & (r.owner_box[np.maximum(owner, 0)] >= 0)
+        for c in range(s.num_cameras):
+            uv, _, inside = project_points(pts, s.lidar2img[c], (H, W))
+            sel = inside & labelled
+            ij = np.rint(uv[sel][:, ::-1]).astype(np.int64)
+            own = owner[sel]
+            centre = -s.lidar2cam[c, :3, :3].T @ s.lidar2cam[c, :3, 3]
+            dist = np.linalg.norm(pts[sel] - centre, axis=1)
+            hit = r.cam_owner[c][ij[:, 0], ij[:, 1]] == own
+            near = np.zeros(len(own), bool)  # a silhouette pixel next door
+            hidden = np.zeros(len(own), bool)  # parallax: something nearer covers it in this camera
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    ii, jj = np.clip(ij[:, 0] + dy, 0, H - 1), np.clip(ij[:, 1] + dx, 0, W - 1)
+                    near |= r.cam_owner[c][ii, jj] == own
+                    hidden |= r.cam_depth[c][ii, jj] < dist - 0.1
+            assert np.all(hit | near | hidden)
+            exact += hit.sum()
+            total += len(own)
+    assert total > 3000 and exact / total > 0.85
+    # A wrong calibration breaks the agreement (the test can fail).
+    r = renders[0]
+    s = r.sample
+    shifted = s.lidar2img[0].copy()
+    shifted[:3, 3] += s.K[0] @ np.array([0.0, 1.0, 0.0])  # camera moved 1 m
+    pts = s.sweeps[0].points[:, :3]
+    own = r.point_owner[0]
+    uv, _, inside = project_points(pts, shifted, s.images.shape[1:3])
+    sel = inside & (own >= 0)
+    ij = np.rint(uv[sel][:, ::-1]).astype(np.int64)
+    assert (r.cam_owner[0][ij[:, 0], ij[:, 1]] == own[sel]).mean() < exact / total - 0.2
+
+
+def test_num_pts_counts_the_points_hitting_each_box(renders):
+    for r in renders:
+        b = r.sample.boxes
+        owners = np.concatenate(r.point_owner)
+        box_of = r.owner_box[owners[owners >= 0]]
+        assert np.array_equal(b.num_pts, np.bincount(box_of[box_of >= 0], minlength=len(b)))
+        assert (b.num_pts > 0).mean() > 0.6
+        # ... and those points lie inside their box (in the keyframe frame, for still objects).
+        pts = r.sample.sweeps[0].points
+        own = r.point_owner[0]
+        for i in np.nonzero((b.num_pts > 20) & (np.hypot(*b.velocity.T) == 0))[0][:5]:
+            p = pts[(own >= 0) & (r.owner_box[np.maximum(own, 0)] == i)][:, :3]
+            assert np.all(_inside(p, b.center[i], b.size[i], b.yaw[i]))
+
+
+def _inside(p, center, size, yaw, tol=0.1):
+    d = p - center
+    lx = np.cos(yaw) * d[:, 0] + np.sin(yaw) * d[:, 1]
+    ly = -np.sin(yaw) * d[:, 0] + np.cos(yaw) * d[:, 1]
+    return (
+        (np.abs(lx) <= size[0] / 2 + tol)
+        & (np.abs(ly) <= size[1] / 2 + tol)
+        & (np.abs(d[:, 2]) <= size[2] / 2 + tol)
+    )
+
+
+def test_moving_objects_and_ego_move_between_sweeps(renders):
+    in_back = in_key = total = 0
+    for r in renders:
+        s = r.sample
+        b = s.boxes
+        last = s.sweeps[-1]
+        own = r.point_owner[-1]
+        xyz = (
+            last.points[:, :3].astype(np.float64) @ last.sensor2key[:3, :3].T
+            + last.sensor2key[:3, 3]
+        )
+        for i in np.nonzero(np.hypot(*b.velocity.T) > 3)[0]:
+            p = xyz[(own >= 0) & (r.owner_box[np.maximum(own, 0)] == i)]
+            # The earlier sweep saw the object where it was dt seconds before: centre - v dt.
+            back = b.center[i].copy()
+            back[:2] -= b.velocity[i] * last.dt
+            in_back += _inside(p, back, b.size[i], b.yaw[i]).sum()
+            in_key += _inside(p, b.center[i], b.size[i], b.yaw[i]).sum()
+            total += len(p)
+    assert total > 100 and in_back == total and in_key < 0.9 * total
+    shifts = [np.linalg.norm(r.sample.sweeps[-1].sensor2key[:2, 3]) for r in renders]
+    assert max(shifts) > 0.2  # the ego drove ~v * 0.1 s
+
+
+def test_boxes_do_not_overlap_and_the_cameras_see_all_of_them(renders):
+    for r in renders:
+        s = r.sample
+        polys = [
+            Polygon(c)
+            for c in box_corners_bev(
+                np.hstack([s.boxes.center, s.boxes.size, s.boxes.yaw[:, None]])
+            )
+        ]
+        for i in range(len(polys)):
+            for j in range(i + 1, len(polys)):
+                assert polys[i].intersection(polys[j]).area < 1e-6
+        # The cameras cover the detection area: box centres beyond the ego's corners project
+        # into some image (whether something nearer hides them is another matter).
+        seen = np.zeros(len(s.boxes), bool)
+        for c in range(s.num_cameras):
+            seen |= project_points(s.boxes.center, s.lidar2img[c], s.images.shape[1:3])[2]
+        far = np.hypot(*s.boxes.center[:, :2].T) > 6
+        assert seen[far].all()
+
+
+def test_far_small_objects_get_few_points_but_stay_visible_and_lookalikes_exist(renders):
+    near, far = [], []
+    visible_far = 0
+    lookalike_pts = 0
+    for r in renders:
+        b = r.sample.boxes
+        d = np.hypot(*b.center[:, :2].T)
+        cam_pixels = np.bincount(
+            np.maximum(r.cam_owner.ravel(), 0) * (r.cam_owner.ravel() >= 0),
+            minlength=len(r.owner_box),
+        )
+        box_pixels = np.zeros(len(b), np.int64)
+        for o, bi in enumerate(r.owner_box):
+            if bi >= 0:
+                box_pixels[bi] = cam_pixels[o]
+        small = np.isin(
+            b.label,
+            [CLASSES.index("pedestrian"), CLASSES.index("traffic_cone"), CLASSES.index("bicycle")],
+        )
+        near += list(b.num_pts[small & (d < 12)])
+        far += list(b.num_pts[small & (d > 22)])
+        visible_far += int(((d > 22) & (box_pixels > 0)).sum())
+        owners = np.concatenate(r.point_owner)
+        look = [o for o, k in enumerate(r.owner_kind) if k.startswith("lookalike_")]
+        assert all(r.owner_box[o] == -1 for o in look)
+        lookalike_pts += int(np.isin(owners, look).sum())
+    assert near and far and np.median(far) * 5 < np.median(near)
+    assert visible_far > 0 and lookalike_pts > 0
+
+
+@pytest.mark.parametrize(
+    "kwargs, key",
+    [
+        ({"num_cameras": 0}, "data.reader.num_cameras must be >= 1"),
+        ({"max_range": -5.0}, "data.reader.max_range must be > 0"),
+        ({"splits": {"train": 0, "val": 10}}, "data.splits.train"),
+        ({"splits": {}}, "data.splits"),
+        ({"image_hw": [0, 256]}, "data.reader.image_hw"),
+        ({"azimuth_res_deg": 0}, "data.reader.azimuth_res_deg"),
+        ({"classes": ["car", "bus"]}, "data.classes"),
+        ({"bev_range": [10, -32, -10, 32]}, "data.bev_range"),
+        ({"num_sweeps": 0}, "data.reader.num_sweeps"),
+    ],
+)
+def test_bad_values_raise_naming_the_key(kwargs, key):
+    with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+        SyntheticReader(**kwargs)
+
+
+def test_config_builds_the_default_reader_and_rejects_nonsense(compose_cfg):
+    from hydra.utils import instantiate
+
+    cfg = compose_cfg()
+    assert cfg.data.name == "synthetic" and list(cfg.data.classes) == list(CLASSES)
+    reader = instantiate(cfg.data.reader)
+    assert reader.fingerprint() == SyntheticReader().fingerprint()
+    assert reader.fingerprint() != SyntheticReader(num_sweeps=2).fingerprint()
+    with pytest.raises(Exception, match=r"data\.reader\.num_cameras must be >= 1"):
+        instantiate(compose_cfg("data.reader.num_cameras=0").data.reader)
+    with pytest.raises(Exception, match=r"data\.splits\.val"):
+        instantiate(compose_cfg("data.splits.val=0").data.reader)
