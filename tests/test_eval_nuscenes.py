@@ -320,3 +320,31 @@ def test_result_is_plain_json_and_table_prints():
     assert len(res["curves"]["car"]["2.0"]) == 101
     table = format_table(res)
     assert "NDS" in table and "traffic_cone" in table
+
+
+def test_save_load_roundtrip_and_cli(tmp_path):
+    import subprocess
+    import sys
+
+    from fusionlab.eval.io import load_boxes, save_boxes
+
+    gt, pred = random_case(5, n_samples=15)
+    pred[next(iter(pred))]["velocity"][:] = np.nan
+    empty = next(iter(gt))
+    gt[empty] = {k: v[:0] for k, v in gt[empty].items()}
+    save_boxes(tmp_path / "gt.json", gt)
+    save_boxes(tmp_path / "pred.json", pred)
+    assert "NaN" not in (tmp_path / "pred.json").read_text()  # strict JSON: NaN -> null
+    gt2, pred2 = load_boxes(tmp_path / "gt.json"), load_boxes(tmp_path / "pred.json")
+    assert gt2[empty]["center"].shape == (0, 3)
+    assert max_abs_diff(evaluate(gt2, pred2), evaluate(gt, pred)) == 0
+    proc = subprocess.run([sys.executable, "-m", "fusionlab.eval", "--gt", str(tmp_path / "gt.json"),
+                           "--pred", str(tmp_path / "pred.json"), "--out", str(tmp_path / "m.json")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "NDS" in proc.stdout and "pedestrian" in proc.stdout
+    assert json.loads((tmp_path / "m.json").read_text())["NDS"] == pytest.approx(evaluate(gt, pred)["NDS"])
+    proc = subprocess.run([sys.executable, "-m", "fusionlab.eval", "--gt", str(tmp_path / "gt.json"),
+                           "--pred", str(tmp_path / "pred.json"), "--preset", "synthetic"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "unknown class" in proc.stderr

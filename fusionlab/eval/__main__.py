@@ -4,11 +4,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 from .io import load_boxes
 from .nuscenes import PRESETS, evaluate, format_table
+
+
+def _strict(obj):
+    """NaN (metrics the devkit skips for a class) -> null, so --out is strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, float) and math.isnan(obj):
+        return None
+    return obj
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(text)
     if args.out:
-        Path(args.out).write_text(json.dumps(metrics, indent=2))
+        Path(args.out).write_text(json.dumps(_strict(metrics), indent=2, allow_nan=False))
     return 0
 
 
