@@ -6,7 +6,7 @@ name: kitti
 root: ???
 version: object               # the object-detection layout (the only one read)
 classes: [Car, Pedestrian, Cyclist]
-bev_range: [0.0, -40.0, 72.0, 40.0]     # front half only: KITTI labels the camera's view
+bev_range: [0.0, -40.0, 80.0, 40.0]     # front half only: KITTI labels the camera's view
 z_range: [-3.0, 1.0]                     # relative to the LiDAR (mounted 1.73 m up)
 eval: kitti                              # AP_R40, BEV and 3D (fusionlab.eval.kitti)
 max_samples: {train: null, val: null}

@@ -72,14 +72,15 @@ class KittiReader:
     split_files: split name -> ImageSets file relative to ``root`` (split 'test' reads
         ``testing/``, every other split ``training/``).
     image_size: (H, W) every image is padded (zeros) or cropped to at the bottom/right, which
-        leaves K unchanged; KITTI images differ by a few pixels and a batch needs one size.
+        leaves K unchanged (KITTI images differ by a few pixels; DEFAULT_IMAGE_SIZE fits them
+        all). None keeps each size: the DataModule resizes to the model's input anyway.
     ring_from: 'auto' (scan order, else elevation), 'scan_order' or 'elevation'.
     on_bad_sample: 'skip' or 'raise' for scans that are empty or truncated.
     """
 
     def __init__(self, root: str, split_files: dict | None = None,
                  classes: list[str] | tuple[str, ...] = tuple(CLASSES),
-                 image_size: list[int] | tuple[int, int] | None = DEFAULT_IMAGE_SIZE,
+                 image_size: list[int] | tuple[int, int] | None = None,
                  image_scale: float = 1.0, num_rings: int = 64, ring_from: str = "auto",
                  on_bad_sample: str = "skip") -> None:
         self.root = Path(os.path.abspath(os.path.expanduser(str(root))))
@@ -141,6 +142,13 @@ class KittiReader:
             "files": stat_signature(sets + dirs),
         })
 
+    def describe(self) -> dict:
+        """What the fingerprint stands for (written next to the sample cache)."""
+        return {"root": str(self.root), "split_files": self.split_files, "classes": self.classes,
+                "image_size": self.image_size, "image_scale": self.image_scale,
+                "num_rings": self.num_rings, "ring_from": self.ring_from,
+                "format": READER_FORMAT_VERSION}
+
     # ---- evaluator side ----
 
     def eval_annotations(self, key: str) -> dict:
@@ -168,10 +176,10 @@ class KittiReader:
     # ---- internals ----
 
     def _locate(self, key: str) -> tuple[str, str]:
-        sub, fid = ("testing", key.split("/", 1)[1]) if key.startswith("testing/") \
+        sub, fid = ("testing", key[len("testing-"):]) if key.startswith("testing-") \
             else ("training", key)
         if not (fid.isdigit() and len(fid) == 6):
-            raise KeyError(f"KITTI key {key!r} is not a 6-digit frame id (or testing/<id>)")
+            raise KeyError(f"KITTI key {key!r} is not a 6-digit frame id (or testing-<id>)")
         return sub, fid
 
     def _scan_split(self, split: str) -> list[str]:
@@ -190,7 +198,7 @@ class KittiReader:
             if not fid.isdigit():
                 raise ValueError(f"{path}:{n}: {fid!r} is not a frame id")
             fid = f"{int(fid):06d}"
-            key = fid if sub == "training" else f"testing/{fid}"
+            key = fid if sub == "training" else f"testing-{fid}"
             for f, ext in (("image_2", "png"), ("calib", "txt"), ("label_2", "txt")):
                 if f in needed:
                     require_path(d / f / f"{fid}.{ext}", f"KITTI {f} file of frame {key}")

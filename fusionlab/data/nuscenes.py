@@ -168,6 +168,13 @@ class NuScenesReader:
             })
         return self._fingerprint
 
+    def describe(self) -> dict:
+        """What the fingerprint stands for (written next to the sample cache)."""
+        return {"root": str(self.root), "version": self.version, "num_sweeps": self.num_sweeps,
+                "cameras": self.cameras, "classes": self.classes,
+                "image_scale": self.image_scale, "splits": self.split_names,
+                "format": READER_FORMAT_VERSION}
+
     # ---- pickling: keep the (picklable, plain) index, drop the devkit object ----
 
     def __getstate__(self) -> dict:
