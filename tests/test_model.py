@@ -141,7 +141,8 @@ def test_a_few_steps_reduce_the_loss(batch):
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(det(batch)["total"]) < 0.8 * first
+    with torch.no_grad():
+        assert float(det(batch)["total"]) < 0.8 * first
 
 
 def test_frozen_camera_gets_no_gradient_and_keeps_bn_statistics(batch):
@@ -237,17 +238,18 @@ def naive_pillars(pfn: PillarFeatureNet, points: torch.Tensor, batch_size: int) 
                 (g.z_min + g.z_max) / 2,
             ]
         )
-        f = torch.cat([xyz, t[:, 5:6], xyz - xyz.mean(0), xyz - centre], 1)
+        own = [xyz, t[:, 4:5], t[:, 5:6]] if pfn.use_intensity else [xyz, t[:, 5:6]]
+        f = torch.cat([*own, xyz - xyz.mean(0), xyz - centre], 1)
         h = torch.relu(pfn.norm(pfn.linear(f)))
         out[b, :, py, px] = h.max(0).values
     return out
 
 
-@pytest.mark.parametrize("cap", [None, 2])
-def test_vectorised_pillars_match_a_loop(cap):
+@pytest.mark.parametrize("cap, intensity", [(None, False), (2, False), (None, True)])
+def test_vectorised_pillars_match_a_loop(cap, intensity):
     torch.manual_seed(0)
     grid = BEVGrid(-4, -4, 4, 4, -2, 2, 2.0)  # 8 x 8 pillars of 1 m
-    pfn = PillarFeatureNet(grid, 5, max_points_per_pillar=cap).eval()
+    pfn = PillarFeatureNet(grid, 5, use_intensity=intensity, max_points_per_pillar=cap).eval()
     pfn.norm.running_mean.uniform_(-0.5, 0.5)
     pfn.norm.running_var.uniform_(0.5, 2)
     n = 1000  # ~4 points per pillar, so a cap of 2 drops points
@@ -323,7 +325,8 @@ def test_head_targets_decode_round_trip():
     ]
     # Perfect maps score far lower than the initial head's on the same targets.
     perfect = head.loss_maps(logits, reg.view(2, 10, GRID.H, GRID.W), t)
-    initial = head.loss_maps(*head(torch.randn(2, head.in_channels, GRID.H, GRID.W)), t)
+    with torch.no_grad():
+        initial = head.loss_maps(*head(torch.randn(2, head.in_channels, GRID.H, GRID.W)), t)
     for term in ("heatmap", "offset", "size", "yaw", "velocity"):
         assert float(perfect[term]) < 0.2 * float(initial[term]), term
 

@@ -159,8 +159,9 @@ class LiftSplat(nn.Module):
         vol = depth.unsqueeze(-1) * ctx.permute(0, 2, 3, 1).unsqueeze(1)
         idx = self.voxel_index(lidar2img, tuple(image_hw), (fh, fw)).reshape(-1)
         cells = bsz * g.H * g.W * self.z_bins
-        bev = torch.zeros(cells + 1, self.context_channels, device=vol.device, dtype=vol.dtype)
-        bev = bev.index_add_(0, idx, vol.reshape(-1, self.context_channels))[:cells]
+        # Sum in fp32 even under autocast: many frustum points fall into one voxel.
+        bev = torch.zeros(cells + 1, self.context_channels, device=vol.device)
+        bev = bev.index_add_(0, idx, vol.reshape(-1, self.context_channels).float())[:cells]
         # (B, H, W, z * Cctx) viewed as NCHW: a channels-last tensor with z-major channels.
         bev = bev.view(bsz, g.H, g.W, self.z_bins * self.context_channels).permute(0, 3, 1, 2)
         return self.bev(bev)
