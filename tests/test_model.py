@@ -328,7 +328,7 @@ def test_head_targets_decode_round_trip():
     with torch.no_grad():
         initial = head.loss_maps(*head(torch.randn(2, head.in_channels, GRID.H, GRID.W)), t)
     for term in ("heatmap", "offset", "size", "yaw", "velocity"):
-        assert float(perfect[term]) < 0.2 * float(initial[term]), term
+        assert float(perfect[term].detach()) < 0.2 * float(initial[term]), term
 
 
 def test_attributes_follow_speed():
@@ -352,7 +352,7 @@ def test_empty_scene_and_nan_velocity(batch):
     b.gt_boxes[1][:, 7:9] = float("nan")
     losses = det(b)
     assert all(torch.isfinite(v) for v in losses.values())
-    assert float(losses["velocity"]) == 0.0
+    assert float(losses["velocity"].detach()) == 0.0
     losses["total"].backward()
 
 
