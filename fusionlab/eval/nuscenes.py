@@ -168,70 +168,83 @@ def _field(boxes: Mapping, key: str, name: str, kind: str, shape_tail: tuple, dt
 
 
 def _flatten(boxes: Mapping, keys: Sequence, kind: str, cfg: DetectionConfig, truncate: bool) -> _Table:
-    cls_index = {c: i for i, c in enumerate(cfg.classes)}
-    parts: dict[str, list] = {f: [] for f in _Table.__dataclass_fields__}
+    """Concatenate the samples' arrays; shapes per sample, values checked in bulk."""
+    fields = ["center", "size", "yaw", "velocity", "name", "attribute",
+              "score" if kind == "pred" else "num_pts"]
+    tails = {"center": (3,), "size": (3,), "velocity": (2,)}
+    parts: dict[str, list] = {f: [] for f in fields}
+    counts = np.zeros(len(keys), np.int64)
     for s, key in enumerate(keys):
         b = boxes[key]
         if not isinstance(b, Mapping):
             raise ValueError(f"{kind} sample {key!r}: expected a dict of arrays, got {type(b).__name__}")
-        center = _field(b, key, "center", kind, (3,))
-        n = len(center)
-        size = _field(b, key, "size", kind, (3,))
-        yaw = _field(b, key, "yaw", kind, ())
-        vel = _field(b, key, "velocity", kind, (2,))
-        names = _field(b, key, "name", kind, (), dtype=object)
-        attr = _field(b, key, "attribute", kind, (), dtype=object) if "attribute" in b \
-            else np.full(n, "", dtype=object)
-        if kind == "pred":
-            score = _field(b, key, "score", kind, ())
-            num_pts = np.full(n, -1, np.int64)
-        else:
-            score = np.full(n, -1.0)
-            raw = _field(b, key, "num_pts", kind, ())
-            if not np.all(raw == np.round(raw)):
-                raise ValueError(f"{kind} sample {key!r}: field 'num_pts' must hold integers")
-            num_pts = raw.astype(np.int64)
-        for name, arr in (("size", size), ("yaw", yaw), ("velocity", vel), ("name", names),
-                          ("attribute", attr), ("score", score), ("num_pts", num_pts)):
-            if len(arr) != n:
+        n = None
+        for name in fields:
+            if name == "attribute" and name not in b:
+                arr = np.full(n, "", dtype=object)
+            else:
+                arr = _field(b, key, name, kind, tails.get(name, ()),
+                             dtype=object if name in ("name", "attribute") else np.float64)
+            if n is None:
+                n = len(arr)
+            elif len(arr) != n:
                 raise ValueError(f"{kind} sample {key!r}: field {name!r} has {len(arr)} rows, "
                                  f"'center' has {n}")
-        for name, arr in (("center", center), ("size", size), ("yaw", yaw), ("score", score)):
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"{kind} sample {key!r}: field {name!r} has NaN or inf")
-        if np.any(size <= 0):
-            raise ValueError(f"{kind} sample {key!r}: field 'size' has non-positive entries")
-        if np.any(np.isinf(vel)):
-            raise ValueError(f"{kind} sample {key!r}: field 'velocity' has inf (NaN is allowed)")
-        try:
-            cls = np.array([cls_index[str(x)] for x in names], dtype=np.int64)
-        except KeyError as err:
-            raise ValueError(f"{kind} sample {key!r}: field 'name' has unknown class {err.args[0]!r}; "
-                             f"config {cfg.name} knows {list(cfg.classes)}") from None
-        attr = np.array([str(x) for x in attr], dtype=object)
-        if kind == "pred" and n > cfg.max_boxes_per_sample:
-            if not truncate:
-                raise ValueError(f"pred sample {key!r}: {n} predictions > max_boxes_per_sample="
-                                 f"{cfg.max_boxes_per_sample} (the devkit refuses this too); keep "
-                                 f"the top-scoring ones or call evaluate(..., truncate=True)")
-            keep = np.sort(np.argsort(-score, kind="stable")[:cfg.max_boxes_per_sample])
-            center, size, yaw, vel, cls, attr, score, num_pts = (
-                x[keep] for x in (center, size, yaw, vel, cls, attr, score, num_pts))
-            n = len(keep)
-        parts["sample"].append(np.full(n, s, np.int64))
-        parts["cls"].append(cls)
-        parts["xy"].append(center[:, :2])
-        parts["size"].append(size)
-        parts["yaw"].append(yaw)
-        parts["vel"].append(vel)
-        parts["attr"].append(attr)
-        parts["score"].append(score)
-        parts["num_pts"].append(num_pts)
+            parts[name].append(arr)
+        counts[s] = n
+    sample = np.repeat(np.arange(len(keys)), counts)
     if not keys:
-        return _Table(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 3)),
-                      np.zeros(0), np.zeros((0, 2)), np.zeros(0, object), np.zeros(0),
-                      np.zeros(0, np.int64))
-    return _Table(**{f: np.concatenate(v) for f, v in parts.items()})
+        cat = {f: np.zeros((0, *tails.get(f, ())), dtype=object if f in ("name", "attribute") else float)
+               for f in fields}
+    else:
+        cat = {f: np.concatenate(v) for f, v in parts.items()}
+
+    def fail(bad_rows: np.ndarray, field_name: str, what: str):
+        if bad_rows.ndim > 1:
+            bad_rows = bad_rows.any(axis=tuple(range(1, bad_rows.ndim)))
+        if bad_rows.any():
+            key = keys[sample[np.argmax(bad_rows)]]
+            raise ValueError(f"{kind} sample {key!r}: field {field_name!r} {what}")
+
+    for name in ("center", "size", "yaw", "score"):
+        if name in cat:
+            fail(~np.isfinite(cat[name]), name, "has NaN or inf")
+    fail(cat["size"] <= 0, "size", "has non-positive entries")
+    fail(np.isinf(cat["velocity"]), "velocity", "has inf (NaN is allowed)")
+    if kind == "gt":
+        raw = cat["num_pts"]
+        fail(~np.isfinite(raw) | (raw != np.round(raw)), "num_pts", "must hold integers")
+        num_pts = raw.astype(np.int64)
+        score = np.full(len(sample), -1.0)
+    else:
+        score = cat["score"]
+        num_pts = np.full(len(sample), -1, np.int64)
+    index = {c: i for i, c in enumerate(cfg.classes)}
+    names = cat["name"].tolist()
+    cls = np.fromiter((index.get(x, -1) if isinstance(x, str) else -1 for x in names), np.int64,
+                      count=len(names))
+    if np.any(cls < 0):
+        row = int(np.argmax(cls < 0))
+        raise ValueError(f"{kind} sample {keys[sample[row]]!r}: field 'name' has unknown class "
+                         f"{names[row]!r}; config {cfg.name} knows {list(cfg.classes)}")
+    attr = cat["attribute"]
+    if not all(isinstance(x, str) for x in attr.tolist()):
+        attr = attr.astype(str).astype(object)
+    table = _Table(sample, cls, cat["center"][:, :2], cat["size"], cat["yaw"], cat["velocity"],
+                   attr, score, num_pts)
+    over = np.nonzero(counts > cfg.max_boxes_per_sample)[0]
+    if kind == "pred" and len(over):
+        if not truncate:
+            raise ValueError(f"pred sample {keys[over[0]]!r}: {counts[over[0]]} predictions > "
+                             f"max_boxes_per_sample={cfg.max_boxes_per_sample} (the devkit refuses "
+                             f"this too); keep the top-scoring ones or call evaluate(..., truncate=True)")
+        idx = np.arange(len(sample))
+        order = np.lexsort((idx, -score, sample))        # per sample: score desc, earlier first
+        start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        rank = np.empty(len(sample), np.int64)
+        rank[order] = idx - start[sample[order]]
+        table = table.take(np.nonzero(rank < cfg.max_boxes_per_sample)[0])
+    return table
 
 
 def _sample_keys(gt: Mapping, pred: Mapping) -> list:

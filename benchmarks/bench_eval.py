@@ -1,0 +1,121 @@
+"""fusionlab's nuScenes metrics vs the official devkit on the same boxes: time and agreement.
+
+    .venv/bin/python benchmarks/bench_eval.py [--samples 500] [--boxes 40] [--seed 0]
+
+Builds one random set of ground truth and predictions (all 10 classes, misses, duplicates,
+false positives, score ties, NaN velocities, boxes beyond range, zero-point GT), hands the
+devkit its ``DetectionBox``/``EvalBoxes`` and fusionlab the same boxes read back from them (so
+both see identical floats, yaw included), and times
+- devkit: ``filter_eval_boxes`` (range, points) + ``DetectionEval.evaluate``;
+- fusionlab: ``fusionlab.eval.evaluate`` (validation, filtering, matching, metrics).
+Prints both times, their ratio and the largest absolute difference over every metric.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from fusionlab.eval.devkit import (
+    devkit_evaluate_boxes,
+    from_eval_boxes,
+    max_abs_diff,
+    to_eval_boxes,
+)
+from fusionlab.eval.nuscenes import NUSCENES_CLASSES, evaluate
+
+ATTRS = {"car": "vehicle", "truck": "vehicle", "bus": "vehicle", "trailer": "vehicle",
+         "construction_vehicle": "vehicle", "pedestrian": "pedestrian", "motorcycle": "cycle",
+         "bicycle": "cycle"}
+ATTR_VALUES = {"vehicle": ("vehicle.moving", "vehicle.parked", "vehicle.stopped"),
+               "pedestrian": ("pedestrian.moving", "pedestrian.standing", "pedestrian.sitting_lying_down"),
+               "cycle": ("cycle.with_rider", "cycle.without_rider")}
+
+
+def _attr(rng, names):
+    out = []
+    for n in names:
+        vals = ATTR_VALUES.get(ATTRS.get(n, ""), ())
+        out.append(vals[rng.integers(len(vals))] if vals else "")
+    return np.array(out, dtype=object)
+
+
+def make_case(n_samples: int, n_boxes: int, seed: int):
+    """~n_boxes GT and ~n_boxes predictions per sample."""
+    rng = np.random.default_rng(seed)
+    gt, pred = {}, {}
+    for s in range(n_samples):
+        m = int(rng.poisson(n_boxes))
+        names = rng.choice(NUSCENES_CLASSES, m)
+        center = np.c_[rng.uniform(-55, 55, (m, 2)), rng.normal(0, 1, m)]
+        size = rng.uniform(0.3, 8.0, (m, 3))
+        yaw = rng.uniform(-np.pi, np.pi, m)
+        vel = rng.normal(0, 3, (m, 2))
+        vel[rng.random(m) < 0.05] = np.nan
+        key = f"sample{s:05d}"
+        gt[key] = dict(center=center, size=size, yaw=yaw, velocity=vel, name=names.astype(object),
+                       attribute=_attr(rng, names), num_pts=rng.integers(0, 20, m))
+        hit = rng.random(m) < 0.8
+        k = int(hit.sum())
+        n_fp = max(0, int(rng.poisson(n_boxes)) - k)
+        fp_names = rng.choice(NUSCENES_CLASSES, n_fp)
+        p_names = np.r_[names[hit], fp_names]
+        p_center = np.r_[center[hit] + np.c_[rng.normal(0, 1.0, (k, 2)), rng.normal(0, 0.3, k)],
+                         np.c_[rng.uniform(-55, 55, (n_fp, 2)), np.zeros(n_fp)]]
+        p_vel = np.r_[vel[hit] + rng.normal(0, 1, (k, 2)), rng.normal(0, 3, (n_fp, 2))]
+        p_vel[rng.random(len(p_vel)) < 0.05] = np.nan
+        n = len(p_names)
+        order = rng.permutation(n)
+        pred[key] = dict(
+            center=p_center[order],
+            size=np.r_[size[hit] * rng.lognormal(0, 0.15, (k, 3)), rng.uniform(0.3, 8, (n_fp, 3))][order],
+            yaw=np.r_[yaw[hit] + rng.normal(0, 0.4, k), rng.uniform(-np.pi, np.pi, n_fp)][order],
+            velocity=p_vel[order], name=p_names[order].astype(object),
+            attribute=_attr(rng, p_names[order]),
+            score=np.round(rng.random(n), 3))  # 3 decimals: plenty of exact ties
+    return gt, pred
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--samples", type=int, default=500)
+    ap.add_argument("--boxes", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeat", type=int, default=3, help="fusionlab runs (the best time counts)")
+    args = ap.parse_args()
+
+    gt, pred = make_case(args.samples, args.boxes, args.seed)
+    keys = list(pred)
+    gtb, prb = to_eval_boxes(gt, "gt", keys), to_eval_boxes(pred, "pred", keys)
+    gt_f, pred_f = from_eval_boxes(gtb, "gt"), from_eval_boxes(prb, "pred")
+    n_gt = sum(len(v["name"]) for v in gt_f.values())
+    n_pred = sum(len(v["name"]) for v in pred_f.values())
+    print(f"{args.samples} samples, {n_gt} GT boxes ({n_gt / args.samples:.1f}/sample), "
+          f"{n_pred} predictions ({n_pred / args.samples:.1f}/sample), 10 classes")
+
+    t0 = time.perf_counter()
+    ref = devkit_evaluate_boxes(gtb, prb, "detection_cvpr_2019")
+    t_dev = time.perf_counter() - t0
+
+    t_fl = np.inf
+    for _ in range(max(1, args.repeat)):
+        t0 = time.perf_counter()
+        ours = evaluate(gt_f, pred_f, "detection_cvpr_2019")
+        t_fl = min(t_fl, time.perf_counter() - t0)
+
+    diff = max_abs_diff(ours, ref)
+    diff_own_yaw = max_abs_diff(evaluate(gt, pred, "detection_cvpr_2019"), ref)
+    print(f"boxes evaluated after filtering: {ours['num_gt']} GT, {ours['num_pred']} predictions")
+    print(f"mAP {ours['mAP']:.6f} (devkit {ref['mAP']:.6f})  NDS {ours['NDS']:.6f} (devkit {ref['NDS']:.6f})")
+    print(f"devkit    : {t_dev:8.3f} s")
+    print(f"fusionlab : {t_fl:8.3f} s   (best of {args.repeat})")
+    print(f"speed-up  : {t_dev / t_fl:8.1f} x")
+    print(f"max |metric difference| : {diff:.3g}  (same floats as the devkit's boxes)")
+    print(f"max |metric difference| : {diff_own_yaw:.3g}  (fusionlab's own yaw, before the quaternion "
+          f"round trip)")
+
+
+if __name__ == "__main__":
+    main()
