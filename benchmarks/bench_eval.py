@@ -83,7 +83,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=500)
     ap.add_argument("--boxes", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--repeat", type=int, default=3, help="fusionlab runs (the best time counts)")
+    ap.add_argument("--repeat", type=int, default=5, help="fusionlab runs (the best time counts)")
+    ap.add_argument("--devkit-repeat", type=int, default=2, help="devkit runs (the best counts)")
     args = ap.parse_args()
 
     gt, pred = make_case(args.samples, args.boxes, args.seed)
@@ -95,9 +96,13 @@ def main() -> None:
     print(f"{args.samples} samples, {n_gt} GT boxes ({n_gt / args.samples:.1f}/sample), "
           f"{n_pred} predictions ({n_pred / args.samples:.1f}/sample), 10 classes")
 
-    t0 = time.perf_counter()
-    ref = devkit_evaluate_boxes(gtb, prb, "detection_cvpr_2019")
-    t_dev = time.perf_counter() - t0
+    t_dev = np.inf
+    for i in range(max(1, args.devkit_repeat)):
+        if i:  # filter_eval_boxes filters in place: start each run from fresh boxes
+            gtb, prb = to_eval_boxes(gt, "gt", keys), to_eval_boxes(pred, "pred", keys)
+        t0 = time.perf_counter()
+        ref = devkit_evaluate_boxes(gtb, prb, "detection_cvpr_2019")
+        t_dev = min(t_dev, time.perf_counter() - t0)
 
     t_fl = np.inf
     for _ in range(max(1, args.repeat)):
@@ -109,7 +114,7 @@ def main() -> None:
     diff_own_yaw = max_abs_diff(evaluate(gt, pred, "detection_cvpr_2019"), ref)
     print(f"boxes evaluated after filtering: {ours['num_gt']} GT, {ours['num_pred']} predictions")
     print(f"mAP {ours['mAP']:.6f} (devkit {ref['mAP']:.6f})  NDS {ours['NDS']:.6f} (devkit {ref['NDS']:.6f})")
-    print(f"devkit    : {t_dev:8.3f} s")
+    print(f"devkit    : {t_dev:8.3f} s   (best of {args.devkit_repeat})")
     print(f"fusionlab : {t_fl:8.3f} s   (best of {args.repeat})")
     print(f"speed-up  : {t_dev / t_fl:8.1f} x")
     print(f"max |metric difference| : {diff:.3g}  (same floats as the devkit's boxes)")
