@@ -371,3 +371,37 @@ def test_bad_kitti_input():
     del bad["location"]
     with pytest.raises(ValueError, match=r"sample 0.*'location'"):
         evaluate_kitti(gt, {0: bad})
+
+
+# ------------------------------------------------------------------------------------------
+# geometry
+
+
+def test_geometry_hand_cases_and_shapely():
+    from fusionlab.eval.geometry import bev_corners, bev_iou, iou_3d, scale_iou, yaw_diff
+
+    a = np.array([[0.0, 0.0, 2.0, 1.0, 0.0]])
+    assert bev_iou(a, a)[0, 0] == pytest.approx(1.0)
+    assert bev_iou(a, a + [0, 0, 0, 0, np.pi])[0, 0] == pytest.approx(1.0)
+    assert bev_iou(a, a + [0, 0, 0, 0, np.pi / 2])[0, 0] == pytest.approx(1 / 3)  # 1 / (2 + 2 - 1)
+    assert bev_iou(a, a + [5.0, 0, 0, 0, 0])[0, 0] == 0.0
+    assert bev_iou(a, a + [1.0, 0, 0, 0, 0])[0, 0] == pytest.approx(1 / 3)       # touching halves
+    rng = np.random.default_rng(4)
+    b3 = np.c_[rng.uniform(-1, 1, (30, 3)), rng.uniform(0.5, 4, (30, 3)), rng.uniform(-3, 3, 30)]
+    q3 = np.c_[rng.uniform(-1, 1, (20, 3)), rng.uniform(0.5, 4, (20, 3)), rng.uniform(-3, 3, 20)]
+    got = iou_3d(b3, q3)
+    ca, cb = bev_corners(b3[:, [0, 1, 3, 4, 6]]), bev_corners(q3[:, [0, 1, 3, 4, 6]])
+    for i in range(30):
+        for j in range(20):
+            inter = Polygon(ca[i]).intersection(Polygon(cb[j])).area
+            dz = max(0.0, min(b3[i, 2] + b3[i, 5] / 2, q3[j, 2] + q3[j, 5] / 2)
+                     - max(b3[i, 2] - b3[i, 5] / 2, q3[j, 2] - q3[j, 5] / 2))
+            v = inter * dz
+            assert got[i, j] == pytest.approx(v / (b3[i, 3:6].prod() + q3[j, 3:6].prod() - v), abs=1e-9)
+    assert (got > 0).mean() > 0.3
+    assert scale_iou(np.array([[2.0, 1.0, 1.0]]), np.array([[1.0, 2.0, 1.0]]))[0] == pytest.approx(1 / 3)
+    assert yaw_diff(0.0, np.pi + 0.1, np.pi) == pytest.approx(0.1)
+    assert yaw_diff(0.0, np.pi + 0.1) == pytest.approx(np.pi - 0.1)
+    assert yaw_diff(3.0, -3.0) == pytest.approx(2 * np.pi - 6.0)
+    with pytest.raises(ValueError, match="sizes must be > 0"):
+        scale_iou(np.array([[1.0, 0.0, 1.0]]), np.array([[1.0, 1.0, 1.0]]))

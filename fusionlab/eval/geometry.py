@@ -153,26 +153,3 @@ def iou_3d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     vol_b = b[:, 3] * b[:, 4] * b[:, 5]
     union = vol_a[:, None] + vol_b[None, :] - inter
     return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
-
-
-def iou_2d(a: np.ndarray, b: np.ndarray, criterion: int = -1) -> np.ndarray:
-    """Axis-aligned image-box overlap as in the KITTI tool, (N, 4) x (M, 4) [x1, y1, x2, y2].
-
-    criterion -1: IoU; 0: intersection / area of a; 1: intersection / area of b.
-    """
-    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
-    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
-    iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
-    ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
-    inter = np.where((iw > 0) & (ih > 0), iw * ih, 0.0)
-    area_a = ((a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]))[:, None]
-    area_b = ((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]))[None, :]
-    if criterion == -1:
-        denom = area_a + area_b - inter
-    elif criterion == 0:
-        denom = np.broadcast_to(area_a, inter.shape)
-    elif criterion == 1:
-        denom = np.broadcast_to(area_b, inter.shape)
-    else:
-        raise ValueError(f"iou_2d: criterion must be -1, 0 or 1, got {criterion}")
-    return np.divide(inter, denom, out=np.zeros_like(inter), where=inter > 0)
