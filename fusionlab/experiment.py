@@ -336,7 +336,7 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int]:
     if trainer.is_global_zero:
         hparams = {**choices_of(ctx.cfg), "corruption": str(ctx.cfg.corruption.name)}
         logger.log_hyperparams(hparams, {"hp/mAP": metrics["mAP"], "hp/NDS": metrics["NDS"]})
-        log_eval_images(logger.experiment, module.detector, dm, ctx.grid, ctx.classes)
+        log_eval_images(logger.experiment, module.detector, dm, ctx.grid)
         logger.experiment.flush()
     return metrics, applied, len(ctx.val_keys)
 
