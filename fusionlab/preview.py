@@ -89,7 +89,7 @@ def sample_pictures(
         cams.append(pic)
     out["cameras"] = mosaic(cams)
     out["bev"] = _caption(
-        draw_bev(sample.merged_points(), bev_range, gt_boxes=sample.boxes, size=640),
+        draw_bev(sample.merged_points(), bev_range, gt_boxes=sample.boxes, size=640, point_size=2),
         f"{sample.key} BEV: all sweeps, ground truth",
     )
     if corrupted is not None:
@@ -98,7 +98,13 @@ def sample_pictures(
             bad = camera_picture(corrupted, c, caption=f"{names[c]} {corruption_name}")
             out[f"{names[c]}_{corruption_name}"] = np.concatenate([clean, bad], 0)
         out[f"bev_{corruption_name}"] = _caption(
-            draw_bev(corrupted.merged_points(), bev_range, gt_boxes=corrupted.boxes, size=640),
+            draw_bev(
+                corrupted.merged_points(),
+                bev_range,
+                gt_boxes=corrupted.boxes,
+                size=640,
+                point_size=2,
+            ),
             f"{sample.key} BEV: points kept by {corruption_name}",
         )
     return out

@@ -79,7 +79,7 @@ def draw_camera(
             (dy, dx)
             for dy in range(-radius, radius + 1)
             for dx in range(-radius, radius + 1)
-            if dy * dy + dx * dx <= radius * radius + radius
+            if dy * dy + dx * dx <= radius * radius
         ]
     )
     pix = (ij[:, None, :] + offs[None]).reshape(-1, 2)
@@ -142,10 +142,12 @@ def draw_bev(
     gt_boxes=None,
     pred_boxes=None,
     size: int = 512,
-    z_range: Sequence[float] = (-2.2, 1.5),
-    cmap: str = "viridis",
+    z_range: Sequence[float] = (-2.0, 0.5),
+    cmap: str = "turbo",
+    point_size: int = 1,
 ) -> np.ndarray:
-    """A BEV picture (H, W, 3) uint8: points coloured by height, ground-truth boxes green and
+    """A BEV picture (H, W, 3) uint8: points coloured by height (``point_size`` pixels square),
+    ground-truth boxes green and
     predicted boxes red, each with a line to its front; 10 m grid lines, the ego as a white box.
 
     ``points``: (N, >=3) in the LiDAR frame; ``grid_or_range``: a ``BEVGrid`` or (x_min, y_min,
@@ -174,9 +176,13 @@ def draw_bev(
         ci, ri = np.floor(cols).astype(np.int64), np.floor(rows).astype(np.int64)
         ok = (ci >= 0) & (ci < W) & (ri >= 0) & (ri < H)
         z = pts[ok, 2]
-        order = np.argsort(z, kind="stable")  # higher points drawn last (on top)
-        colours = _colormap((z[order] - z_range[0]) / (z_range[1] - z_range[0]), cmap)
-        img[ri[ok][order], ci[ok][order]] = colours
+        colours = _colormap((z - z_range[0]) / (z_range[1] - z_range[0]), cmap)
+        k = max(1, int(point_size))
+        dr, dc = np.divmod(np.arange(k * k), k)
+        r = np.clip(ri[ok][None, :] - dr[:, None], 0, H - 1).ravel()
+        c = np.clip(ci[ok][None, :] + dc[:, None], 0, W - 1).ravel()
+        order = np.argsort(np.tile(z, k * k), kind="stable")  # higher points drawn last (on top)
+        img[r[order], c[order]] = np.tile(colours, (k * k, 1))[order]
     pil = Image.fromarray(img)
     draw = ImageDraw.Draw(pil)
     ego = box_corners_bev(np.array([[0.0, 0.0, 0.0, 4.5, 1.9, 1.6, 0.0]]))[0]

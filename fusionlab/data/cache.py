@@ -76,7 +76,7 @@ class SampleCache:
     little load time (zlib; images compress well, float points hardly).
     """
 
-    def __init__(self, reader, cache_dir: str | os.PathLike, compress: bool = True):
+    def __init__(self, reader, cache_dir: str | os.PathLike, compress: bool = False):
         self.reader = reader
         self.cache_dir = Path(cache_dir)
         self.compress = bool(compress)
@@ -114,6 +114,7 @@ class SampleCache:
         try:
             with os.fdopen(fd, "wb") as f:
                 (np.savez_compressed if self.compress else np.savez)(f, **sample_to_arrays(sample))
+            os.chmod(tmp, 0o644)  # mkstemp makes it private; cache files are shared
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
@@ -138,6 +139,7 @@ class SampleCache:
                 sort_keys=True,
                 default=str,
             )
+        os.chmod(tmp, 0o644)
         os.replace(tmp, meta)
 
     def prepare(self, keys, workers: int = 0, progress: bool = True) -> int:

@@ -35,7 +35,7 @@ from .sample import Boxes, Sample, Sweep
 
 CLASSES = ("car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier")
 # Bumped whenever the generator's output changes, so cached samples are rebuilt.
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 
 # ----------------------------------------------------------------------------------------------
 # SPEC 4.1 elevation table (radians, beam 0 = top).
@@ -818,6 +818,27 @@ def _parts_for(rng, kind: str, size, rider: bool = True):
     raise ValueError(kind)
 
 
+def _tree_parts(rng, r: float, h: float):
+    """A trunk (cylinder) and, mostly, a foliage crown well above head height."""
+    bark = _jitter(rng, np.array([0.33, 0.24, 0.15]))
+    parts = [((0, 0, 0), (r, r, h / 2), CYL, P_BARK, bark, bark * 0.6, 0.3)]
+    if rng.random() < 0.7:
+        crown_w, crown_h = rng.uniform(2.0, 4.0), rng.uniform(1.5, 3.0)
+        leaves = _jitter(rng, np.array([0.18, 0.36, 0.12]))
+        parts.append(
+            (
+                (0, 0, h / 2 + crown_h / 2 - 0.3),
+                (crown_w / 2, crown_w / 2, crown_h / 2),
+                BOX,
+                P_FOLIAGE,
+                leaves,
+                leaves,
+                0.25,
+            )
+        )
+    return parts
+
+
 def _build_scene(key: str, p: WorldParams) -> _Scene:
     rng = rng_for(key, "synthesis.scene", p.seed)
     b = _Builder(p, rng)
@@ -911,28 +932,26 @@ def _build_scene(key: str, p: WorldParams) -> _Scene:
                     labelled=False,
                 )
             else:
-                r, h = rng.uniform(0.12, 0.3), rng.uniform(2.5, 5.0)
-                col = _jitter(rng, np.array([0.33, 0.24, 0.15]))
+                r, h = rng.uniform(0.12, 0.3), rng.uniform(3.6, 5.5)
                 b.add_owner(
                     "trunk",
                     b.xy(s, d),
                     (2 * r, 2 * r, h),
                     0.0,
-                    [((0, 0, 0), (r, r, h / 2), CYL, P_BARK, col, col * 0.6, 0.3)],
+                    _tree_parts(rng, r, h),
                     labelled=False,
                 )
             s += rng.uniform(8, 22)
         if sd["beyond"] == "grass":
             for _ in range(rng.poisson(6)):
-                r, h = rng.uniform(0.15, 0.4), rng.uniform(2.5, 5.0)
-                col = _jitter(rng, np.array([0.33, 0.24, 0.15]))
+                r, h = rng.uniform(0.15, 0.4), rng.uniform(3.6, 5.5)
                 d = side * rng.uniform(sd["outer"] + 1, sd["far"] - 1)
                 b.add_owner(
                     "trunk",
                     b.xy(rng.uniform(-45, 45), d),
                     (2 * r, 2 * r, h),
                     0.0,
-                    [((0, 0, 0), (r, r, h / 2), CYL, P_BARK, col, col * 0.6, 0.3)],
+                    _tree_parts(rng, r, h),
                     labelled=False,
                 )
 
@@ -1364,6 +1383,11 @@ _G_REFL = np.array([0.08, 0.10, 0.22, 0.15, 0.25, 0.30, 0.60, 0.60])
 _G_TEX = np.array([0.15, 0.12, 0.18, 0.30, 0.08, 0.05, 0.03, 0.03])
 
 
+def _fmod(x, m: float):
+    """x mod m for floats (faster than np.remainder, same result up to rounding)."""
+    return x - m * np.floor(x * (1.0 / m))
+
+
 def _ground_material(scene: _Scene, x, y):
     """Colour (N, 3) and LiDAR reflectivity (N,) of the ground at ego-frame (x, y)."""
     c, s = np.cos(scene.road_yaw), np.sin(scene.road_yaw)
@@ -1379,19 +1403,19 @@ def _ground_material(scene: _Scene, x, y):
     mat = np.where(ad < curb, _G_ROAD, np.where(ad < outer, _G_WALK, beyond))
     mat[(ad >= curb) & (ad < curb + 0.25)] = _G_CURB
     lot = mat == _G_LOT
-    across = (ad - outer) % 6.0
-    mat[lot & (np.abs((sa % 2.75) - 1.375) < 0.06) & (across > 0.5) & (across < 5.5)] = _G_WHITE
+    across = _fmod(ad - outer, 6.0)
+    mat[lot & (np.abs(_fmod(sa, 2.75) - 1.375) < 0.06) & (across > 0.5) & (across < 5.5)] = _G_WHITE
     road = ad < curb
     # lane marks: solid edge lines, dashed lane boundaries, a yellow centre line
     white = np.abs(ad - (road_half - 0.25)) < 0.08
     for k in range(1, scene.n_lanes):
-        white |= (np.abs(ad - k * scene.lane_w) < 0.07) & ((sa % 9.0) < 3.0)
+        white |= (np.abs(ad - k * scene.lane_w) < 0.07) & (_fmod(sa, 9.0) < 3.0)
     mat[road & white] = _G_WHITE
     mat[road & (np.abs(ad - 0.12) < 0.06)] = _G_YELLOW
     tex = scene.tex[np.floor(sa * 4).astype(np.int64) & 255, np.floor(d * 4).astype(np.int64) & 255]
     mult = 1 + _G_TEX[mat] * tex
     walk = mat == _G_WALK
-    tile = (np.abs((sa % 1.0) - 0.5) > 0.47) | (np.abs(((ad - curb) % 1.0) - 0.5) > 0.47)
+    tile = (np.abs(_fmod(sa, 1.0) - 0.5) > 0.47) | (np.abs(_fmod(ad - curb, 1.0) - 0.5) > 0.47)
     mult[walk & tile] *= 0.8
     return scene.ground_palette[mat] * mult[:, None], _G_REFL[mat]
 
@@ -1421,7 +1445,7 @@ def _shade_objects(scene: _Scene, prim, local, normal_l):
     col[m] = c2[m] + 0.1 * hz[m, None]
     m = (pat == P_CONE) & (((hz > 0.45) & (hz < 0.62)) | ((hz > 0.75) & (hz < 0.85)))
     col[m] = c2[m]
-    m = (pat == P_STRIPES) & ~top & (((along * 2.5 + zabs * 2.5) % 1.0) < 0.5)
+    m = (pat == P_STRIPES) & ~top & (_fmod(along * 2.5 + zabs * 2.5, 1.0) < 0.5)
     col[m] = c2[m]
     m = pat == P_FOLIAGE
     col[m] = base[m] * (0.7 + 0.45 * tex[m, None]) + 0.06 * np.abs(tex[m, None])
@@ -1429,16 +1453,16 @@ def _shade_objects(scene: _Scene, prim, local, normal_l):
         (pat == P_FACADE)
         & ~top
         & (zabs > 1.0)
-        & (((along + 100.0) % 3.2) > 0.9)
-        & ((zabs % 3.2) > 1.0)
-        & ((zabs % 3.2) < 2.4)
+        & (_fmod(along, 3.2) > 0.9)
+        & (_fmod(zabs, 3.2) > 1.0)
+        & (_fmod(zabs, 3.2) < 2.4)
     )
     col[m] = c2[m] * (1 + 0.2 * tex[m, None])
     m = pat == P_BARK
     col[m] = base[m] * (
         0.8 + 0.25 * scene.tex[(np.floor(along[m] * 30).astype(np.int64)) & 255, 7][:, None]
     )
-    m = (pat == P_CARGO) & ~top & ((along % 0.6) < 0.06)
+    m = (pat == P_CARGO) & ~top & (_fmod(along, 0.6) < 0.06)
     col[m] = c2[m]
     return np.clip(col, 0, 1)
 
@@ -1521,13 +1545,19 @@ def _lidar_sweep(scene: _Scene, p: WorldParams, t: float, rng):
     gy = origin[1] + t_hit[ground] * dirs[1][ground]
     refl[ground] = _ground_material(scene, gx, gy)[1]
     # range noise along the ray keeps each point's elevation; dropouts rise with range
-    r = t_hit + rng.normal(0, p.range_noise, n) if p.range_noise > 0 else t_hit.copy()
+    r = (
+        t_hit + p.range_noise * rng.standard_normal(n, np.float32)
+        if p.range_noise > 0
+        else t_hit.copy()
+    )
     with np.errstate(invalid="ignore"):
         p_drop = p.dropout + 0.5 * (1 - refl) * np.clip(t_hit / p.max_range, 0, 1) ** 2
     u = rng.random(n)
     keep = (t_hit <= p.max_range) & (r >= p.min_range) & (u >= p_drop)
     intensity = np.clip(
-        np.round(255 * refl * (0.25 + 0.75 * cos_inc) + rng.normal(0, 2.0, n)), 0, 255
+        np.round(255 * refl * (0.25 + 0.75 * cos_inc) + 2.0 * rng.standard_normal(n, np.float32)),
+        0,
+        255,
     )
     owner = np.full(n, GROUND, np.int64)
     owner[obj] = prims.owner[hits.prim]
@@ -1623,9 +1653,11 @@ def _pixel_rays(K, l2c, hw):
         dirs = d @ R_c2l.T
         if len(_PIXEL_RAYS) > 64:
             _PIXEL_RAYS.clear()
+        elev = (np.clip(dirs[:, 2], 0, 1) ** 0.6).astype(np.float32)  # sky gradient weight
         _PIXEL_RAYS[key] = (
             R_c2l @ -l2c[:3, 3],
             tuple(np.ascontiguousarray(dirs[:, k]) for k in range(3)),
+            elev,
         )
     return _PIXEL_RAYS[key]
 
@@ -1639,23 +1671,30 @@ def _render_cameras(scene: _Scene, p: WorldParams, K, l2c, rng):
     images = np.empty((C, H, W, 3), np.uint8)
     owners = np.empty((C, H, W), np.int64)
     depth = np.empty((C, H, W), np.float32)
-    sky_h, sky_z = scene.sky_horizon, scene.sky_zenith
+    sky_h, sky_z = scene.sky_horizon.astype(np.float32), scene.sky_zenith.astype(np.float32)
+
+    def hazed(colour, t):
+        f = (1 - np.exp(-t / scene.haze)).astype(np.float32)[:, None]
+        return colour * (1 - f) + sky_h * f
+
     for ci in range(C):
-        origin, dirs = _pixel_rays(K[ci], l2c[ci], (H, W))
+        origin, dirs, elev = _pixel_rays(K[ci], l2c[ci], (H, W))
         pair_ray, pair_prim = _camera_pairs(prims, centers, K[ci], l2c[ci], (H, W))
         hits = _cast(prims, centers, origin, dirs, pair_ray, pair_prim, scene.ground_z)
         t, obj = hits.t, hits.obj
         ground = ~obj & np.isfinite(t)
         sky = ~obj & ~ground
-        elev = np.clip(dirs[2], 0, 1) ** 0.6
-        col = sky_h * (1 - elev[:, None]) + sky_z * elev[:, None]
+        col = np.empty((H * W, 3), np.float32)
+        e = elev[sky][:, None]
+        col[sky] = sky_h * (1 - e) + sky_z * e
         if ground.any():
             tg = t[ground]
             g_col, _ = _ground_material(
                 scene, origin[0] + tg * dirs[0][ground], origin[1] + tg * dirs[1][ground]
             )
             fade = np.exp(-tg / 40.0)[:, None]  # far texture averages out instead of aliasing
-            col[ground] = (g_col * fade + g_col.mean(0) * (1 - fade)) * (0.55 + 0.45 * scene.sun[2])
+            g_col = (g_col * fade + g_col.mean(0) * (1 - fade)) * (0.55 + 0.45 * scene.sun[2])
+            col[ground] = hazed(g_col.astype(np.float32), tg)
         if obj.any():
             pr = hits.prim
             base = _shade_objects(scene, pr, hits.local, hits.normal)
@@ -1666,14 +1705,13 @@ def _render_cameras(scene: _Scene, p: WorldParams, K, l2c, rng):
                 + (sy * nl[:, 0] + cy * nl[:, 1]) * scene.sun[1]
                 + nl[:, 2] * scene.sun[2]
             )
-            col[obj] = base * (0.45 + 0.55 * np.clip(ndots, 0, 1))[:, None]
-        f = 1 - np.exp(-np.where(sky, 0.0, t) / scene.haze)
-        col = col * (1 - f[:, None]) + sky_h * f[:, None]
-        img = (
-            col * (255 * rng.uniform(0.92, 1.08))
-            + rng.standard_normal((H * W, 3), np.float32) * p.image_noise
-        )
-        images[ci] = np.clip(np.rint(img), 0, 255).astype(np.uint8).reshape(H, W, 3)
+            shade = (0.45 + 0.55 * np.clip(ndots, 0, 1)).astype(np.float32)[:, None]
+            col[obj] = hazed(base.astype(np.float32) * shade, t[obj])
+        img = rng.standard_normal((H * W, 3), np.float32)
+        img *= np.float32(p.image_noise)
+        img += col * np.float32(255 * rng.uniform(0.92, 1.08)) + np.float32(0.5)
+        np.clip(img, 0, 255, out=img)
+        images[ci] = img.astype(np.uint8).reshape(H, W, 3)
         own = np.where(ground, GROUND, SKY)
         own[obj] = prims.owner[hits.prim]
         owners[ci] = own.reshape(H, W)
