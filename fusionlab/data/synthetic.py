@@ -35,7 +35,7 @@ from .sample import Boxes, Sample, Sweep
 
 CLASSES = ("car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier")
 # Bumped whenever the generator's output changes, so cached samples are rebuilt.
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 
 # ----------------------------------------------------------------------------------------------
 # SPEC 4.1 elevation table (radians, beam 0 = top).
@@ -1488,7 +1488,8 @@ def _lidar_sweep(scene: _Scene, p: WorldParams, t: float, rng):
     step = 2 * np.pi / n_az
     phase = rng.uniform(0, step)
     az = phase + step * np.arange(n_az)
-    el = (RING_ELEVATION[:, None] + rng.uniform(-1, 1, (32, n_az)) * p.elevation_jitter).ravel()
+    jitter = rng.random((32, n_az), np.float32) * np.float32(2 * p.elevation_jitter)
+    el = (RING_ELEVATION[:, None] + (jitter - np.float32(p.elevation_jitter))).ravel()
     ce, se = np.cos(el), np.sin(el)
     d_s = (ce * np.tile(np.cos(az), 32), ce * np.tile(np.sin(az), 32), se)  # sensor frame
     cy, sy = np.cos(yaw), np.sin(yaw)
@@ -1555,7 +1556,7 @@ def _lidar_sweep(scene: _Scene, p: WorldParams, t: float, rng):
     u = rng.random(n)
     keep = (t_hit <= p.max_range) & (r >= p.min_range) & (u >= p_drop)
     intensity = np.clip(
-        np.round(255 * refl * (0.25 + 0.75 * cos_inc) + 2.0 * rng.standard_normal(n, np.float32)),
+        np.round(255 * refl * (0.25 + 0.75 * cos_inc) + 7.0 * (rng.random(n, np.float32) - 0.5)),
         0,
         255,
     )
@@ -1707,8 +1708,10 @@ def _render_cameras(scene: _Scene, p: WorldParams, K, l2c, rng):
             )
             shade = (0.45 + 0.55 * np.clip(ndots, 0, 1)).astype(np.float32)[:, None]
             col[obj] = hazed(base.astype(np.float32) * shade, t[obj])
-        img = rng.standard_normal((H * W, 3), np.float32)
-        img *= np.float32(p.image_noise)
+        # sensor noise: uniform with the configured standard deviation (cheaper than Gaussian)
+        img = rng.random((H * W, 3), np.float32)
+        img -= np.float32(0.5)
+        img *= np.float32(p.image_noise * math.sqrt(12))
         img += col * np.float32(255 * rng.uniform(0.92, 1.08)) + np.float32(0.5)
         np.clip(img, 0, 255, out=img)
         images[ci] = img.astype(np.uint8).reshape(H, W, 3)
