@@ -94,12 +94,14 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
     except Exception as err:  # noqa: BLE001 - recorded, then re-raised or reported as NaN
         record.update(status="failed", error=f"{type(err).__name__}: {err}",
                       traceback=traceback.format_exc(), timing={"total_s": time.perf_counter() - t0})
-        write_json(out_dir / "metrics.json", record)
+        if not process_rank():
+            write_json(out_dir / "metrics.json", record)
         log.error("job failed: %s", record["error"])
         if cfg.get("fail_fast", False):
             raise
         return record
-    write_json(out_dir / "metrics.json", record)
+    if not process_rank():  # one result file per job, whatever the number of DDP ranks
+        write_json(out_dir / "metrics.json", record)
     m = record["metrics"]
     log.info("mAP %.4f  NDS %.4f  (%s, corruption=%s)", m["mAP"], m["NDS"], record["choices"]["fusion"],
              record["choices"]["corruption"])
@@ -186,7 +188,22 @@ def model_key(ctx: Context, fusion: str, augment) -> str:
 def obtain_model(ctx: Context, fusion: str, augment) -> Path:
     """The cache entry of the model for this training config, training it (once) if missing."""
     key = model_key(ctx, fusion, augment)
-    return ctx.models.get_or_train(key, lambda tmp: train_model(ctx, fusion, augment, tmp, key))
+    scratch = ctx.out_dir / f".rank{process_rank()}" / key if process_rank() else None
+    return ctx.models.get_or_train(key, lambda tmp: train_model(ctx, fusion, augment, tmp, key), scratch)
+
+
+def process_rank() -> int:
+    """This process's global rank in a DDP job before Lightning sets up (0 when not distributed).
+
+    Lightning starts ranks > 0 by re-running the same command (LOCAL_RANK set); SLURM starts
+    every task itself (SLURM_PROCID); torchrun sets RANK.
+    """
+    for var in ("RANK", "SLURM_PROCID", "LOCAL_RANK"):
+        if os.environ.get(var, "").isdigit() and int(os.environ[var]) > 0:
+            if var == "SLURM_PROCID" and int(os.environ.get("SLURM_NTASKS", "1")) <= 1:
+                continue
+            return int(os.environ[var])
+    return 0
 
 
 def _no_augment() -> dict:
@@ -266,7 +283,6 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
     """Train one model into ``out`` (a temporary cache entry) following SPEC 3."""
     from lightning.pytorch.loggers import TensorBoardLogger
 
-    t0 = time.perf_counter()
     s = ctx.cfg.schedule
     detector = new_detector(ctx, fusion)
     loaded = {}
@@ -281,6 +297,7 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
             loaded = detector.load_streams(detector_state(lidar), detector_state(camera))
             if s.freeze_camera:
                 detector.freeze_camera()
+    t0 = time.perf_counter()  # after any nested stream training, which is timed on its own
     resume = None
     callbacks: list = [SaveBeforeFinalEpoch(out / BEFORE_FINAL)]
     noise = build_augment(augment)
@@ -298,7 +315,9 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
     trainer = make_trainer(ctx, epochs, logger, callbacks, validate_each_epoch=True)
     log.info("training %s for %d epochs%s", key, epochs, f" (resuming {resume})" if resume else "")
     trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None, weights_only=True)
-    trainer.save_checkpoint(out / MODEL)
+    trainer.save_checkpoint(out / MODEL)  # a collective (barrier) that writes on rank 0 only
+    if not trainer.is_global_zero:  # so this rank keeps its own (identical) weights for evaluation
+        torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, out / MODEL)
     seconds = time.perf_counter() - t0
     write_json(out / INFO, {"key": key, "fusion": fusion, "epochs": epochs, "resumed_from": str(resume or ""),
                             "loaded_streams": loaded, "train_s": seconds, "val_metrics": module.val_metrics,

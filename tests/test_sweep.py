@@ -82,3 +82,14 @@ def test_launchers(tmp_path, launcher):
     assert (sweep / "grid.csv").is_file()
     # both jobs needed the same model: the file lock let exactly one of them train it
     assert sum(len(r["trained"]) for r in records) == 1
+
+
+def test_ddp_two_cpu_processes(tmp_path):
+    """trainer=ddp with 2 gloo processes: rank 0 publishes the model and writes one metrics.json."""
+    run = tmp_path / "ddp"
+    run_cli([*SMOKE, "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "fusion=lidar_only",
+             f"hydra.run.dir={run}"], tmp_path, timeout=300)
+    rec = json.loads((run / "metrics.json").read_text())
+    assert rec["status"] == "ok", rec.get("error")
+    assert rec["num_val_samples"] == 4 and len(rec["trained"]) == 1
+    assert (tmp_path / "cache" / "models" / rec["trained"][0] / "model.ckpt").is_file()

@@ -39,11 +39,19 @@ class ModelCache:
     def has(self, key: str) -> bool:
         return (self.entry(key) / MODEL).is_file()
 
-    def get_or_train(self, key: str, train: Callable[[Path], None]) -> Path:
-        """Return the entry for ``key``; if missing, run ``train(tmp_dir)`` under a lock, then publish."""
+    def get_or_train(self, key: str, train: Callable[[Path], None], scratch: Path | None = None) -> Path:
+        """Return the entry for ``key``; if missing, run ``train(tmp_dir)`` under a lock, then publish.
+
+        ``scratch``: set on secondary DDP ranks, which train alongside rank 0 (which holds the lock
+        and publishes) into this private directory and use it, publishing nothing.
+        """
         self.root.mkdir(parents=True, exist_ok=True)
         if self.has(key):
             return self.entry(key)
+        if scratch is not None:
+            scratch.mkdir(parents=True, exist_ok=True)
+            train(scratch)
+            return scratch
         with FileLock(str(self.root / f"{key}.lock")):
             if self.has(key):  # trained by a concurrent job while we waited
                 return self.entry(key)

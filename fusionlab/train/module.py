@@ -53,7 +53,7 @@ class DetectorModule(pl.LightningModule):
                     f"term {name!r} = {value.detach().cpu().tolist()}"
                 )
         self.log_dict({f"loss/{k}": v.detach() for k, v in losses.items()}, batch_size=batch.size,
-                      on_step=True, on_epoch=True, prog_bar=False)
+                      on_step=True, on_epoch=True, prog_bar=False, sync_dist=True)
         self.log("lr", self.trainer.optimizers[0].param_groups[0]["lr"], on_step=True, on_epoch=False,
                  batch_size=batch.size)
         return losses["total"]
@@ -93,4 +93,4 @@ class DetectorModule(pl.LightningModule):
         self.val_metrics = metrics
         scalars = {f"val/{k}": float(metrics[k]) for k in ("mAP", "NDS", "mATE", "mASE", "mAOE", "mAVE", "mAAE")}
         scalars.update({f"val_AP/{c}": float(v["AP"]) for c, v in metrics["per_class"].items()})
-        self.log_dict(scalars, sync_dist=False, rank_zero_only=True)
+        self.log_dict(scalars, sync_dist=True)  # identical on every rank (gathered above)
