@@ -1,0 +1,138 @@
+"""The paper's training protocol at smoke size: LR shape, noise only in the last epoch, resuming
+the clean model for the augmented variant, the finite-loss guard, corruption isolation."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import lightning.pytorch as pl
+import pytest
+import torch
+
+from fusionlab import experiment
+from fusionlab.corrupt import build_augment
+from fusionlab.data.datamodule import FusionDataModule
+from fusionlab.train.callbacks import LastEpochNoise
+from fusionlab.train.schedule import lr_factor
+
+
+class LRRecorder(pl.Callback):
+    def __init__(self):
+        self.lrs: dict[int, list[float]] = {}
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        lr = trainer.optimizers[0].param_groups[0]["lr"]
+        self.lrs.setdefault(trainer.current_epoch, []).append(lr)
+
+
+def test_lr_factor_paper_shape():
+    got = [lr_factor(e * 10, 10, 6, [0.5, 0.8333333333], 0.1, 0, 1e-3) for e in range(6)]
+    assert got == pytest.approx([1, 1, 1, 0.1, 0.1, 0.01])
+    warm = [lr_factor(s, 10, 6, [0.5, 0.8333333333], 0.1, 5, 1e-3) for s in range(7)]
+    assert warm[0] == pytest.approx(1e-3) and warm[5] == 1.0 and all(a < b for a, b in zip(warm[:5], warm[1:6]))
+
+
+def test_lr_per_epoch_follows_schedule(compose_cfg, tmp_path, monkeypatch):
+    cfg = compose_cfg("experiment=smoke", "fusion=lidar_only", "schedule.epochs=6", "schedule.pretrain=false",
+                      "schedule.warmup_epochs=0", "schedule.batch_size=4")
+    ctx = experiment.make_context(cfg, tmp_path)
+    rec = LRRecorder()
+    monkeypatch.setattr(experiment, "SaveBeforeFinalEpoch", lambda path: rec)
+    experiment.train_model(ctx, "lidar_only", cfg.augment, tmp_path, "lr-test")
+    per_epoch = [rec.lrs[e] for e in range(6)]
+    for epoch, lrs in enumerate(per_epoch):
+        expected = 1e-3 * 0.1 ** ((epoch >= 3) + (epoch >= 5))
+        assert lrs == pytest.approx([expected] * len(lrs)), (epoch, lrs)
+
+
+class NoiseProbe(pl.LightningModule):
+    """Records, per epoch, whether training and validation samples carried misalignment."""
+
+    def __init__(self):
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.zeros(1))
+        self.train_seen: dict[int, set[bool]] = {}
+        self.val_seen: set[bool] = set()
+
+    def training_step(self, batch, batch_idx):
+        flags = {bool(s.applied.get("misalign")) for s in batch.samples}
+        self.train_seen.setdefault(self.current_epoch, set()).update(flags)
+        return (self.w**2).sum()
+
+    def validation_step(self, batch, batch_idx):
+        self.val_seen.update(bool(s.applied.get("misalign")) for s in batch.samples)
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.1)
+
+
+def _noise_datamodule(compose_cfg, tmp_path, workers: int) -> FusionDataModule:
+    cfg = compose_cfg("experiment=smoke", "augment=last_epoch_noise")
+    ctx = experiment.make_context(cfg, tmp_path)
+    return FusionDataModule(ctx.samples, ctx.train_keys, ctx.val_keys, cfg.backbone.image_size, 4, workers,
+                            0, train_noise=build_augment(cfg.augment))
+
+
+@pytest.mark.parametrize("epochs", [3, 1])
+def test_noise_only_in_final_epoch_and_reaches_workers(compose_cfg, tmp_path, epochs):
+    dm = _noise_datamodule(compose_cfg, tmp_path, workers=1)
+    probe = NoiseProbe()
+    trainer = pl.Trainer(max_epochs=epochs, callbacks=[LastEpochNoise(dm, 1)], logger=False,
+                         enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                         num_sanity_val_steps=0)
+    trainer.fit(probe, datamodule=dm)
+    assert probe.train_seen == {e: {e == epochs - 1} for e in range(epochs)}
+    assert probe.val_seen == {False}
+
+
+def test_augmented_model_resumes_clean_checkpoint(compose_cfg, tmp_path):
+    clean = experiment.run(compose_cfg("experiment=smoke", "fusion=conv_se", "schedule.epochs=3"), tmp_path / "a")
+    aug = experiment.run(compose_cfg("experiment=smoke", "fusion=conv_se", "schedule.epochs=3",
+                                     "augment=last_epoch_noise"), tmp_path / "b")
+    assert clean["status"] == aug["status"] == "ok"
+    info = json.loads((Path(aug["checkpoint"]).parent / "train.json").read_text())
+    assert info["resumed_from"].endswith("before_final.ckpt")
+    assert Path(info["resumed_from"]).parent == Path(clean["checkpoint"]).parent
+    assert aug["checkpoint"] != clean["checkpoint"]
+
+
+def test_non_finite_loss_names_step_and_term(compose_cfg, tmp_path, monkeypatch):
+    from fusionlab.model.detector import Detector
+
+    real = Detector.forward
+
+    def poisoned(self, batch):
+        losses = real(self, batch)
+        losses["size"] = losses["size"] * math.nan
+        return losses
+
+    monkeypatch.setattr(Detector, "forward", poisoned)
+    rec = experiment.run(compose_cfg("experiment=smoke", "fusion=lidar_only", "seed=123"), tmp_path)
+    assert rec["status"] == "failed"
+    assert "global step 0" in rec["error"] and "'size'" in rec["error"]
+    assert json.loads((tmp_path / "metrics.json").read_text())["status"] == "failed"
+
+
+MISALIGN = ["none", "trans10", "trans100", "rot1", "rot3", "trans10_rot1"]
+LIDAR = ["none", "layers16", "layers4", "layers1", "points90", "points80", "points50"]
+
+
+def _metrics(compose_cfg, tmp_path, fusion, corruption):
+    rec = experiment.run(compose_cfg("experiment=smoke", f"fusion={fusion}", f"corruption={corruption}"),
+                         tmp_path / f"{fusion}-{corruption}")
+    assert rec["status"] == "ok", rec.get("error")
+    return rec
+
+
+def test_lidar_only_ignores_misalignment(compose_cfg, tmp_path):
+    recs = [_metrics(compose_cfg, tmp_path, "lidar_only", c) for c in MISALIGN]
+    assert all(r["metrics"] == recs[0]["metrics"] for r in recs)
+    assert recs[2]["applied"]["trans_norm_mean_m"] > 0.3  # the corruption did run
+
+
+def test_camera_only_ignores_lidar_corruption(compose_cfg, tmp_path):
+    recs = [_metrics(compose_cfg, tmp_path, "camera_only", c) for c in LIDAR]
+    assert all(r["metrics"] == recs[0]["metrics"] for r in recs)
+    assert recs[3]["applied"]["num_rings_kept"] == 1 and recs[6]["applied"]["points_fraction_kept_mean"] < 0.6
