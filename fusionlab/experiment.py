@@ -27,6 +27,7 @@ from .grid import BEVGrid
 from .model import build_detector
 from .train.cache import BEFORE_FINAL, INFO, MODEL, ModelCache, config_hash
 from .train.callbacks import LastEpochNoise, SaveBeforeFinalEpoch
+from .train.evaluation import make_evaluator
 from .train.module import DetectorModule
 
 log = logging.getLogger("fusionlab")
@@ -125,8 +126,13 @@ def choices_of(cfg: DictConfig) -> dict:
 
 def validate_config(cfg: DictConfig) -> None:
     """Refuse nonsense before any work, naming the key."""
-    validate_corruption(cfg.corruption)
+    corruption = validate_corruption(cfg.corruption)
     validate_augment(cfg.augment)
+    sensor = cfg.data.get("lidar_sensor")
+    if sensor and corruption.beams is not None and corruption.sensor != sensor:
+        raise ValueError(f"corruption.beams.sensor is {corruption.sensor!r} but data.lidar_sensor is {sensor!r} "
+                         f"(data={cfg.data.get('name')}): beam removal would bin another sensor's beams; "
+                         f"add corruption.beams.sensor={sensor}")
     s = cfg.schedule
     for key in ("epochs", "lidar_pretrain_epochs", "camera_pretrain_epochs", "batch_size"):
         if int(s[key]) < 1:
@@ -232,6 +238,7 @@ def _module(ctx: Context, detector, fusion: str, epochs: int, key: str) -> Detec
         weight_decay=float(s.weight_decay), epochs=epochs, milestones=list(s.milestones),
         gamma=float(s.gamma), warmup_epochs=float(s.warmup_epochs), warmup_ratio=float(s.warmup_ratio),
         channels_last=bool(ctx.cfg.trainer.get("channels_last", False)),
+        evaluator=make_evaluator(str(ctx.cfg.data.eval), ctx.classes, ctx.reader),
         hparams={"fusion": fusion, "cache_key": key, "signature": detector.signature(),
                  "choices": choices_of(ctx.cfg)},
     )

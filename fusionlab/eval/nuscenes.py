@@ -106,12 +106,18 @@ _CVPR_RANGE = {"car": 50, "truck": 50, "bus": 50, "trailer": 50, "construction_v
                "pedestrian": 40, "motorcycle": 40, "bicycle": 40, "traffic_cone": 30, "barrier": 30}
 _SYNTH_RANGE = {"car": 32, "truck": 32, "pedestrian": 28, "bicycle": 28, "traffic_cone": 24,
                 "barrier": 24}
+# KITTI's front area: cars to 70 m (the x range of the usual KITTI detectors, 69.12 m),
+# pedestrians and cyclists to 50 m (they are labelled and seen at shorter range).
+KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist")
+_KITTI_RANGE = {"Car": 70, "Pedestrian": 50, "Cyclist": 50}
 
 PRESETS: dict[str, DetectionConfig] = {
     # The devkit's detection_cvpr_2019.json.
     "detection_cvpr_2019": DetectionConfig(NUSCENES_CLASSES, _CVPR_RANGE, name="detection_cvpr_2019"),
     # The synthetic world covers [-32, 32] m; ranges scaled down like the nuScenes ones.
     "synthetic": DetectionConfig(SYNTHETIC_CLASSES, _SYNTH_RANGE, name="synthetic"),
+    # The nuScenes-style part of KITTI evaluation (NDS, TP errors; fusionlab.train.evaluation).
+    "kitti": DetectionConfig(KITTI_CLASSES, _KITTI_RANGE, name="kitti"),
 }
 
 

@@ -8,7 +8,7 @@ import lightning.pytorch as pl
 import torch
 
 from ..data.batch import Batch
-from .evaluation import evaluate_boxes, gt_boxes_of, pred_boxes_of
+from .evaluation import make_evaluator
 from .schedule import lr_factor
 
 
@@ -26,10 +26,13 @@ class DetectorModule(pl.LightningModule):
 
     def __init__(self, detector: torch.nn.Module, classes: list[str], eval_preset: str, *, lr: float,
                  betas, weight_decay: float, epochs: int, milestones, gamma: float, warmup_epochs: float,
-                 warmup_ratio: float, hparams: dict | None = None, channels_last: bool = False):
+                 warmup_ratio: float, hparams: dict | None = None, channels_last: bool = False,
+                 evaluator=None):
         super().__init__()
         self.detector = detector
         self.classes, self.eval_preset = list(classes), eval_preset
+        # gt_of(sample), pred_of(pred), __call__(gt, pred) -> metrics (fusionlab.train.evaluation)
+        self.evaluator = evaluator if evaluator is not None else make_evaluator(eval_preset, self.classes)
         self.opt = dict(lr=lr, betas=tuple(betas), weight_decay=weight_decay, epochs=epochs,
                         milestones=list(milestones), gamma=gamma, warmup_epochs=warmup_epochs,
                         warmup_ratio=warmup_ratio)
@@ -76,8 +79,8 @@ class DetectorModule(pl.LightningModule):
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
         for sample, pred in zip(batch.samples, self.detector.predict(batch)):
-            self._gt[sample.key] = gt_boxes_of(sample, self.classes)
-            self._pred[sample.key] = pred_boxes_of(pred, self.classes)
+            self._gt[sample.key] = self.evaluator.gt_of(sample)
+            self._pred[sample.key] = self.evaluator.pred_of(pred)
             self.applied.append(sample.applied)
 
     def on_validation_epoch_end(self) -> None:
@@ -89,7 +92,7 @@ class DetectorModule(pl.LightningModule):
             torch.distributed.all_gather_object(gathered, (gt, pred))
             gt = {k: v for g, _ in gathered for k, v in g.items()}
             pred = {k: v for _, p in gathered for k, v in p.items()}
-        metrics = evaluate_boxes(gt, pred, self.eval_preset)
+        metrics = self.evaluator(gt, pred)
         self.val_metrics = metrics
         scalars = {f"val/{k}": float(metrics[k]) for k in ("mAP", "NDS", "mATE", "mASE", "mAOE", "mAVE", "mAAE")}
         scalars.update({f"val_AP/{c}": float(v["AP"]) for c, v in metrics["per_class"].items()})
