@@ -1,0 +1,37 @@
+"""The detector can learn: two fixed synthetic scenes are fitted to a high training mAP."""
+
+from __future__ import annotations
+
+import torch
+
+from fusionlab import experiment
+from fusionlab.data.batch import collate
+from fusionlab.data.transforms import resize_images
+from fusionlab.train.evaluation import evaluate_boxes, gt_boxes_of, pred_boxes_of
+
+
+def test_overfit_two_scenes(compose_cfg, tmp_path):
+    # tiny channels but the small model's 1 m cells, so cones and pedestrians get their own cells
+    cfg = compose_cfg("experiment=smoke", "backbone.bev_cell=1.0", "data.max_samples.train=2")
+    ctx = experiment.make_context(cfg, tmp_path)
+    torch.manual_seed(0)
+    det = experiment.new_detector(ctx, "lidar_only")
+    samples = [resize_images(ctx.samples.get(k), cfg.backbone.image_size) for k in ctx.train_keys]
+    batch = collate(samples)
+    opt = torch.optim.AdamW(det.parameters(), lr=5e-3, weight_decay=0.0)
+    det.train()
+    for step in range(300):
+        if step == 200:
+            for group in opt.param_groups:
+                group["lr"] *= 0.1
+        loss = det(batch)["total"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    det.eval()
+    with torch.no_grad():
+        preds = det.predict(batch)
+    gt = {s.key: gt_boxes_of(s, ctx.classes) for s in samples}
+    pred = {s.key: pred_boxes_of(p, ctx.classes) for s, p in zip(samples, preds)}
+    metrics = evaluate_boxes(gt, pred, "synthetic")
+    assert metrics["mAP"] >= 0.5, metrics["per_class"]
