@@ -8,7 +8,8 @@ version: object               # the object-detection layout (the only one read)
 classes: [Car, Pedestrian, Cyclist]
 bev_range: [0.0, -40.0, 80.0, 40.0]     # front half only: KITTI labels the camera's view
 z_range: [-3.0, 1.0]                     # relative to the LiDAR (mounted 1.73 m up)
-eval: kitti                              # AP_R40, BEV and 3D (fusionlab.eval.kitti)
+eval: kitti                              # AP_R40: mAP = moderate 3-D AP_R40, full table in
+                                         # metrics.kitti (docs/real_data.md)
 max_samples: {train: null, val: null}
 num_workers: 4
 lidar_sensor: ring64                     # beam table for layer removal: 64 rings, 0 = top

@@ -8,6 +8,8 @@ version: v1.0-trainval        # or v1.0-mini
 classes: [car, truck, construction_vehicle, bus, trailer, barrier, motorcycle, bicycle,
           pedestrian, traffic_cone]
 bev_range: [-50.0, -50.0, 50.0, 50.0]   # [x_min, y_min, x_max, y_max] m (paper: 400x400 pillars)
+                                         # experiment=smoke (4 m cells) needs a side that is a
+                                         # multiple of 16 m: data.bev_range=[-48,-48,48,48]
 z_range: [-5.0, 3.0]                     # relative to the LiDAR, as the paper's point range
 eval: detection_cvpr_2019                # the devkit's official 10-class preset
 max_samples: {train: null, val: null}    # null = the whole split
