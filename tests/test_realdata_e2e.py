@@ -241,3 +241,15 @@ def test_kitti_gt_reorders_the_readers_dimensions():
            "dimensions": np.array([[4.0, 1.5, 1.6]]), "location": np.array([[0, 1.5, 10.0]]),
            "rotation_y": np.zeros(1)}
     np.testing.assert_array_equal(kitti_gt(ann)["dimensions"], [[1.5, 1.6, 4.0]])  # l h w -> h w l
+
+
+def test_kitti_nds_part_covers_exactly_the_configured_classes(kitti_root):
+    r = KittiReader(kitti_root, num_rings=32, classes=["Car"])
+    ev = make_evaluator("kitti", ["Car"], r)
+    assert ev.nus.config.classes == ("Car",) and ev.nus.config.class_range == {"Car": 70.0}
+    key = r.keys("val")[0]
+    s = r.load(key)
+    m = ev({key: ev.gt_of(s)}, {key: ev.pred_of(predictions_from_boxes(s.boxes, ["Car"]))})
+    assert list(m["per_class"]) == ["Car"] and m["mAP_center"] == m["per_class"]["Car"]["AP_center"]
+    with pytest.raises(ValueError, match="not in the nuScenes-style preset"):
+        KittiEvaluator(["Van"], r)

@@ -18,7 +18,7 @@ box first on ties), because the devkit refuses samples with more.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -75,11 +75,14 @@ def _preset(name: str):
 
 
 class NuScenesStyleEvaluator:
-    """nuScenes-style metrics on LiDAR-frame boxes for one preset (synthetic, nuScenes)."""
+    """nuScenes-style metrics on LiDAR-frame boxes for one preset (synthetic, nuScenes) or
+    ``DetectionConfig``."""
 
-    def __init__(self, preset: str, classes: list[str]):
-        self.preset = str(preset)
-        self.config = _preset(self.preset)  # fails before any training for a wrong data.eval
+    def __init__(self, preset, classes: list[str]):
+        from ..eval.nuscenes import DetectionConfig
+
+        # a wrong data.eval fails here, before any training
+        self.config = preset if isinstance(preset, DetectionConfig) else _preset(str(preset))
         self.classes = list(classes)
         self.max_boxes = int(self.config.max_boxes_per_sample)
 
@@ -90,7 +93,9 @@ class NuScenesStyleEvaluator:
         return pred_boxes_of(pred, self.classes, self.max_boxes)
 
     def __call__(self, gt: dict, pred: dict) -> dict:
-        return evaluate_boxes(gt, pred, self.preset)
+        from ..eval import nuscenes
+
+        return nuscenes.evaluate(gt, pred, self.config, truncate=True)
 
 
 @dataclass(frozen=True)
@@ -146,11 +151,16 @@ class KittiEvaluator:
             raise ValueError(f"data.eval=kitti: classes {unknown} have no KITTI IoU thresholds "
                              f"(known: Car, Pedestrian, Cyclist, Van, Person_sitting, Truck)")
         self.source, self.iou = source, iou
-        self.nus = NuScenesStyleEvaluator(preset, self.classes)
-        missing = [c for c in self.classes if c not in self.nus.config.classes]
+        base = _preset(preset)
+        missing = [c for c in self.classes if c not in base.classes]
         if missing:
             raise ValueError(f"data.eval=kitti: classes {missing} are not in the nuScenes-style "
-                             f"preset {preset!r} {list(self.nus.config.classes)}")
+                             f"preset {preset!r} {list(base.classes)}")
+        # the preset's ranges for exactly data.classes, so a Car-only run is not averaged with
+        # classes it never predicts
+        sub = replace(base, classes=tuple(self.classes),
+                      class_range={c: base.class_range[c] for c in self.classes})
+        self.nus = NuScenesStyleEvaluator(sub, self.classes)
 
     def _calibration(self, key: str) -> KittiCalib:
         if hasattr(self.source, "calibration"):
