@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 import traceback
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -20,7 +21,13 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from .corrupt import build_augment, build_corruption, summarize_applied, validate_augment, validate_corruption
+from .corrupt import (
+    build_augment,
+    build_corruption,
+    summarize_applied,
+    validate_augment,
+    validate_corruption,
+)
 from .data.cache import SampleCache
 from .data.datamodule import FusionDataModule
 from .grid import BEVGrid
@@ -170,13 +177,17 @@ def make_context(cfg: DictConfig, out_dir: Path) -> Context:
         keys[split] = k
     grid = BEVGrid.from_config(cfg.data.bev_range, cfg.data.z_range, cfg.backbone.bev_cell)
     cache_root = Path(str(cfg.paths.cache_dir))
-    return Context(cfg=cfg, out_dir=out_dir, reader=reader, samples=SampleCache(reader, cache_root / "data"),
-                   grid=grid, classes=list(cfg.data.classes), train_keys=keys["train"], val_keys=keys["val"],
+    samples = SampleCache(reader, cache_root / "data")
+    needed = keys["val"] if cfg.get("mode") == "eval" else keys["train"] + keys["val"]
+    samples.prepare(needed, workers=int(cfg.data.get("num_workers", 0)), progress=_progress(cfg))
+    return Context(cfg=cfg, out_dir=out_dir, reader=reader, samples=samples, grid=grid, classes=list(cfg.data.classes), train_keys=keys["train"], val_keys=keys["val"],
                    models=ModelCache(cache_root / "models"))
 
 
 def _reset_process_state(cfg: DictConfig) -> None:
     """Seeds and threads per job: joblib reuses worker processes between jobs."""
+    # the frozen camera stream stays in eval mode on purpose (BN statistics must not move)
+    warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode")
     threads = cfg.trainer.get("num_threads")
     if threads:
         torch.set_num_threads(int(threads))

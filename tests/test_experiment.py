@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import pytest
-
 from conftest import run_cli
 
 FUSIONS = ["add", "concat", "fc", "conv", "conv_encdec", "conv_se", "ours", "lidar_only", "camera_only"]

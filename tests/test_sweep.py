@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 
 import pytest
-
 from conftest import run_cli
 
 SMOKE = ["experiment=smoke", "hydra/job_logging=disabled"]

@@ -1,7 +1,7 @@
 # The CPU default: the paper's model (backbone=paper) scaled down with the same ratios.
 # Cl = 3 x 32 = 96 (SECOND 16/32/64 + FPN 32 each), Cc = 64; 1 m BEV cells (64x64 over the
-# synthetic [-32, 32] m square), 0.5 m pillars; four 96x256 cameras. Forward GFLOP per sample
-# per fusion step: see fusionlab/model/README in the report (benchmarks measure wall time).
+# synthetic [-32, 32] m square), 0.5 m pillars; four 96x256 cameras. Speed and FLOPs per step:
+# benchmarks/bench_train.py.
 name: small
 bev_cell: 1.0
 image_size: [96, 256]     # (H, W) the images are resized to; K is scaled with them

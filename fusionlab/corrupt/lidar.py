@@ -14,6 +14,7 @@ from fractions import Fraction
 import numpy as np
 
 from ..data.sample import RING, Sample, Sweep
+from ..data.sensors import HDL32E_ELEVATIONS, HDL32E_MARGIN
 from ..seeding import rng_for
 
 # --- HDL-32E elevation bins (MIT BEVFusion / bevf `reduce_LiDAR_beams`) -----------------------
@@ -21,12 +22,6 @@ from ..seeding import rng_for
 # explicitly to -0.5353. Beam k (k >= 1) holds b[k] - 0.012 < theta < b[k-1] - 0.012 (strict).
 # Beam 0's window in that code is b[0] - 0.012 < theta < b[-1] - 0.012, i.e. empty; no preset
 # keeps it, and we refuse to select it rather than copy an empty bin.
-HDL32E_ELEVATIONS = np.empty(32)
-HDL32E_ELEVATIONS[0] = 0.1862
-for _k in range(1, 31):
-    HDL32E_ELEVATIONS[_k] = HDL32E_ELEVATIONS[_k - 1] - 0.023275
-HDL32E_ELEVATIONS[31] = -0.5353
-HDL32E_MARGIN = 0.012
 
 
 def hdl32e_window(k: int) -> tuple[float, float]:

@@ -32,6 +32,7 @@ import numpy as np
 
 from ..seeding import rng_for
 from .sample import Boxes, Sample, Sweep
+from .sensors import HDL32E_ELEVATIONS, HDL32E_MARGIN
 
 CLASSES = ("car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier")
 # Bumped whenever the generator's output changes, so cached samples are rebuilt.
@@ -40,14 +41,9 @@ GENERATOR_VERSION = 3
 # ----------------------------------------------------------------------------------------------
 # SPEC 4.1 elevation table (radians, beam 0 = top).
 
-_B = np.empty(32)
-_B[0] = 0.1862
-for _k in range(1, 31):
-    _B[_k] = _B[_k - 1] - 0.023275
-_B[31] = -0.5353
-_MARGIN = 0.012
-RING_BIN_LO = _B - _MARGIN
-RING_BIN_HI = np.concatenate([[_B[0] + 0.023275], _B[:-1]]) - _MARGIN
+_B = HDL32E_ELEVATIONS
+RING_BIN_LO = _B - HDL32E_MARGIN
+RING_BIN_HI = np.concatenate([[_B[0] + 0.023275], _B[:-1]]) - HDL32E_MARGIN
 RING_ELEVATION = (RING_BIN_LO + RING_BIN_HI) / 2  # beam k fires at its bin centre
 _RING_HALF = (RING_BIN_HI - RING_BIN_LO) / 2
 
