@@ -85,8 +85,14 @@ def test_nuscenes_export_trains_and_evaluates(work, nus_root):
     assert m["num_gt"] > 0
 
 
-def test_kitti_export_trains_and_evaluates_with_ap_r40(work, kitti_root):
-    rec = run_job(work, "kitti", ["data=kitti", f"data.root={kitti_root}", "data.reader.num_rings=32"])
+@pytest.fixture(scope="module")
+def kitti_clean(work, kitti_root) -> dict:
+    """The clean KITTI job (it trains the models the corruption job then reuses)."""
+    return run_job(work, "kitti", ["data=kitti", f"data.root={kitti_root}", "data.reader.num_rings=32"])
+
+
+def test_kitti_export_trains_and_evaluates_with_ap_r40(kitti_clean):
+    rec = kitti_clean
     m = assert_ok(rec)
     assert m["config"] == "kitti"
     classes = ["Car", "Pedestrian", "Cyclist"]
@@ -100,7 +106,7 @@ def test_kitti_export_trains_and_evaluates_with_ap_r40(work, kitti_root):
     assert table["Car"]["iou"]["3d"] == 0.7 and table["Pedestrian"]["iou"]["3d"] == 0.5
 
 
-def test_kitti_beam_removal_with_ring64_reuses_the_models(work, kitti_root):
+def test_kitti_beam_removal_with_ring64_reuses_the_models(work, kitti_root, kitti_clean):
     base = ["data=kitti", f"data.root={kitti_root}", "data.reader.num_rings=32", "corruption=layers4"]
     rec = run_job(work, "kitti_layers4", [*base, "corruption.beams.sensor=ring64"])
     assert_ok(rec)
