@@ -413,6 +413,14 @@ def _expected_cells(root: Path, rows: list[dict[str, Any]]) -> set[tuple[str, st
     }
 
 
+def expected_cells(sweep_dir: str | Path, rows: list[dict[str, Any]]) -> set[tuple[str, str]]:
+    """(method, corruption) cells ``sweep_dir``'s multirun.yaml asked for (empty if unknown).
+
+    Public for callers that pool several sweeps (fusionlab.results) and need each one's grid.
+    """
+    return _expected_cells(Path(sweep_dir), rows)
+
+
 # --------------------------------------------------------------------------------------------
 # The table
 # --------------------------------------------------------------------------------------------
