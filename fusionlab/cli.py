@@ -8,7 +8,7 @@ import hydra
 from omegaconf import DictConfig
 
 # Resolved from this file, not the working directory, so imports and console scripts work too.
-CONFIG_DIR = str((Path(__file__).resolve().parent.parent / "conf"))
+CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")

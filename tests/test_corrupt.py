@@ -504,7 +504,7 @@ def test_every_preset_exists_with_one_schema():
         "points50": (0, 0, None, 0.5),
     }
     for name in PRESETS:
-        raw = OmegaConf.to_container(OmegaConf.load(CONF / "corruption" / f"{name}.yaml"))
+        raw = OmegaConf.to_container(OmegaConf.load(CONF / "corruption" / f"{name}.yaml"), resolve=True)
         assert set(raw) == {"name", "misalign", "beams", "points"} and raw["name"] == name
         assert set(raw["misalign"]) == {"trans", "rot", "space"}
         assert set(raw["beams"]) == {"keep", "sensor"} and set(raw["points"]) == {"keep"}

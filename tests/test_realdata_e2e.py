@@ -108,13 +108,14 @@ def test_kitti_export_trains_and_evaluates_with_ap_r40(kitti_clean):
 
 def test_kitti_beam_removal_with_ring64_reuses_the_models(work, kitti_root, kitti_clean):
     base = ["data=kitti", f"data.root={kitti_root}", "data.reader.num_rings=32", "corruption=layers4"]
-    rec = run_job(work, "kitti_layers4", [*base, "corruption.beams.sensor=ring64"])
+    rec = run_job(work, "kitti_layers4", base)  # the beam table follows data.lidar_sensor
     assert_ok(rec)
     assert rec["trained"] == []  # the clean job's models, from the cache
     assert rec["applied"]["rings_kept"] == [1, 9, 17, 25]
     assert 0 < rec["applied"]["points_fraction_kept_mean"] < 0.5
-    # the 32-beam elevation table on a ring64 dataset is refused, naming the fix
-    bad = run_job(work, "kitti_layers4_wrong_table", base, check=False)
+    # the 32-beam elevation table forced onto a ring64 dataset is refused, naming the fix
+    bad = run_job(work, "kitti_layers4_wrong_table", [*base, "corruption.beams.sensor=hdl32e_elevation"],
+                  check=False)
     assert bad["status"] == "failed" and "corruption.beams.sensor=ring64" in bad["error"]
 
 

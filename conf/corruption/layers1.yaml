@@ -1,5 +1,5 @@
 # LiDAR beam removal 32 -> 1 (beam 9 from the top, about -1.3 degrees)
 name: layers1
 misalign: {trans: 0.0, rot: 0.0, space: metric}   # trans: metres (U(-a,a)^3), rot: degrees (U(-b,b)^3)
-beams: {keep: 1, sensor: hdl32e_elevation}    # keep: 16 | 4 | 1 (null = all beams)
+beams: {keep: 1, sensor: "${oc.select:data.lidar_sensor,hdl32e_elevation}"}    # keep: 16 | 4 | 1 (null = all beams)
 points: {keep: null}                             # fraction of points kept per sweep, in (0, 1]

@@ -1,5 +1,5 @@
 # random point reduction: keep round(0.5 N) points per sweep
 name: points50
 misalign: {trans: 0.0, rot: 0.0, space: metric}   # trans: metres (U(-a,a)^3), rot: degrees (U(-b,b)^3)
-beams: {keep: null, sensor: hdl32e_elevation}    # keep: 16 | 4 | 1 (null = all beams)
+beams: {keep: null, sensor: "${oc.select:data.lidar_sensor,hdl32e_elevation}"}    # keep: 16 | 4 | 1 (null = all beams)
 points: {keep: 0.5}                             # fraction of points kept per sweep, in (0, 1]
