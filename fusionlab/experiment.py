@@ -40,6 +40,7 @@ from .train.module import DetectorModule
 log = logging.getLogger("fusionlab")
 
 STREAMS = ("lidar_only", "camera_only")
+NOT_TRAINING_DATA_KEYS = ("num_workers", "progress", "verbose", "index_dir", "lidar_sensor")
 CHOICE_GROUPS = ("data", "backbone", "fusion", "corruption", "augment", "schedule", "trainer")
 
 
@@ -153,7 +154,9 @@ def validate_config(cfg: DictConfig) -> None:
 def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -> dict:
     """The part of the config that determines a trained model (the cache key's content)."""
     data = OmegaConf.to_container(cfg.data, resolve=True)
-    data.pop("num_workers", None)
+    for key in NOT_TRAINING_DATA_KEYS:  # how samples are fetched or shown, not what they are
+        data.pop(key, None)
+        data.get("reader", {}).pop(key, None)
     data.get("max_samples", {}).pop("val", None)
     aug = build_augment(augment)
     aug = "none" if aug.is_identity else asdict(aug)
@@ -180,7 +183,8 @@ def make_context(cfg: DictConfig, out_dir: Path) -> Context:
     samples = SampleCache(reader, cache_root / "data")
     needed = keys["val"] if cfg.get("mode") == "eval" else keys["train"] + keys["val"]
     samples.prepare(needed, workers=int(cfg.data.get("num_workers", 0)), progress=_progress(cfg))
-    return Context(cfg=cfg, out_dir=out_dir, reader=reader, samples=samples, grid=grid, classes=list(cfg.data.classes), train_keys=keys["train"], val_keys=keys["val"],
+    return Context(cfg=cfg, out_dir=out_dir, reader=reader, samples=samples, grid=grid,
+                   classes=list(cfg.data.classes), train_keys=keys["train"], val_keys=keys["val"],
                    models=ModelCache(cache_root / "models"))
 
 
