@@ -1,0 +1,322 @@
+"""docs/results.md generation: hand-made sweeps (one per seed) -> checks, claims and document."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fusionlab import results
+from fusionlab.results import FAIL, INCONCLUSIVE, NOT_REPRODUCED, PASS, REPRODUCED, UNCLEAR
+
+REPO = Path(__file__).resolve().parents[1]
+
+MIS_METHODS = ["add", "concat", "fc", "conv", "conv_encdec", "conv_se", "ours", "ours_aug"]
+MIS_CORRS = ["none", "trans10", "trans100", "rot1", "rot3", "trans10_rot1"]
+ROB_METHODS = ["lidar_only", "camera_only", "conv_se", "ours", "ours_aug"]
+ROB_CORRS = ["none", "layers16", "layers4", "layers1", "points90", "points80", "points50"]
+GRID_OF = {"misalignment": (MIS_METHODS, MIS_CORRS), "robustness": (ROB_METHODS, ROB_CORRS)}
+
+# A world in which every sensor check passes and every claim holds (mAP points, seed offset 0).
+CLEAN = {"add": 50.0, "concat": 45.0, "fc": 49.0, "conv": 48.0, "conv_encdec": 47.0,
+         "conv_se": 55.0, "ours": 53.0, "ours_aug": 55.5, "lidar_only": 45.0,
+         "camera_only": 30.0}
+MIS_DROP = dict(zip(MIS_CORRS[1:], (0.02, 0.20, 0.05, 0.15, 0.06)))
+MIS_SCALE = {"ours": 0.5, "ours_aug": 0.4}
+ROB_KEEP = dict(zip(ROB_CORRS[1:], (0.9, 0.6, 0.5, 0.97, 0.93, 0.8)))
+LAYERS1_KEEP = {"lidar_only": 0.2, "camera_only": 1.0, "conv_se": 0.5, "ours": 0.55,
+                "ours_aug": 0.55}
+
+
+def good_world() -> dict[str, dict[tuple[str, str], float]]:
+    mis = {}
+    for m in MIS_METHODS:
+        mis[(m, "none")] = CLEAN[m]
+        for c, d in MIS_DROP.items():
+            mis[(m, c)] = CLEAN[m] * (1 - d * MIS_SCALE.get(m, 1.0))
+    rob = {}
+    for m in ROB_METHODS:
+        rob[(m, "none")] = CLEAN[m]
+        for c, k in ROB_KEEP.items():
+            rob[(m, c)] = CLEAN[m] * (LAYERS1_KEEP[m] if c == "layers1" else k)
+    return {"misalignment": mis, "robustness": rob}
+
+
+def bad_world() -> dict[str, dict[tuple[str, str], float]]:
+    """Every check fails and every claim is contradicted, by margins far above the noise."""
+    w = good_world()
+    mis, rob = w["misalignment"], w["robustness"]
+    rob[("conv_se", "none")] = 46.0            # (a) only 1 point above lidar_only
+    mis[("conv_se", "trans10")] = 55.0 - 4.0   # (b) trans10 loses more than trans100 ...
+    mis[("conv_se", "trans100")] = 55.0 - 2.0  # ... which loses < 3
+    rob[("lidar_only", "layers1")] = 0.4 * 45  # (c) LiDAR keeps 40 % with one layer
+    mis[("ours", "none")] = 58.0               # ours best on clean, not conv_se ...
+    for c, d in MIS_DROP.items():              # ... and drops the most
+        mis[("ours", c)] = 58.0 * (1 - 1.5 * d)
+    rob[("ours_aug", "points50")] = rob[("ours", "points50")] - 3.0  # augmentation hurts
+    mis[("concat", "none")] = 52.0             # concat above add, fc and conv
+    return w
+
+
+def make_sweep(root: Path, kind: str, values: dict[tuple[str, str], float], seed: int,
+               offset: float = 0.0, skip: tuple = (), fail: tuple = (),
+               commit: str = "abc123", machine: dict | None = None,
+               train_s: float = 100.0) -> Path:
+    """A sweep dir as ``python -m fusionlab -m experiment=<kind>_grid seed=S`` leaves it."""
+    methods, corrs = GRID_OF[kind]
+    root.mkdir(parents=True)
+    (root / "multirun.yaml").write_text(json.dumps({"hydra": {
+        "sweeper": {"params": {"method": ",".join(methods), "corruption": ",".join(corrs)}},
+        "overrides": {"hydra": [f"hydra.sweep.dir={root}", "hydra.mode=MULTIRUN"],
+                      "task": [f"experiment={kind}_grid", f"seed={seed}"]},
+        "runtime": {"cwd": "/somewhere"},
+    }}))  # JSON is YAML
+    num = 0
+    for method in methods:
+        fusion, augment = (method[:-4], "last_epoch_noise") if method.endswith("_aug") \
+            else (method, "none")
+        for corruption in corrs:
+            overrides = [f"method={method}", f"corruption={corruption}",
+                         f"experiment={kind}_grid", f"seed={seed}"]
+            job = root / f"{num}_{','.join(sorted(overrides))}"
+            num += 1
+            (job / ".hydra").mkdir(parents=True)
+            (job / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
+            if (method, corruption) in skip:
+                continue
+            doc = {"status": "ok", "git_commit": commit,
+                   "choices": {"data": "synthetic", "backbone": "small", "fusion": fusion,
+                               "corruption": corruption, "augment": augment, "seed": seed},
+                   "timing": {"train_s": train_s if corruption == "none" else 0.0,
+                              "eval_s": 2.0, "total_s": 3.0}}
+            if machine:
+                doc["machine"] = machine
+            if (method, corruption) in fail:
+                doc.update(status="failed", error="RuntimeError: boom")
+            else:
+                mAP = (values[(method, corruption)] + offset) / 100.0
+                doc["metrics"] = {"mAP": mAP, "NDS": mAP}
+            (job / "metrics.json").write_text(json.dumps(doc))
+    return root
+
+
+def make_world(tmp: Path, world, offsets=(-0.5, 0.0, 0.5), kinds=("misalignment", "robustness"),
+               **kw) -> dict[str, list[Path]]:
+    """One sweep per kind and seed; seed s adds offsets[s] points everywhere."""
+    dirs: dict[str, list[Path]] = {}
+    for kind in kinds:
+        for seed, off in enumerate(offsets):
+            dirs.setdefault(kind, []).append(
+                make_sweep(tmp / f"{kind}_seed{seed}", kind, world[kind], seed, off, **kw))
+    return dirs
+
+
+def grids(dirs):
+    return (results.load_grid("misalignment", dirs.get("misalignment", [])),
+            results.load_grid("robustness", dirs.get("robustness", [])))
+
+
+def verdicts(items) -> dict[str, str]:
+    return {v.key: v.verdict for v in items}
+
+
+def test_good_world_passes_everything_with_mean_std(tmp_path):
+    mis, rob = grids(make_world(tmp_path, good_world()))
+    assert mis.seeds == [0, 1, 2] and rob.seeds == [0, 1, 2]
+    s = mis.stat(mis.method("conv_se"), "none")
+    assert (round(s.mean, 6), round(s.std, 6), s.n) == (55.0, 0.5, 3)
+    assert verdicts(results.sensor_checks(mis, rob)) == {"a": PASS, "b": PASS, "c": PASS}
+    claims = verdicts(results.paper_claims(mis, rob))
+    assert claims == {"clean": REPRODUCED, "robust": REPRODUCED, "aug": REPRODUCED,
+                      "concat": REPRODUCED}
+    text = results.render(mis, rob, tmp_path / "img", tmp_path / "results.md")
+    assert "| conv_se | mAP | <u>55.00 ± 0.50</u> |" in text  # second to ours + aug 55.50
+    assert "ΔmAP" in text and "Cells with several seeds show mean ± sample std" in text
+    assert "None: every expected cell has a finished job" in text
+
+
+def test_bad_world_fails_everything(tmp_path):
+    mis, rob = grids(make_world(tmp_path, bad_world()))
+    checks = {v.key: v for v in results.sensor_checks(mis, rob)}
+    assert {k: v.verdict for k, v in checks.items()} == {"a": FAIL, "b": FAIL, "c": FAIL}
+    b = "\n".join(checks["b"].lines)
+    assert "loss at trans100: 55.00 − 53.00 = 2.00 points" in b and "too small" in b
+    assert "loss(trans10) = 4.00 <= loss(trans100) = 2.00 + tol 1.00 (2 x seed std)" in b
+    assert "violated" in b and "loss(rot1)" in b and b.count("violated") == 1
+    assert "lidar_only: 18.00 / 45.00 = 40.0% kept" in checks["c"].lines[0]
+    claims = {v.key: v for v in results.paper_claims(mis, rob)}
+    assert {k: v.verdict for k, v in claims.items()} == {
+        "clean": NOT_REPRODUCED, "robust": NOT_REPRODUCED, "aug": NOT_REPRODUCED,
+        "concat": NOT_REPRODUCED}
+    assert "margin -3.00 points: conv_se 55.00 vs next best ours 58.00" in claims["clean"].summary
+    assert "smallest gain -3.00 points at robustness/points50" in claims["aug"].summary
+    assert "margin -4.00 points: concat 52.00 vs next worst conv 48.00" in claims["concat"].summary
+
+
+def test_one_seed_rules(tmp_path):
+    w = good_world()
+    mis_v = w["misalignment"]
+    mis_v[("ours", "none")] = 54.5       # conv_se ahead by 0.5 < 1 point: inconclusive
+    mis_v[("conv_se", "trans10")] = 55.0 - 11.4  # loss 11.4 vs trans100's 11.0: within 0.5
+    mis, rob = grids(make_world(tmp_path, w, offsets=(0.0,)))
+    checks = {v.key: v for v in results.sensor_checks(mis, rob)}
+    assert checks["a"].verdict == INCONCLUSIVE and "one seed" in checks["a"].summary
+    assert checks["b"].verdict == PASS
+    assert "+ tol 0.50 (one seed): ok" in "\n".join(checks["b"].lines)
+    claims = {v.key: v for v in results.paper_claims(mis, rob)}
+    assert claims["clean"].verdict == UNCLEAR
+    assert "threshold 1.00 (one seed)" in claims["clean"].summary
+    assert claims["concat"].verdict == REPRODUCED  # 3 points > 1
+
+    worse = good_world()
+    worse["robustness"][("conv_se", "none")] = 47.0  # 2 points over lidar_only
+    worse["misalignment"][("conv_se", "trans10")] = 55.0 - 11.6  # 0.6 over: violated
+    mis, rob = grids(make_world(tmp_path / "worse", worse, offsets=(0.0,)))
+    assert verdicts(results.sensor_checks(mis, rob))["a"] == FAIL
+    assert verdicts(results.sensor_checks(mis, rob))["b"] == FAIL
+
+
+def test_seed_noise_decides(tmp_path):
+    # offsets -3, 0, 3: every cell has std 3, so margins below 6 points are noise.
+    w = good_world()
+    w["robustness"][("lidar_only", "none")] = 51.0  # conv_se only 4 ahead: >= 3 but < 2 std
+    mis, rob = grids(make_world(tmp_path, w, offsets=(-3.0, 0.0, 3.0)))
+    a = results.check_fusion_helps(rob)
+    assert a.verdict == FAIL and "within 2 x seed std" in a.summary
+    assert "2 x seed std = 6.00" in a.lines[0]
+    claims = {v.key: v for v in results.paper_claims(mis, rob)}
+    assert claims["clean"].verdict == UNCLEAR  # 2 points < 6
+    assert "threshold 6.00 (2 x pooled seed std, n=3)" in claims["clean"].summary
+    assert claims["aug"].verdict == UNCLEAR and claims["concat"].verdict == UNCLEAR
+    # Relative drops barely move with a uniform offset, so robustness is still decided.
+    assert claims["robust"].verdict == REPRODUCED
+
+
+def test_check_c_reports_each_fusion_model(tmp_path):
+    w = good_world()
+    w["robustness"][("conv_se", "layers1")] = 0.1 * 55.0  # conv_se keeps less than lidar_only
+    mis, rob = grids(make_world(tmp_path, w, kinds=("robustness",)))
+    c = results.check_lidar_degradation(rob)
+    assert c.verdict == PASS and "ours keep more" in c.summary
+    assert any(line.startswith("conv_se:") and "<= lidar_only" in line for line in c.lines)
+    assert any(line.startswith("ours:") and "> lidar_only" in line for line in c.lines)
+    w["robustness"][("ours", "layers1")] = 0.1 * 53.0
+    mis, rob = grids(make_world(tmp_path / "both", w, kinds=("robustness",)))
+    c = results.check_lidar_degradation(rob)
+    assert c.verdict == FAIL and "no fusion model keeps more" in c.summary
+
+
+def test_missing_grid_and_cells_are_reported_not_fatal(tmp_path):
+    dirs = make_world(tmp_path, good_world(), kinds=("misalignment",),
+                      skip=(("ours_aug", "rot3"),), fail=(("fc", "trans10"),))
+    mis, rob = grids(dirs)
+    assert rob is None
+    checks = verdicts(results.sensor_checks(mis, rob))
+    assert checks == {"a": INCONCLUSIVE, "b": PASS, "c": INCONCLUSIVE}
+    claims = {v.key: v for v in results.paper_claims(mis, rob)}
+    # Every misalignment column supports augmentation, but rot3 and the robustness grid
+    # are not there to judge.
+    assert claims["aug"].verdict == UNCLEAR
+    assert "misalignment/rot3 missing" in claims["aug"].summary
+    assert "no robustness grid" in claims["aug"].summary
+    assert claims["robust"].verdict == UNCLEAR  # fc left out: it might be the most robust
+    out = tmp_path / "docs" / "results.md"
+    results.write_results(dirs["misalignment"], [], out)
+    text = out.read_text()
+    assert "No robustness sweep was given (`--robustness`)" in text
+    assert "- robustness: no sweep given" in text
+    assert re.search(r"- misalignment: failed: fc / trans10 \(seed 0\) in misalignment_seed0/"
+                     r"\S+: RuntimeError: boom", text)
+    assert "missing: ours + aug / rot3 (seed 2)" in text
+    assert "| misalignment | `misalignment_seed0` | 0 | 46 / 1 / 1 (of 48) |" in text
+    assert (out.parent / "img" / "misalignment.png").is_file()
+
+
+def test_empty_sweep_and_no_sweep(tmp_path):
+    (tmp_path / "empty").mkdir()
+    mis = results.load_grid("misalignment", [tmp_path / "empty"])
+    assert mis.table is None
+    text = results.render(mis, None, tmp_path / "img", tmp_path / "r.md")
+    assert "hold no job yet" in text and "- misalignment: no job found" in text
+    assert {v.verdict for v in results.paper_claims(mis, None)} == {UNCLEAR}
+    with pytest.raises(ValueError, match="at least one sweep"):
+        results.write_results([], [], tmp_path / "r.md")
+    with pytest.raises(FileNotFoundError, match="sweep directory not found"):
+        results.load_grid("robustness", [tmp_path / "nope"])
+
+
+def test_provenance_header(tmp_path):
+    dirs = make_world(tmp_path, good_world(), offsets=(0.0, 0.1), kinds=("misalignment",),
+                      commit="deadbeef-dirty")
+    for i, sweep in enumerate(dirs["misalignment"]):
+        jobs = sorted(sweep.glob("*/metrics.json"))
+        for k, path in enumerate(jobs):  # seed i: metrics.json written over 47 * 10 s
+            os.utime(path, (1_000_000 + 10 * k + 5000 * i,) * 2)
+        os.utime(sweep / "multirun.yaml", (1_000_000 - 600 + 5000 * i,) * 2)
+    mis, _ = grids(dirs)
+    text = results.render(mis, None, tmp_path / "img", tmp_path / "results.md", command="CMD")
+    assert "```\nCMD\n```" in text
+    for seed in (0, 1):
+        assert (f"python -m fusionlab -m experiment=misalignment_grid seed={seed} "
+                f"hydra.sweep.dir={tmp_path}/misalignment_seed{seed}\n") in text
+    assert "(cwd /somewhere)" in text and "Swept: method: add,concat," in text
+    assert "- `deadbeef-dirty`: 96 finished jobs" in text and "uncommitted changes" in text
+    # 8 trainings x 100 s and 48 evaluations x 2 s per seed; 470 s between first and last
+    # metrics.json, 1070 s from multirun.yaml to the last one.
+    row = next(ln for ln in text.splitlines() if "`misalignment_seed1` |" in ln)
+    assert row == ("| misalignment | `misalignment_seed1` | 1 | 48 / 0 / 0 (of 48) | 0.22 h (800 s)"
+                   " | 0.03 h (96 s) | 0.13 h (470 s) | 0.30 h (1070 s) |")
+    assert "Total over all jobs: training 0.44 h (1600 s), evaluation 0.05 h (192 s)" in text
+    assert "Seeds in the misalignment grid: 0, 1." in text
+    assert "**Machine that generated this report**" in text and "torch threads" in text
+
+    recorded = make_sweep(tmp_path / "rec", "misalignment", good_world()["misalignment"], 0,
+                          machine={"cpu": "TestCPU 9000", "cpu_count": 2})
+    text = results.render(results.load_grid("misalignment", [recorded]), None,
+                          tmp_path / "img", tmp_path / "results.md")
+    assert "Recorded by the jobs themselves" in text
+    assert "- 48 jobs: cpu TestCPU 9000, cpu_count 2" in text
+    assert "Machine that generated this report" not in text
+
+
+def test_duplicate_seed_across_pooled_sweeps_counted_once(tmp_path):
+    w = good_world()["misalignment"]
+    a = make_sweep(tmp_path / "a" / "sweep", "misalignment", w, 0)
+    b = make_sweep(tmp_path / "b" / "sweep", "misalignment", w, 0, offset=5.0)
+    mis = results.load_grid("misalignment", [a, b])
+    s = mis.stat(mis.method("conv_se"), "none")
+    assert (round(s.mean, 6), s.n) == (55.0, 1)
+    assert any(i.startswith("duplicate: conv_se / none (seed 0)") for i in mis.table.issues)
+
+
+def test_cli_writes_document_and_images(tmp_path):
+    dirs = make_world(tmp_path, good_world())
+    out = tmp_path / "docs" / "results.md"
+    env = dict(os.environ, OMP_NUM_THREADS="1", MPLBACKEND="Agg")
+    args = [sys.executable, "-m", "fusionlab.results", "--misalignment",
+            *map(str, dirs["misalignment"]), "--robustness", *map(str, dirs["robustness"]),
+            "--out", str(out), "--img-dir", str(tmp_path / "docs" / "figs")]
+    proc = subprocess.run(args, capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    text = out.read_text()
+    links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)
+    assert links == ["figs/misalignment.png", "figs/robustness.png"]
+    for link in links:
+        assert (out.parent / link).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "python -m fusionlab.results --misalignment" in text
+    assert text.count("**PASS**") == 3 and text.count("**reproduced**") == 4
+    assert "torch threads 1 (OMP_NUM_THREADS=1)" in text
+    bad = subprocess.run([sys.executable, "-m", "fusionlab.results", "--robustness",
+                          str(tmp_path / "nope"), "--out", str(tmp_path / "x.md")],
+                         capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
+    assert bad.returncode == 2 and "sweep directory not found" in bad.stderr
+    none = subprocess.run([sys.executable, "-m", "fusionlab.results", "--out",
+                           str(tmp_path / "x.md")],
+                          capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
+    assert none.returncode == 2 and "at least one sweep" in none.stderr
+    assert not (tmp_path / "x.md").exists()
