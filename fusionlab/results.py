@@ -486,7 +486,6 @@ def _rank_claim(grid: Grid | None, key: str, title: str, subject: str, pool: Seq
     margin = (me.mean - rivals[rival].mean) * (1 if highest else -1)
     verdict, rule = _decide(margin, pooled_std(me.std, rivals[rival].std),
                             min(me.n, rivals[rival].n), ONE_SEED_CLAIM_MARGIN)
-    word = "best" if highest else "worst"
     summary = (f"margin {_fmt(margin)} points: {subject} {me.mean:.2f} vs "
                f"{'next best' if highest else 'next worst'} {rival} {rivals[rival].mean:.2f}; "
                f"{rule}")
@@ -494,7 +493,6 @@ def _rank_claim(grid: Grid | None, key: str, title: str, subject: str, pool: Seq
         summary += f"; not in the grid: {', '.join(absent)}"
         if verdict == REPRODUCED:
             verdict = UNCLEAR  # an absent rival could still beat it
-    lines.insert(0, f"clean mAP (the {word} one is the claim's subject if it holds):")
     return Verdict(key, title, verdict, summary, lines)
 
 
@@ -552,7 +550,8 @@ def claim_ours_most_robust(mis: Grid | None) -> Verdict:
     one_seed_thr = 100.0 * ONE_SEED_CLAIM_MARGIN / clean_ours if clean_ours > 0 else math.inf
     verdict, rule = _decide(margin, pooled_std(spread[target][0], spread[rival][0]),
                             min(spread[target][1], spread[rival][1]), one_seed_thr)
-    summary = (f"margin {_fmt(margin)} % of clean mAP: ours drops {drops[target]:.2f} %, "
+    summary = (f"margin {_fmt(margin)} points of relative drop: ours drops "
+               f"{drops[target]:.2f} % of its clean mAP, "
                f"the least-dropping other step {rival} {rivals[rival]:.2f} %; {rule}")
     if skipped and verdict == REPRODUCED:
         verdict = UNCLEAR
@@ -586,8 +585,9 @@ def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
             decided.append(verdict)
             if worst is None or diff < worst[0]:
                 worst = (diff, f"{name}/{c}")
+            word = {REPRODUCED: "helps", NOT_REPRODUCED: "hurts", UNCLEAR: "within noise"}
             lines.append(f"{name} / {c}: ours + aug {a.mean:.2f} − ours {b.mean:.2f} = "
-                         f"{_fmt(diff)} → {verdict} ({rule})")
+                         f"{_fmt(diff)}: {word[verdict]} ({rule})")
     if not decided:
         return Verdict("aug", title, UNCLEAR, "; ".join(gaps) or "no columns", lines)
     if NOT_REPRODUCED in decided:
@@ -752,8 +752,10 @@ def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path) ->
     out.append(report.format_markdown(quiet, delta=True))
     img_dir.mkdir(parents=True, exist_ok=True)
     names = {str(r.get("data")) for r in grid.rows}
+    panels = {report._family(c) for c in grid.table.corruptions} - {"clean"}
     png = report.plot_grid(grid.table, img_dir / f"{kind}.png",
-                           names.pop() if len(names) == 1 else None)
+                           names.pop() if len(names) == 1 else None,
+                           legend_ncol=3 if len(panels) <= 1 else None)
     rel = Path(os.path.relpath(png.resolve(), out_dir.resolve())).as_posix()
     out += [f"![{kind} grid: mAP and NDS against severity]({rel})", ""]
     return out
@@ -762,7 +764,7 @@ def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path) ->
 def _verdict_section(title: str, verdicts: list[Verdict]) -> list[str]:
     out = [title, ""]
     for v in verdicts:
-        out.append(f"- **{v.verdict}**: {v.title}. {v.summary[:1].upper() + v.summary[1:]}.")
+        out.append(f"- **{v.verdict}**: {v.title} — {v.summary}.")
         out += [f"  - {line}" for line in v.lines]
     out.append("")
     return out
