@@ -22,6 +22,34 @@ SHAPES = {"center": (3,), "size": (3,), "velocity": (2,), "bbox": (4,), "dimensi
           "location": (3,)}
 
 
+
+def sample_field(boxes: Mapping, key, name: str, kind: str, tail: tuple = (), n: int | None = None,
+                 dtype=np.float64, default=None, finite: bool = False) -> np.ndarray:
+    """One field of one sample's boxes as an array of shape ``(N, *tail)``, or a ValueError
+    naming the sample and field (the one validator both evaluators use).
+
+    ``n`` pins the row count; ``default`` fills a missing field (needs ``n``); ``finite``
+    refuses NaN and inf.
+    """
+    if name not in boxes:
+        if default is not None and n is not None:
+            return np.full((n, *tail), default, dtype=dtype)
+        raise ValueError(f"{kind} sample {key!r}: missing field {name!r}")
+    try:
+        arr = np.asarray(boxes[name], dtype=dtype)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{kind} sample {key!r}: field {name!r} is not "
+                         f"{np.dtype(dtype).name}: {err}") from None
+    if arr.size == 0:
+        arr = arr.reshape((0, *tail))
+    if arr.ndim != 1 + len(tail) or arr.shape[1:] != tail or (n is not None and len(arr) != n):
+        want = f"({n if n is not None else 'N'}{''.join(f', {t}' for t in tail)})"
+        raise ValueError(f"{kind} sample {key!r}: field {name!r} has shape {arr.shape}, "
+                         f"expected {want}")
+    if finite and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{kind} sample {key!r}: field {name!r} has NaN or inf")
+    return arr
+
 def _to_json(value):
     if isinstance(value, float) and math.isnan(value):
         return None

@@ -38,11 +38,13 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Mapping
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from .geometry import bev_intersection_pairs
+from .io import sample_field
 
 DIFFICULTIES = ("easy", "moderate", "hard")
 MIN_HEIGHT = (40.0, 25.0, 25.0)
@@ -93,48 +95,28 @@ def read_kitti_label(path: str | Path) -> dict[str, np.ndarray]:
 # input
 
 
-def _get(b: Mapping, key, name: str, kind: str, tail: tuple, n: int | None, dtype=np.float64,
-         default=None) -> np.ndarray:
-    if name not in b:
-        if default is not None:
-            return np.full((n, *tail), default, dtype=dtype)
-        raise ValueError(f"kitti {kind} sample {key!r}: missing field {name!r}")
-    try:
-        arr = np.asarray(b[name], dtype=dtype)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"kitti {kind} sample {key!r}: field {name!r}: {err}") from None
-    if arr.size == 0:
-        arr = arr.reshape((0, *tail))
-    if arr.shape[1:] != tail or arr.ndim != 1 + len(tail) or (n is not None and len(arr) != n):
-        raise ValueError(f"kitti {kind} sample {key!r}: field {name!r} has shape {arr.shape}, "
-                         f"expected ({n if n is not None else 'N'}{''.join(f', {t}' for t in tail)})")
-    if dtype is np.float64 and not np.all(np.isfinite(arr)):
-        raise ValueError(f"kitti {kind} sample {key!r}: field {name!r} has NaN or inf")
-    return arr
-
-
 def _flatten(boxes: Mapping, keys: list, kind: str) -> dict[str, np.ndarray]:
     parts: dict[str, list] = {}
     for s, key in enumerate(keys):
         b = boxes[key]
         if not isinstance(b, Mapping):
             raise ValueError(f"kitti {kind} sample {key!r}: expected a dict of arrays")
-        name = _get(b, key, "name", kind, (), None, dtype=object)
+        label = f"kitti {kind}"
+        name = sample_field(b, key, "name", label, dtype=object)
         n = len(name)
+        get = partial(sample_field, b, key, kind=label, n=n, finite=True)
         row = {"sample": np.full(n, s, np.int64),
                "name": np.array([str(x).lower() for x in name], dtype=object),
                "dontcare": np.array([str(x) == "DontCare" for x in name], dtype=bool),
-               "bbox": _get(b, key, "bbox", kind, (4,), n),
-               "dimensions": _get(b, key, "dimensions", kind, (3,), n),
-               "location": _get(b, key, "location", kind, (3,), n),
-               "rotation_y": _get(b, key, "rotation_y", kind, (), n),
-               "alpha": _get(b, key, "alpha", kind, (), n, default=-10.0)}
+               "bbox": get("bbox", tail=(4,)), "dimensions": get("dimensions", tail=(3,)),
+               "location": get("location", tail=(3,)), "rotation_y": get("rotation_y"),
+               "alpha": get("alpha", default=-10.0)}
         if kind == "gt":
-            row["truncated"] = _get(b, key, "truncated", kind, (), n)
-            row["occluded"] = _get(b, key, "occluded", kind, (), n)
+            row["truncated"] = get("truncated")
+            row["occluded"] = get("occluded")
             row["score"] = np.zeros(n)
         else:
-            row["score"] = _get(b, key, "score", kind, (), n)
+            row["score"] = get("score")
         live = ~row["dontcare"]
         if np.any(row["dimensions"][live] <= 0):
             raise ValueError(f"kitti {kind} sample {key!r}: field 'dimensions' has non-positive entries")

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .geometry import scale_iou, yaw_diff
+from .io import sample_field
 
 NUSCENES_CLASSES = (
     "car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle",
@@ -158,21 +159,6 @@ class _Table:
         return _Table(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
 
 
-def _field(boxes: Mapping, key: str, name: str, kind: str, shape_tail: tuple, dtype=np.float64):
-    if name not in boxes:
-        raise ValueError(f"{kind} sample {key!r}: missing field {name!r}")
-    try:
-        arr = np.asarray(boxes[name], dtype=dtype)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{kind} sample {key!r}: field {name!r} is not {np.dtype(dtype).name}: {err}") from None
-    if arr.size == 0:
-        arr = arr.reshape((0, *shape_tail))
-    if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail:
-        want = "(N)" if not shape_tail else f"(N, {', '.join(map(str, shape_tail))})"
-        raise ValueError(f"{kind} sample {key!r}: field {name!r} has shape {arr.shape}, expected {want}")
-    return arr
-
-
 def _flatten(boxes: Mapping, keys: Sequence, kind: str, cfg: DetectionConfig, truncate: bool) -> _Table:
     """Concatenate the samples' arrays; shapes per sample, values checked in bulk."""
     fields = ["center", "size", "yaw", "velocity", "name", "attribute",
@@ -189,7 +175,7 @@ def _flatten(boxes: Mapping, keys: Sequence, kind: str, cfg: DetectionConfig, tr
             if name == "attribute" and name not in b:
                 arr = np.full(n, "", dtype=object)
             else:
-                arr = _field(b, key, name, kind, tails.get(name, ()),
+                arr = sample_field(b, key, name, kind, tails.get(name, ()),
                              dtype=object if name in ("name", "attribute") else np.float64)
             if n is None:
                 n = len(arr)
