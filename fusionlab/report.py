@@ -740,11 +740,10 @@ def format_latex(table: Table, delta: bool = False, caption: str | None = None) 
 # --------------------------------------------------------------------------------------------
 
 
-def plot_grid(table: Table, path: str | Path, data_name: str | None = None,
-              legend_ncol: int | None = None) -> Path:
+def plot_grid(table: Table, path: str | Path, data_name: str | None = None) -> Path:
     """Metric vs severity, one line per method, one panel per corruption family (Agg, no GUI).
 
-    ``legend_ncol`` caps the legend's columns (default 5); a one-panel figure needs fewer.
+    The legend gets about 1.1 columns per inch of figure width, so it is never clipped.
     """
     from matplotlib import rc_context
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -803,7 +802,7 @@ def plot_grid(table: Table, path: str | Path, data_name: str | None = None,
                 if row == 0:
                     ax.set_title(FAMILY_TITLES[fam])
         labels = [m for m in table.methods if m in handles]
-        ncol = max(1, min(len(labels), legend_ncol or 5))
+        ncol = max(1, min(len(labels), int(fig.get_figwidth() / 1.1)))
         if labels:
             fig.legend([handles[m] for m in labels], labels, loc="lower center", ncol=ncol,
                        fontsize=8, bbox_to_anchor=(0.5, 0.0))

@@ -752,10 +752,8 @@ def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path) ->
     out.append(report.format_markdown(quiet, delta=True))
     img_dir.mkdir(parents=True, exist_ok=True)
     names = {str(r.get("data")) for r in grid.rows}
-    panels = {report._family(c) for c in grid.table.corruptions} - {"clean"}
     png = report.plot_grid(grid.table, img_dir / f"{kind}.png",
-                           names.pop() if len(names) == 1 else None,
-                           legend_ncol=3 if len(panels) <= 1 else None)
+                           names.pop() if len(names) == 1 else None)
     rel = Path(os.path.relpath(png.resolve(), out_dir.resolve())).as_posix()
     out += [f"![{kind} grid: mAP and NDS against severity]({rel})", ""]
     return out
