@@ -1,10 +1,12 @@
 # The paper's protocol (SPEC 3): pretrain a LiDAR-only and a camera-only detector (24:36 epochs
-# in the paper, scaled here), then train the fusion model 6 epochs with the camera frozen.
+# in the paper), then train the fusion model 6 epochs with the camera frozen. At the CPU scale the
+# LiDAR stream needs the longer pretraining: after 6 epochs it had learned cars only (val mAP 8.9,
+# AP 0 on the other five classes), after 18 epochs val mAP 31.2 (seed 0, backbone=small).
 name: paper
 pretrain: true              # false: the fusion model trains from scratch, nothing frozen
 epochs: 6                   # fusion model epochs
-lidar_pretrain_epochs: 6    # paper 24 ...
-camera_pretrain_epochs: 9   # ... : 36, same ratio
+lidar_pretrain_epochs: 18   # paper 24
+camera_pretrain_epochs: 9   # paper 36
 freeze_camera: true
 batch_size: 4
 lr: 1.0e-3
