@@ -22,7 +22,6 @@ SHAPES = {"center": (3,), "size": (3,), "velocity": (2,), "bbox": (4,), "dimensi
           "location": (3,)}
 
 
-
 def sample_field(boxes: Mapping, key, name: str, kind: str, tail: tuple = (), n: int | None = None,
                  dtype=np.float64, default=None, finite: bool = False) -> np.ndarray:
     """One field of one sample's boxes as an array of shape ``(N, *tail)``, or a ValueError
@@ -49,6 +48,7 @@ def sample_field(boxes: Mapping, key, name: str, kind: str, tail: tuple = (), n:
     if finite and not np.all(np.isfinite(arr)):
         raise ValueError(f"{kind} sample {key!r}: field {name!r} has NaN or inf")
     return arr
+
 
 def _to_json(value):
     if isinstance(value, float) and math.isnan(value):

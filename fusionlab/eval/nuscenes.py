@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .geometry import scale_iou, yaw_diff
-from .io import sample_field
+from .io import SHAPES, TEXT_FIELDS, sample_field
 
 NUSCENES_CLASSES = (
     "car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle",
@@ -163,7 +163,6 @@ def _flatten(boxes: Mapping, keys: Sequence, kind: str, cfg: DetectionConfig, tr
     """Concatenate the samples' arrays; shapes per sample, values checked in bulk."""
     fields = ["center", "size", "yaw", "velocity", "name", "attribute",
               "score" if kind == "pred" else "num_pts"]
-    tails = {"center": (3,), "size": (3,), "velocity": (2,)}
     parts: dict[str, list] = {f: [] for f in fields}
     counts = np.zeros(len(keys), np.int64)
     for s, key in enumerate(keys):
@@ -175,8 +174,8 @@ def _flatten(boxes: Mapping, keys: Sequence, kind: str, cfg: DetectionConfig, tr
             if name == "attribute" and name not in b:
                 arr = np.full(n, "", dtype=object)
             else:
-                arr = sample_field(b, key, name, kind, tails.get(name, ()),
-                             dtype=object if name in ("name", "attribute") else np.float64)
+                arr = sample_field(b, key, name, kind, SHAPES.get(name, ()),
+                                   dtype=object if name in TEXT_FIELDS else np.float64)
             if n is None:
                 n = len(arr)
             elif len(arr) != n:
@@ -186,7 +185,7 @@ def _flatten(boxes: Mapping, keys: Sequence, kind: str, cfg: DetectionConfig, tr
         counts[s] = n
     sample = np.repeat(np.arange(len(keys)), counts)
     if not keys:
-        cat = {f: np.zeros((0, *tails.get(f, ())), dtype=object if f in ("name", "attribute") else float)
+        cat = {f: np.zeros((0, *SHAPES.get(f, ())), dtype=object if f in TEXT_FIELDS else float)
                for f in fields}
     else:
         cat = {f: np.concatenate(v) for f, v in parts.items()}
