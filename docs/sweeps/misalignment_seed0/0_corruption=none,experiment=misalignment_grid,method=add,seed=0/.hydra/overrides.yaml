@@ -1,0 +1,4 @@
+- method=add
+- corruption=none
+- experiment=misalignment_grid
+- seed=0

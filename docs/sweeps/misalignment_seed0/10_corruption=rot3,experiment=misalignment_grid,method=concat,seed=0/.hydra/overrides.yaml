@@ -1,0 +1,4 @@
+- method=concat
+- corruption=rot3
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=fc
+- corruption=none
+- experiment=misalignment_grid
+- seed=0

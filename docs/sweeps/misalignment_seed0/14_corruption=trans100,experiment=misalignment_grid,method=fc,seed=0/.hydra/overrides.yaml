@@ -1,0 +1,4 @@
+- method=fc
+- corruption=trans100
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=fc
+- corruption=trans10_rot1
+- experiment=misalignment_grid
+- seed=0

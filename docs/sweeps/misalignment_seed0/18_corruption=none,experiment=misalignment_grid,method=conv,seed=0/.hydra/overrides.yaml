@@ -1,0 +1,4 @@
+- method=conv
+- corruption=none
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=add
+- corruption=trans10
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=conv
+- corruption=trans100
+- experiment=misalignment_grid
+- seed=0

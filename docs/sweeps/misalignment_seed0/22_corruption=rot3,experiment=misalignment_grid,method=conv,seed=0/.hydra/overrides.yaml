@@ -1,0 +1,4 @@
+- method=conv
+- corruption=rot3
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=conv_encdec
+- corruption=none
+- experiment=misalignment_grid
+- seed=0

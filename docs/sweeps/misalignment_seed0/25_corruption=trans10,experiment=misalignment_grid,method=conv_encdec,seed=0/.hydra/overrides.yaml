@@ -1,0 +1,4 @@
+- method=conv_encdec
+- corruption=trans10
+- experiment=misalignment_grid
+- seed=0

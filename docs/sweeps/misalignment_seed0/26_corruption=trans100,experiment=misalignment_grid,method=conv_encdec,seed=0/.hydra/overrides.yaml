@@ -1,0 +1,4 @@
+- method=conv_encdec
+- corruption=trans100
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=conv_encdec
+- corruption=rot1
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=conv_encdec
+- corruption=rot3
+- experiment=misalignment_grid
+- seed=0

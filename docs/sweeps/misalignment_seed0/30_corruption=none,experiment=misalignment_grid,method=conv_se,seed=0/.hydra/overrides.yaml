@@ -1,0 +1,4 @@
+- method=conv_se
+- corruption=none
+- experiment=misalignment_grid
+- seed=0

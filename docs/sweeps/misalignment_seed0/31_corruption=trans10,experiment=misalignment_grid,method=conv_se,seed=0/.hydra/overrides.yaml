@@ -1,0 +1,4 @@
+- method=conv_se
+- corruption=trans10
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=add
+- corruption=rot1
+- experiment=misalignment_grid
+- seed=0

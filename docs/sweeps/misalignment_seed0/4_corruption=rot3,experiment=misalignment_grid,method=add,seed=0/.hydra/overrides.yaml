@@ -1,0 +1,4 @@
+- method=add
+- corruption=rot3
+- experiment=misalignment_grid
+- seed=0

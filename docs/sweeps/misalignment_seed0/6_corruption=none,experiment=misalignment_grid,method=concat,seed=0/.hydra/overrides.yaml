@@ -1,0 +1,4 @@
+- method=concat
+- corruption=none
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=concat
+- corruption=trans100
+- experiment=misalignment_grid
+- seed=0

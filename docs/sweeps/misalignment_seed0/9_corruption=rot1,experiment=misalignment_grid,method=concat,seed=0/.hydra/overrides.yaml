@@ -1,0 +1,4 @@
+- method=concat
+- corruption=rot1
+- experiment=misalignment_grid
+- seed=0

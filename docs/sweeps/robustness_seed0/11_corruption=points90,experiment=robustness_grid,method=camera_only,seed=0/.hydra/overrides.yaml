@@ -1,0 +1,4 @@
+- method=camera_only
+- corruption=points90
+- experiment=robustness_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=camera_only
+- corruption=points80
+- experiment=robustness_grid
+- seed=0

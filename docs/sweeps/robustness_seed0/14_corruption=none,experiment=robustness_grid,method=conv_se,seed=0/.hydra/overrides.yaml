@@ -1,0 +1,4 @@
+- method=conv_se
+- corruption=none
+- experiment=robustness_grid
+- seed=0

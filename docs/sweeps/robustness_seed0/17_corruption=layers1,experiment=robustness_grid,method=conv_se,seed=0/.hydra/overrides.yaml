@@ -1,0 +1,4 @@
+- method=conv_se
+- corruption=layers1
+- experiment=robustness_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=conv_se
+- corruption=points90
+- experiment=robustness_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=lidar_only
+- corruption=layers16
+- experiment=robustness_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=conv_se
+- corruption=points50
+- experiment=robustness_grid
+- seed=0

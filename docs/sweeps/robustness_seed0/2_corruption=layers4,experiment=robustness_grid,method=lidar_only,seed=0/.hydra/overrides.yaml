@@ -1,0 +1,4 @@
+- method=lidar_only
+- corruption=layers4
+- experiment=robustness_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=lidar_only
+- corruption=layers1
+- experiment=robustness_grid
+- seed=0

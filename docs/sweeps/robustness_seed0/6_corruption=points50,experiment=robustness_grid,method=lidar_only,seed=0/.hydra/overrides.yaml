@@ -1,0 +1,4 @@
+- method=lidar_only
+- corruption=points50
+- experiment=robustness_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=camera_only
+- corruption=none
+- experiment=robustness_grid
+- seed=0
