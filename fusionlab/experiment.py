@@ -301,11 +301,18 @@ def make_trainer(ctx: Context, max_epochs: int, logger, callbacks: list, validat
     )
 
 
+def _seed_training(ctx: Context) -> None:
+    """Seed from the config alone, so that a cached model is the same whichever models this
+    process trained before it (a stream trained on its own or nested in a fusion job)."""
+    pl.seed_everything(int(ctx.cfg.seed), workers=True, verbose=False)
+
+
 def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None:
     """Train one model into ``out`` (a temporary cache entry) following SPEC 3."""
     from lightning.pytorch.loggers import TensorBoardLogger
 
     s = ctx.cfg.schedule
+    _seed_training(ctx)
     detector = new_detector(ctx, fusion)
     loaded = {}
     if fusion in STREAMS:
@@ -319,6 +326,7 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
             loaded = detector.load_streams(detector_state(lidar), detector_state(camera))
             if s.freeze_camera:
                 detector.freeze_camera()
+            _seed_training(ctx)  # training the streams just now consumed random numbers
     t0 = time.perf_counter()  # after any nested stream training, which is timed on its own
     resume = None
     callbacks: list = [SaveBeforeFinalEpoch(out / BEFORE_FINAL)]

@@ -136,3 +136,20 @@ def test_camera_only_ignores_lidar_corruption(compose_cfg, tmp_path):
     recs = [_metrics(compose_cfg, tmp_path, "camera_only", c) for c in LIDAR]
     assert all(r["metrics"] == recs[0]["metrics"] for r in recs)
     assert recs[3]["applied"]["num_rings_kept"] == 1 and recs[6]["applied"]["points_fraction_kept_mean"] < 0.6
+
+
+def test_cached_stream_does_not_depend_on_what_trained_before(compose_cfg, tmp_path):
+    """camera_only trained alone equals camera_only trained after lidar_only in one process."""
+    alone = experiment.run(compose_cfg("experiment=smoke", "fusion=camera_only",
+                                       f"paths.cache_dir={tmp_path / 'a'}"), tmp_path / "ra")
+    nested = experiment.run(compose_cfg("experiment=smoke", "fusion=conv_se",
+                                        f"paths.cache_dir={tmp_path / 'b'}"), tmp_path / "rb")
+    assert alone["status"] == nested["status"] == "ok"
+    (cam_a,) = (tmp_path / "a" / "models").glob("camera_only-*/model.ckpt")
+    (cam_b,) = (tmp_path / "b" / "models").glob("camera_only-*/model.ckpt")
+    assert cam_a.parent.name == cam_b.parent.name  # same key
+    sa = torch.load(cam_a, weights_only=True)["state_dict"]
+    sb = torch.load(cam_b, weights_only=True)["state_dict"]
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        assert torch.equal(sa[k], sb[k]), k
