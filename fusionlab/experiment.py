@@ -160,9 +160,17 @@ def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -
     data.get("max_samples", {}).pop("val", None)
     aug = build_augment(augment)
     aug = "none" if aug.is_identity else asdict(aug)
+    schedule = OmegaConf.to_container(cfg.schedule, resolve=True)
+    if fusion in STREAMS and schedule.get("pretrain"):
+        # a pretrained stream depends on its own epoch count only, not on the other stream's,
+        # the fusion model's or the camera freezing that applies after it
+        own = schedule["lidar_pretrain_epochs" if fusion == "lidar_only" else "camera_pretrain_epochs"]
+        for k in ("epochs", "lidar_pretrain_epochs", "camera_pretrain_epochs", "freeze_camera"):
+            schedule.pop(k, None)
+        schedule["epochs"] = own
     return {
         "data": data, "backbone": OmegaConf.to_container(cfg.backbone, resolve=True), "fusion": fusion,
-        "augment": aug, "schedule": OmegaConf.to_container(cfg.schedule, resolve=True),
+        "augment": aug, "schedule": schedule,
         "seed": int(cfg.seed), "precision": str(cfg.trainer.precision),
     }
 

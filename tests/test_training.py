@@ -153,3 +153,21 @@ def test_cached_stream_does_not_depend_on_what_trained_before(compose_cfg, tmp_p
     assert sa.keys() == sb.keys()
     for k in sa:
         assert torch.equal(sa[k], sb[k]), k
+
+
+def test_stream_cache_key_holds_its_own_epochs_only(compose_cfg):
+    """Changing one stream's epochs, or the fusion epochs, retrains nothing else."""
+    from fusionlab.train.cache import config_hash
+
+    def key(fusion, *overrides):
+        cfg = compose_cfg("experiment=smoke", *overrides)
+        return config_hash(experiment.training_payload(cfg, fusion, {"name": "none"}))
+
+    base = {f: key(f) for f in ("lidar_only", "camera_only", "conv_se")}
+    cam = {f: key(f, "schedule.camera_pretrain_epochs=3") for f in base}
+    assert cam["lidar_only"] == base["lidar_only"]
+    assert cam["camera_only"] != base["camera_only"] and cam["conv_se"] != base["conv_se"]
+    fus = {f: key(f, "schedule.epochs=5") for f in base}
+    assert fus["lidar_only"] == base["lidar_only"] and fus["camera_only"] == base["camera_only"]
+    assert fus["conv_se"] != base["conv_se"]
+    assert key("lidar_only", "schedule.lr=0.002") != base["lidar_only"]
