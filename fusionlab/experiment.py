@@ -151,6 +151,13 @@ def validate_config(cfg: DictConfig) -> None:
         raise ValueError(f"schedule.milestones are fractions of the epochs in (0, 1], got {list(s.milestones)}")
 
 
+def model_epochs(schedule: DictConfig, fusion: str) -> int:
+    """Epochs this model trains: a pretrained stream its own count, anything else ``epochs``."""
+    if fusion in STREAMS and schedule.pretrain:
+        return int(schedule.lidar_pretrain_epochs if fusion == "lidar_only" else schedule.camera_pretrain_epochs)
+    return int(schedule.epochs)
+
+
 def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -> dict:
     """The part of the config that determines a trained model (the cache key's content)."""
     data = OmegaConf.to_container(cfg.data, resolve=True)
@@ -164,8 +171,8 @@ def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -
     if fusion in STREAMS and schedule.get("pretrain"):
         # a pretrained stream depends on its own epoch count only, not on the other stream's,
         # the fusion model's or the camera freezing that applies after it
-        own = schedule["lidar_pretrain_epochs" if fusion == "lidar_only" else "camera_pretrain_epochs"]
-        for k in ("epochs", "lidar_pretrain_epochs", "camera_pretrain_epochs", "freeze_camera"):
+        own = model_epochs(cfg.schedule, fusion)
+        for k in ("lidar_pretrain_epochs", "camera_pretrain_epochs", "freeze_camera"):
             schedule.pop(k, None)
         schedule["epochs"] = own
     return {
@@ -203,6 +210,12 @@ def _reset_process_state(cfg: DictConfig) -> None:
     threads = cfg.trainer.get("num_threads")
     if threads:
         torch.set_num_threads(int(threads))
+    seed_from_config(cfg)
+
+
+def seed_from_config(cfg: DictConfig) -> None:
+    """Every random draw of a job and of each model it trains starts from ``cfg.seed`` alone, so a
+    cached model is the same whichever models the process trained before it."""
     pl.seed_everything(int(cfg.seed), workers=True, verbose=False)
 
 
@@ -309,32 +322,23 @@ def make_trainer(ctx: Context, max_epochs: int, logger, callbacks: list, validat
     )
 
 
-def _seed_training(ctx: Context) -> None:
-    """Seed from the config alone, so that a cached model is the same whichever models this
-    process trained before it (a stream trained on its own or nested in a fusion job)."""
-    pl.seed_everything(int(ctx.cfg.seed), workers=True, verbose=False)
-
-
 def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None:
     """Train one model into ``out`` (a temporary cache entry) following SPEC 3."""
     from lightning.pytorch.loggers import TensorBoardLogger
 
     s = ctx.cfg.schedule
-    _seed_training(ctx)
+    epochs = model_epochs(s, fusion)
+    streams = None
+    if fusion not in STREAMS and s.pretrain:  # may train them first, nested
+        streams = [detector_state(load_checkpoint(obtain_model(ctx, name, _no_augment()) / MODEL))
+                   for name in ("lidar_only", "camera_only")]
+    seed_from_config(ctx.cfg)
     detector = new_detector(ctx, fusion)
     loaded = {}
-    if fusion in STREAMS:
-        epochs = int(s.lidar_pretrain_epochs if fusion == "lidar_only" else s.camera_pretrain_epochs) \
-            if s.pretrain else int(s.epochs)
-    else:
-        epochs = int(s.epochs)
-        if s.pretrain:
-            lidar = load_checkpoint(obtain_model(ctx, "lidar_only", _no_augment()) / MODEL)
-            camera = load_checkpoint(obtain_model(ctx, "camera_only", _no_augment()) / MODEL)
-            loaded = detector.load_streams(detector_state(lidar), detector_state(camera))
-            if s.freeze_camera:
-                detector.freeze_camera()
-            _seed_training(ctx)  # training the streams just now consumed random numbers
+    if streams is not None:
+        loaded = detector.load_streams(*streams)
+        if s.freeze_camera:
+            detector.freeze_camera()
     t0 = time.perf_counter()  # after any nested stream training, which is timed on its own
     resume = None
     callbacks: list = [SaveBeforeFinalEpoch(out / BEFORE_FINAL)]

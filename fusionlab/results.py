@@ -44,6 +44,7 @@ AUGMENTED = "last_epoch_noise"
 # Verdict words (sensor checks, then paper claims).
 PASS, FAIL, INCONCLUSIVE = "PASS", "FAIL", "INCONCLUSIVE"
 REPRODUCED, NOT_REPRODUCED, UNCLEAR = "reproduced", "not reproduced", "inconclusive"
+AUG_WORDS = {REPRODUCED: "helps", NOT_REPRODUCED: "hurts", UNCLEAR: "within noise"}
 
 SENSOR_MARGIN = 3.0
 """mAP points that issue 8 asks for (fusion gain, misalignment loss)."""
@@ -585,9 +586,8 @@ def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
             decided.append(verdict)
             if worst is None or diff < worst[0]:
                 worst = (diff, f"{name}/{c}")
-            word = {REPRODUCED: "helps", NOT_REPRODUCED: "hurts", UNCLEAR: "within noise"}
             lines.append(f"{name} / {c}: ours + aug {a.mean:.2f} − ours {b.mean:.2f} = "
-                         f"{_fmt(diff)}: {word[verdict]} ({rule})")
+                         f"{_fmt(diff)}: {AUG_WORDS[verdict]} ({rule})")
     if not decided:
         return Verdict("aug", title, UNCLEAR, "; ".join(gaps) or "no columns", lines)
     if NOT_REPRODUCED in decided:

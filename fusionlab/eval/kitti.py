@@ -97,11 +97,11 @@ def read_kitti_label(path: str | Path) -> dict[str, np.ndarray]:
 
 def _flatten(boxes: Mapping, keys: list, kind: str) -> dict[str, np.ndarray]:
     parts: dict[str, list] = {}
+    label = f"kitti {kind}"
     for s, key in enumerate(keys):
         b = boxes[key]
         if not isinstance(b, Mapping):
-            raise ValueError(f"kitti {kind} sample {key!r}: expected a dict of arrays")
-        label = f"kitti {kind}"
+            raise ValueError(f"{label} sample {key!r}: expected a dict of arrays")
         name = sample_field(b, key, "name", label, dtype=object)
         n = len(name)
         get = partial(sample_field, b, key, kind=label, n=n, finite=True)
@@ -119,7 +119,7 @@ def _flatten(boxes: Mapping, keys: list, kind: str) -> dict[str, np.ndarray]:
             row["score"] = get("score")
         live = ~row["dontcare"]
         if np.any(row["dimensions"][live] <= 0):
-            raise ValueError(f"kitti {kind} sample {key!r}: field 'dimensions' has non-positive entries")
+            raise ValueError(f"{label} sample {key!r}: field 'dimensions' has non-positive entries")
         for f, v in row.items():
             parts.setdefault(f, []).append(v)
     if not parts:
