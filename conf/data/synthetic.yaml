@@ -38,4 +38,4 @@ reader:
   image_noise: 3.0              # std of the pixel noise (0-255 scale)
   # scene content
   density: 1.0                  # scales the number of labelled objects
-  lookalikes: 3.0               # mean number of unlabelled LiDAR look-alikes per scene
+  lookalikes: 8.0               # mean number of unlabelled LiDAR look-alikes per scene (every class)

@@ -215,7 +215,7 @@ class SyntheticReader:
         camera_yaws_deg=None,
         image_noise: float = 3.0,
         density: float = 1.0,
-        lookalikes: float = 3.0,
+        lookalikes: float = 8.0,
     ):
         r = "data.reader"
         classes = tuple(str(c) for c in (classes or ()))
@@ -1137,10 +1137,12 @@ def _build_scene(key: str, p: WorldParams) -> _Scene:
         )
 
     # --- look-alikes: class-sized boxes that no class looks like in the image ---------------
-    mimics = ["car", "pedestrian", "barrier", "truck"]
+    # Every class has look-alikes, placed where that class stands, so only the image tells a
+    # far, sparsely hit object from its look-alike.
+    mimics = ["car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier"]
     n_look = rng.poisson(p.lookalikes) if p.lookalikes > 0 else 0
     for _ in range(n_look):
-        mimic = str(rng.choice(mimics, p=[0.35, 0.3, 0.2, 0.15]))
+        mimic = str(rng.choice(mimics, p=[0.25, 0.1, 0.2, 0.15, 0.15, 0.15]))
         side = int(rng.choice([1, -1]))
         sd = sides[side]
         size = _class_size(rng, mimic)
@@ -1150,6 +1152,12 @@ def _build_scene(key: str, p: WorldParams) -> _Scene:
                 if sd["park"] > 0
                 else rng.uniform(sd["curb"] + 1.2, sd["far"] - 1.5)
             )
+            yaw = road_yaw + rng.normal(0, 0.05)
+        elif mimic in ("traffic_cone", "barrier"):
+            d = side * (sd["curb"] + rng.uniform(0.3, 1.0))
+            yaw = road_yaw + rng.normal(0, 0.05)
+        elif mimic == "bicycle" and rng.random() < 0.5:
+            d = side * (road_half - 0.7)
             yaw = road_yaw + rng.normal(0, 0.05)
         else:
             d = side * rng.uniform(sd["curb"] + 0.5, sd["outer"] - 0.4)
