@@ -1,10 +1,13 @@
 """Training speed of the default model: samples/s, FLOPs per step, achieved GFLOP/s vs a matmul.
 
-    python benchmarks/bench_train.py [--fusion ours conv_se ...] [--steps 10] [--bf16] [overrides...]
+    python benchmarks/bench_train.py [--fusion ours conv_se ...] [--steps 10] [--bf16] [--profile]
+                                     [overrides...]
 
 Measures the real training step (DataLoader with collate, pillar scatter, LSS splat, losses,
 backward, AdamW step) at the configured size, and in the same run a dense fp32 matmul as the
-reference of what this machine can do. Prints one line per fusion step.
+reference of what this machine can do. Prints one line per fusion step. ``--profile`` adds, per
+fusion step, where the step's time goes (torch.profiler, operators by self CPU time), which is
+what says why the ratio is what it is.
 """
 
 from __future__ import annotations
@@ -32,7 +35,16 @@ def matmul_gflops(n: int = 2048, reps: int = 10) -> float:
     return 2 * n**3 * reps / (time.perf_counter() - t) / 1e9
 
 
-def bench(cfg, fusion: str, steps: int, bf16: bool) -> dict:
+def profile_table(step, batch, rows: int = 12) -> str:
+    """The step's operators by self CPU time (one profiled step after the warm-up)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        step(batch)
+    return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
+
+
+def bench(cfg, fusion: str, steps: int, bf16: bool, profile: bool = False) -> dict:
     ctx = make_context(cfg, out_dir=None)
     ctx.samples.prepare(ctx.train_keys[: steps * int(cfg.schedule.batch_size) + 8])
     detector = new_detector(ctx, fusion).train()
@@ -55,6 +67,7 @@ def bench(cfg, fusion: str, steps: int, bf16: bool) -> dict:
         step(first)
     flops = counter.get_total_flops()
     step(first)  # warm-up
+    table = profile_table(step, first) if profile else None
     wait = compute = 0.0
     n = 0
     t_all = time.perf_counter()
@@ -73,7 +86,7 @@ def bench(cfg, fusion: str, steps: int, bf16: bool) -> dict:
     total = time.perf_counter() - t_all
     per_step = flops / first.size * (n / steps)
     return {"fusion": fusion, "samples_s": n / total, "gflop_step": per_step / 1e9,
-            "gflops": per_step * steps / total / 1e9, "data_wait": wait / total}
+            "gflops": per_step * steps / total / 1e9, "data_wait": wait / total, "profile": table}
 
 
 def main() -> None:
@@ -81,6 +94,7 @@ def main() -> None:
     ap.add_argument("--fusion", nargs="*", default=ALL)
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--bf16", action="store_true")
+    ap.add_argument("--profile", action="store_true", help="print where each step's time goes")
     ap.add_argument("overrides", nargs="*")
     args = ap.parse_args()
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
@@ -91,9 +105,11 @@ def main() -> None:
     print(f"reference fp32 matmul 2048^3: {ref:.1f} GFLOP/s")
     print(f"{'fusion':<12} {'samples/s':>9} {'GFLOP/step':>10} {'GFLOP/s':>8} {'ratio':>6} {'data wait':>9}")
     for fusion in args.fusion:
-        r = bench(cfg, fusion, args.steps, args.bf16)
+        r = bench(cfg, fusion, args.steps, args.bf16, args.profile)
         print(f"{fusion:<12} {r['samples_s']:9.2f} {r['gflop_step']:10.2f} {r['gflops']:8.1f} "
               f"{r['gflops'] / ref:6.2f} {r['data_wait']:8.1%}")
+        if r["profile"]:
+            print(r["profile"])
 
 
 if __name__ == "__main__":

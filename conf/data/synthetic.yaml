@@ -25,7 +25,8 @@ reader:
   max_range: 70.0               # m
   min_range: 1.0                # m
   range_noise: 0.02             # m (std)
-  dropout: 0.02                 # base probability a return is lost (rises with range)
+  dropout: 0.02                 # base probability a return is lost, plus
+  range_dropout: 1.5            # x (1 - reflectivity) x (range / max_range)^2: dark, far surfaces return less
   elevation_jitter_deg: 0.05    # per-ray elevation noise (stays inside the beam's bin)
   # cameras (evenly spaced yaws unless camera_yaws_deg is given; 0 = forward, 90 = left)
   num_cameras: 4
@@ -38,4 +39,4 @@ reader:
   image_noise: 3.0              # std of the pixel noise (0-255 scale)
   # scene content
   density: 1.0                  # scales the number of labelled objects
-  lookalikes: 8.0               # mean number of unlabelled LiDAR look-alikes per scene (every class)
+  lookalikes: 10.0              # mean number of unlabelled LiDAR look-alikes per scene (every class)

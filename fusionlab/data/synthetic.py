@@ -148,6 +148,7 @@ class WorldParams:
     min_range: float
     range_noise: float
     dropout: float
+    range_dropout: float
     elevation_jitter: float
     num_cameras: int
     image_hw: tuple[int, int]
@@ -205,6 +206,7 @@ class SyntheticReader:
         min_range: float = 1.0,
         range_noise: float = 0.02,
         dropout: float = 0.02,
+        range_dropout: float = 1.5,
         elevation_jitter_deg: float = 0.05,
         num_cameras: int = 4,
         image_hw=(96, 256),
@@ -215,7 +217,7 @@ class SyntheticReader:
         camera_yaws_deg=None,
         image_noise: float = 3.0,
         density: float = 1.0,
-        lookalikes: float = 8.0,
+        lookalikes: float = 10.0,
     ):
         r = "data.reader"
         classes = tuple(str(c) for c in (classes or ()))
@@ -269,6 +271,8 @@ class SyntheticReader:
         _check(noise >= 0, f"{r}.range_noise must be >= 0, got {noise}")
         drop = _num(dropout, f"{r}.dropout")
         _check(0 <= drop < 1, f"{r}.dropout must be in [0, 1), got {drop}")
+        range_drop = _num(range_dropout, f"{r}.range_dropout")
+        _check(range_drop >= 0, f"{r}.range_dropout must be >= 0, got {range_drop}")
         jit = math.radians(_num(elevation_jitter_deg, f"{r}.elevation_jitter_deg"))
         _check(
             0 <= jit <= 0.5 * _RING_HALF.min(),
@@ -328,6 +332,7 @@ class SyntheticReader:
             min_range=min_range,
             range_noise=noise,
             dropout=drop,
+            range_dropout=range_drop,
             elevation_jitter=jit,
             num_cameras=ncam,
             image_hw=(int(hw[0]), int(hw[1])),
@@ -1142,7 +1147,7 @@ def _build_scene(key: str, p: WorldParams) -> _Scene:
     mimics = ["car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier"]
     n_look = rng.poisson(p.lookalikes) if p.lookalikes > 0 else 0
     for _ in range(n_look):
-        mimic = str(rng.choice(mimics, p=[0.25, 0.1, 0.2, 0.15, 0.15, 0.15]))
+        mimic = str(rng.choice(mimics, p=[0.35, 0.1, 0.15, 0.13, 0.13, 0.14]))
         side = int(rng.choice([1, -1]))
         sd = sides[side]
         size = _class_size(rng, mimic)
@@ -1556,7 +1561,7 @@ def _lidar_sweep(scene: _Scene, p: WorldParams, t: float, rng):
         else t_hit.copy()
     )
     with np.errstate(invalid="ignore"):
-        p_drop = p.dropout + 0.5 * (1 - refl) * np.clip(t_hit / p.max_range, 0, 1) ** 2
+        p_drop = p.dropout + p.range_dropout * (1 - refl) * np.clip(t_hit / p.max_range, 0, 1) ** 2
     u = rng.random(n)
     keep = (t_hit <= p.max_range) & (r >= p.min_range) & (u >= p_drop)
     intensity = np.clip(
