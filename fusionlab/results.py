@@ -167,6 +167,11 @@ def sweep_command(sweep_dir: str | Path) -> tuple[str | None, str | None, dict[s
         cwd = (hydra.get("runtime") or {}).get("cwd")
     except (OSError, yaml.YAMLError, AttributeError) as exc:
         raise ValueError(f"unreadable {path}: {exc}") from exc
+    # A command-line value of a swept key replaces the sweeper's (``method=a,b`` narrows a grid).
+    for item in task:
+        key, _, value = item.partition("=")
+        if key.lstrip("+") in params:
+            params[key.lstrip("+")] = value
     command = " ".join(["python", "-m", "fusionlab", "-m"] + [shlex.quote(o) for o in task + hyd])
     return command, (str(cwd) if cwd else None), params
 

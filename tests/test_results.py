@@ -320,3 +320,17 @@ def test_cli_writes_document_and_images(tmp_path):
                           capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
     assert none.returncode == 2 and "at least one sweep" in none.stderr
     assert not (tmp_path / "x.md").exists()
+
+
+def test_command_line_value_of_a_swept_key_is_what_was_swept(tmp_path):
+    # ``method=lidar_only,conv_se`` on the command line replaces the experiment's method list.
+    sweep = tmp_path / "narrow"
+    sweep.mkdir()
+    (sweep / "multirun.yaml").write_text(json.dumps({"hydra": {
+        "sweeper": {"params": {"method": "add,concat,conv_se", "corruption": "none,rot3"}},
+        "overrides": {"hydra": ["hydra.mode=MULTIRUN"],
+                      "task": ["experiment=misalignment_grid", "method=lidar_only,conv_se"]},
+    }}))
+    command, _, params = results.sweep_command(sweep)
+    assert command == "python -m fusionlab -m experiment=misalignment_grid method=lidar_only,conv_se"
+    assert params == {"method": "lidar_only,conv_se", "corruption": "none,rot3"}

@@ -2,7 +2,7 @@ hydra:
   run:
     dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:
-    dir: outputs/sweeps/robustness_seed0
+    dir: outputs/sweeps/trial2_rob
     subdir: ${hydra:job.num}_${hydra:job.override_dirname}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -114,15 +114,16 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=outputs/sweeps/robustness_seed0
+    - hydra.sweep.dir=outputs/sweeps/trial2_rob
     - hydra.mode=MULTIRUN
     task:
     - experiment=robustness_grid
+    - method=lidar_only,camera_only,conv_se
     - seed=0
   job:
     name: fusionlab
     chdir: false
-    override_dirname: experiment=robustness_grid,seed=0
+    override_dirname: experiment=robustness_grid,method=lidar_only,camera_only,conv_se,seed=0
     id: ???
     num: ???
     config_name: config
@@ -136,12 +137,12 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /work/run
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/main/conf
+    - path: /work/run/conf
       schema: file
       provider: main
     - path: ''
@@ -215,6 +216,7 @@ data:
     min_range: 1.0
     range_noise: 0.02
     dropout: 0.02
+    range_dropout: 1.5
     elevation_jitter_deg: 0.05
     num_cameras: 4
     image_hw:
@@ -227,7 +229,7 @@ data:
     camera_yaws_deg: null
     image_noise: 3.0
     density: 1.0
-    lookalikes: 3.0
+    lookalikes: 10.0
 backbone:
   name: small
   bev_cell: 1.0

@@ -43,6 +43,7 @@ data:
     min_range: 1.0
     range_noise: 0.02
     dropout: 0.02
+    range_dropout: 1.5
     elevation_jitter_deg: 0.05
     num_cameras: 4
     image_hw:
@@ -55,7 +56,7 @@ data:
     camera_yaws_deg: null
     image_noise: 3.0
     density: 1.0
-    lookalikes: 3.0
+    lookalikes: 10.0
 backbone:
   name: small
   bev_cell: 1.0

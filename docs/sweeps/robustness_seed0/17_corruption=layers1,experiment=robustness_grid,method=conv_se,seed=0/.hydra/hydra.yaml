@@ -2,7 +2,7 @@ hydra:
   run:
     dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:
-    dir: outputs/sweeps/robustness_seed0
+    dir: outputs/sweeps/trial2_rob
     subdir: ${hydra:job.num}_${hydra:job.override_dirname}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -114,7 +114,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=outputs/sweeps/robustness_seed0
+    - hydra.sweep.dir=outputs/sweeps/trial2_rob
     - hydra.mode=MULTIRUN
     task:
     - method=conv_se
@@ -138,18 +138,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /work/run
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/main/conf
+    - path: /work/run/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/outputs/sweeps/robustness_seed0/17_corruption=layers1,experiment=robustness_grid,method=conv_se,seed=0
+    output_dir: /work/run/outputs/sweeps/trial2_rob/17_corruption=layers1,experiment=robustness_grid,method=conv_se,seed=0
     choices:
       experiment: robustness_grid
       scale: full

@@ -1,4 +1,0 @@
-- method=add
-- corruption=none
-- experiment=misalignment_grid
-- seed=0

@@ -1,0 +1,4 @@
+- method=camera_only
+- corruption=rot3
+- experiment=misalignment_grid
+- seed=0

@@ -1,4 +1,0 @@
-- method=fc
-- corruption=none
-- experiment=misalignment_grid
-- seed=0

@@ -1,4 +1,0 @@
-- method=fc
-- corruption=trans10
-- experiment=misalignment_grid
-- seed=0

@@ -1,4 +1,0 @@
-- method=conv
-- corruption=none
-- experiment=misalignment_grid
-- seed=0

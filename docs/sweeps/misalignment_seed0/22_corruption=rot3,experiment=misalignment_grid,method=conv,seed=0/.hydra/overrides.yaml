@@ -1,4 +1,0 @@
-- method=conv
-- corruption=rot3
-- experiment=misalignment_grid
-- seed=0

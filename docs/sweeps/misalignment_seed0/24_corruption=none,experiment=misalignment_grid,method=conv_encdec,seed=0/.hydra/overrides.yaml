@@ -1,4 +1,0 @@
-- method=conv_encdec
-- corruption=none
-- experiment=misalignment_grid
-- seed=0

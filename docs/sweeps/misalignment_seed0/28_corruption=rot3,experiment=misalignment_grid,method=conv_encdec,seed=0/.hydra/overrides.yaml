@@ -1,4 +1,0 @@
-- method=conv_encdec
-- corruption=rot3
-- experiment=misalignment_grid
-- seed=0

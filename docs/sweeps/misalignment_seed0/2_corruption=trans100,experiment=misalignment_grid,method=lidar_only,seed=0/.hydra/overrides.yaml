@@ -1,0 +1,4 @@
+- method=lidar_only
+- corruption=trans100
+- experiment=misalignment_grid
+- seed=0

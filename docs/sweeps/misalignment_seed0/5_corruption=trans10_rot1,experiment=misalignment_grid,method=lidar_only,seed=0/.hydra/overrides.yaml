@@ -1,0 +1,4 @@
+- method=lidar_only
+- corruption=trans10_rot1
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=camera_only
+- corruption=none
+- experiment=misalignment_grid
+- seed=0

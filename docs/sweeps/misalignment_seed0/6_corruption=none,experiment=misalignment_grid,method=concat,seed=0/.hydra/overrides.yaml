@@ -1,4 +1,0 @@
-- method=concat
-- corruption=none
-- experiment=misalignment_grid
-- seed=0

@@ -1,0 +1,4 @@
+- method=camera_only
+- corruption=trans10
+- experiment=misalignment_grid
+- seed=0

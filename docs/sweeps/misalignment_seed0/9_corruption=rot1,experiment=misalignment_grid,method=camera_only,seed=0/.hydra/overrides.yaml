@@ -1,0 +1,4 @@
+- method=camera_only
+- corruption=rot1
+- experiment=misalignment_grid
+- seed=0
