@@ -303,6 +303,7 @@ def test_far_small_objects_get_few_points_but_stay_visible_and_lookalikes_exist(
         ({"classes": ["car", "bus"]}, "data.classes"),
         ({"bev_range": [10, -32, -10, 32]}, "data.bev_range"),
         ({"num_sweeps": 0}, "data.reader.num_sweeps"),
+        ({"range_dropout": -0.5}, "data.reader.range_dropout must be >= 0"),
     ],
 )
 def test_bad_values_raise_naming_the_key(kwargs, key):
@@ -322,3 +323,15 @@ def test_config_builds_the_default_reader_and_rejects_nonsense(compose_cfg):
         instantiate(compose_cfg("data.reader.num_cameras=0").data.reader)
     with pytest.raises(Exception, match=r"data\.splits\.val"):
         instantiate(compose_cfg("data.splits.val=0").data.reader)
+
+
+def test_range_dropout_thins_far_returns_only():
+    """More range dropout loses far points (dark, far surfaces), and barely any near ones."""
+    def ranges(rd):
+        r = SyntheticReader(range_dropout=rd, splits={"train": 2, "val": 1})
+        pts = r.load(r.keys("val")[0]).sweeps[0].points
+        return np.hypot(pts[:, 0], pts[:, 1])
+
+    low, high = ranges(0.0), ranges(3.0)
+    assert (high > 40).sum() < 0.7 * (low > 40).sum()
+    assert (high < 10).sum() > 0.95 * (low < 10).sum()
