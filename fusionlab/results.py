@@ -39,6 +39,7 @@ KIND_TITLES = {
 }
 STREAMS = ("lidar_only", "camera_only")
 SIMPLE_STEPS = ("add", "concat", "fc", "conv")
+PAPER_STEPS = (*SIMPLE_STEPS, "conv_encdec", "conv_se", "ours")  # the steps a claim ranks
 AUGMENTED = "last_epoch_noise"
 
 # Verdict words (sensor checks, then paper claims).
@@ -480,7 +481,8 @@ def _rank_claim(grid: Grid | None, key: str, title: str, subject: str, pool: Seq
     stats = {m: grid.stat(m, report.CLEAN) for m in methods if m is not None}
     target = grid.method(subject)
     lines = [f"{m}: {s.text()}" if s else f"{m}: missing" for m, s in stats.items()]
-    absent = [f for f in (pool or ()) if grid.method(f) is None or stats.get(grid.method(f)) is None]
+    absent = [f for f in (pool or PAPER_STEPS)
+              if grid.method(f) is None or stats.get(grid.method(f)) is None]
     if target not in stats or stats[target] is None:
         return Verdict(key, title, UNCLEAR, f"{subject} clean cell is missing", lines)
     rivals = {m: s for m, s in stats.items() if m != target and s is not None}

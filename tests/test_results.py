@@ -334,3 +334,14 @@ def test_command_line_value_of_a_swept_key_is_what_was_swept(tmp_path):
     command, _, params = results.sweep_command(sweep)
     assert command == "python -m fusionlab -m experiment=misalignment_grid method=lidar_only,conv_se"
     assert params == {"method": "lidar_only,conv_se", "corruption": "none,rot3"}
+
+
+def test_best_step_is_not_claimed_when_paper_steps_are_missing(tmp_path):
+    # Only conv_se and ours ran: conv_se leads them, but an absent step could still beat it.
+    others = [m for m in MIS_METHODS if m not in ("conv_se", "ours")]
+    skip = tuple((m, c) for m in others for c in MIS_CORRS)
+    dirs = make_world(tmp_path, good_world(), kinds=("misalignment",), skip=skip)
+    mis, _ = grids(dirs)
+    clean = results.claim_conv_se_best_clean(mis)
+    assert clean.verdict == UNCLEAR
+    assert "not in the grid: add, concat, fc, conv, conv_encdec" in clean.summary

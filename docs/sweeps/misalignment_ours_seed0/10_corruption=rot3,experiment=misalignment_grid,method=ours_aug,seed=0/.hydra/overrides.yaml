@@ -1,0 +1,4 @@
+- method=ours_aug
+- corruption=rot3
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=ours
+- corruption=trans10
+- experiment=misalignment_grid
+- seed=0

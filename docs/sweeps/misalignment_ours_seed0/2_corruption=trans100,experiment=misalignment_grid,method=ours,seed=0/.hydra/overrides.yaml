@@ -1,0 +1,4 @@
+- method=ours
+- corruption=trans100
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=ours
+- corruption=rot1
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=ours
+- corruption=rot3
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=ours
+- corruption=trans10_rot1
+- experiment=misalignment_grid
+- seed=0

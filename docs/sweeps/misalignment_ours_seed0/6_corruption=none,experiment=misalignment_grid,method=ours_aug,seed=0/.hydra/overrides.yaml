@@ -1,0 +1,4 @@
+- method=ours_aug
+- corruption=none
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=ours_aug
+- corruption=trans10
+- experiment=misalignment_grid
+- seed=0

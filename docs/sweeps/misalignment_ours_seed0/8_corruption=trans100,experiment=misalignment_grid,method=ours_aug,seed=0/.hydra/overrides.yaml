@@ -1,0 +1,4 @@
+- method=ours_aug
+- corruption=trans100
+- experiment=misalignment_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=ours
+- corruption=none
+- experiment=robustness_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=ours_aug
+- corruption=points80
+- experiment=robustness_grid
+- seed=0

@@ -1,0 +1,4 @@
+- method=ours
+- corruption=layers1
+- experiment=robustness_grid
+- seed=0

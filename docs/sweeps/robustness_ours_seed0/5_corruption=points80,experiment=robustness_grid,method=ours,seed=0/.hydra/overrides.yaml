@@ -1,0 +1,4 @@
+- method=ours
+- corruption=points80
+- experiment=robustness_grid
+- seed=0

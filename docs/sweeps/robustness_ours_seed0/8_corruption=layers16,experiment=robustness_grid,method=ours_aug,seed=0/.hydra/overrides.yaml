@@ -1,0 +1,4 @@
+- method=ours_aug
+- corruption=layers16
+- experiment=robustness_grid
+- seed=0

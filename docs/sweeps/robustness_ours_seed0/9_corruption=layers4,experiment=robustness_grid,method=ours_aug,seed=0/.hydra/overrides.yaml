@@ -1,0 +1,4 @@
+- method=ours_aug
+- corruption=layers4
+- experiment=robustness_grid
+- seed=0
