@@ -17,6 +17,7 @@ import time
 
 import torch
 from hydra import compose, initialize_config_dir
+from torch.profiler import ProfilerActivity, profile
 from torch.utils.flop_counter import FlopCounterMode
 
 from fusionlab.cli import CONFIG_DIR
@@ -37,8 +38,6 @@ def matmul_gflops(n: int = 2048, reps: int = 10) -> float:
 
 def profile_table(step, batch, rows: int = 12) -> str:
     """The step's operators by self CPU time (one profiled step after the warm-up)."""
-    from torch.profiler import ProfilerActivity, profile
-
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         step(batch)
     return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)

@@ -132,20 +132,24 @@ def _read_yaml(path: Path) -> Any:
         return yaml.safe_load(f)
 
 
+def _swept_values(hydra: dict) -> dict[str, str]:
+    """Key -> value of every swept and overridden key: the sweeper's params, then the command
+    line's overrides, which win as they do in Hydra's sweeper (``method=a,b`` narrows a grid)."""
+    values = {str(k): str(v) for k, v in ((hydra.get("sweeper") or {}).get("params") or {}).items()}
+    for item in (hydra.get("overrides") or {}).get("task") or []:
+        key, _, value = str(item).partition("=")
+        values[key.lstrip("+")] = value
+    return values
+
+
 def _seeds_asked(sweep_dir: Path) -> int:
     """How many seeds multirun.yaml sweeps (``seed=0,1,2`` -> 3); 1 when seed is not swept."""
     try:
         hydra = (_read_yaml(sweep_dir / "multirun.yaml") or {}).get("hydra") or {}
-        items = [f"{k}={v}" for k, v in ((hydra.get("sweeper") or {}).get("params") or {}).items()]
-        items += [str(o) for o in (hydra.get("overrides") or {}).get("task") or []]
+        seeds = _swept_values(hydra).get("seed")
     except (OSError, yaml.YAMLError, AttributeError):
         return 1
-    count = 1
-    for item in items:
-        key, _, value = item.partition("=")
-        if key.lstrip("+") == "seed":
-            count = len([v for v in value.split(",") if v.strip()])
-    return count
+    return len([v for v in seeds.split(",") if v.strip()]) if seeds is not None else 1
 
 
 def sweep_command(sweep_dir: str | Path) -> tuple[str | None, str | None, dict[str, str]]:
@@ -163,16 +167,11 @@ def sweep_command(sweep_dir: str | Path) -> tuple[str | None, str | None, dict[s
         overrides = hydra.get("overrides") or {}
         task = [str(o) for o in overrides.get("task") or []]
         hyd = [str(o) for o in overrides.get("hydra") or [] if str(o) != "hydra.mode=MULTIRUN"]
-        params = {str(k): str(v) for k, v in
-                  ((hydra.get("sweeper") or {}).get("params") or {}).items()}
+        swept = _swept_values(hydra)
+        params = {str(k): swept[str(k)] for k in (hydra.get("sweeper") or {}).get("params") or {}}
         cwd = (hydra.get("runtime") or {}).get("cwd")
     except (OSError, yaml.YAMLError, AttributeError) as exc:
         raise ValueError(f"unreadable {path}: {exc}") from exc
-    # A command-line value of a swept key replaces the sweeper's (``method=a,b`` narrows a grid).
-    for item in task:
-        key, _, value = item.partition("=")
-        if key.lstrip("+") in params:
-            params[key.lstrip("+")] = value
     command = " ".join(["python", "-m", "fusionlab", "-m"] + [shlex.quote(o) for o in task + hyd])
     return command, (str(cwd) if cwd else None), params
 

@@ -108,6 +108,17 @@ _FACADE_COLOURS = np.array(
 # Look-alikes: colours no labelled class wears (foliage green, teal, violet).
 _LOOKALIKE_COLOURS = np.array([[0.16, 0.42, 0.12], [0.08, 0.52, 0.52], [0.45, 0.20, 0.55]])
 
+# Share of each class among the look-alikes (a third car-sized: one LiDAR beam slices a box and
+# a car alike, the full LiDAR and the camera tell them apart).
+_LOOKALIKE_SHARE = {
+    "car": 0.35,
+    "truck": 0.1,
+    "pedestrian": 0.15,
+    "bicycle": 0.13,
+    "traffic_cone": 0.13,
+    "barrier": 0.14,
+}
+
 # Class-typical sizes (l, w, h) and spreads, close to nuScenes' means.
 _SIZE = {
     "car": ((4.6, 1.95, 1.70), (0.35, 0.10, 0.12)),
@@ -1144,29 +1155,27 @@ def _build_scene(key: str, p: WorldParams) -> _Scene:
     # --- look-alikes: class-sized boxes that no class looks like in the image ---------------
     # Every class has look-alikes, placed where that class stands, so only the image tells a
     # far, sparsely hit object from its look-alike.
-    mimics = ["car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier"]
     n_look = rng.poisson(p.lookalikes) if p.lookalikes > 0 else 0
     for _ in range(n_look):
-        mimic = str(rng.choice(mimics, p=[0.35, 0.1, 0.15, 0.13, 0.13, 0.14]))
+        mimic = str(rng.choice(list(_LOOKALIKE_SHARE), p=list(_LOOKALIKE_SHARE.values())))
         side = int(rng.choice([1, -1]))
         sd = sides[side]
         size = _class_size(rng, mimic)
+        yaw_spread = 0.05  # along the road; sidewalk look-alikes stand less neatly
         if mimic in ("car", "truck"):
             d = side * (
                 road_half + sd["park"] / 2
                 if sd["park"] > 0
                 else rng.uniform(sd["curb"] + 1.2, sd["far"] - 1.5)
             )
-            yaw = road_yaw + rng.normal(0, 0.05)
         elif mimic in ("traffic_cone", "barrier"):
             d = side * (sd["curb"] + rng.uniform(0.3, 1.0))
-            yaw = road_yaw + rng.normal(0, 0.05)
         elif mimic == "bicycle" and rng.random() < 0.5:
             d = side * (road_half - 0.7)
-            yaw = road_yaw + rng.normal(0, 0.05)
         else:
             d = side * rng.uniform(sd["curb"] + 0.5, sd["outer"] - 0.4)
-            yaw = road_yaw + rng.normal(0, 0.1)
+            yaw_spread = 0.1
+        yaw = road_yaw + rng.normal(0, yaw_spread)
         ci = int(rng.integers(len(_LOOKALIKE_COLOURS)))
         col = _jitter(rng, _LOOKALIKE_COLOURS[ci])
         pattern = P_FOLIAGE if ci == 0 else P_PLAIN
