@@ -73,7 +73,7 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
+    t0, started_at = time.perf_counter(), time.time()
     record = {"status": "running", "choices": choices_of(cfg), "git_commit": git_commit(),
               "config": OmegaConf.to_container(cfg, resolve=True)}
     previous = _finished(out_dir, record)
@@ -98,11 +98,14 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
             status="ok", metrics=metrics, applied=applied, num_val_samples=n_val,
             checkpoint=str(ckpt), trained=ctx.trained,
             timing={"train_s": ctx.train_s, "eval_s": time.perf_counter() - t_eval,
-                    "total_s": time.perf_counter() - t0},
+                    "total_s": time.perf_counter() - t0, "started_at": started_at,
+                    "finished_at": time.time()},
         )
     except Exception as err:  # noqa: BLE001 - recorded, then re-raised or reported as NaN
         record.update(status="failed", error=f"{type(err).__name__}: {err}",
-                      traceback=traceback.format_exc(), timing={"total_s": time.perf_counter() - t0})
+                      traceback=traceback.format_exc(),
+                      timing={"total_s": time.perf_counter() - t0, "started_at": started_at,
+                              "finished_at": time.time()})
         if not process_rank():
             write_json(out_dir / "metrics.json", record)
         log.error("job failed: %s", record["error"])

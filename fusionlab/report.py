@@ -29,7 +29,8 @@ import yaml
 CHOICE_KEYS = ("data", "backbone", "fusion", "corruption", "augment", "seed")
 """Keys of ``metrics.json["choices"]``; every other varying override splits methods too."""
 
-TIMING_KEYS = ("train_s", "eval_s", "total_s")
+TIMING_KEYS = ("train_s", "eval_s", "total_s", "started_at", "finished_at")
+"""Seconds, then UNIX times of the job's start and end (they survive a git checkout; mtimes do not)."""
 
 # Corruption families in the paper's order (SPEC section 6); the clean column comes first.
 CLEAN = "none"

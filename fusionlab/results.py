@@ -103,10 +103,10 @@ class SweepInfo:
     rows: list[dict[str, Any]]
     machines: list[dict[str, Any]]
     started: float | None
-    """mtime of multirun.yaml (written when the sweep starts)."""
+    """Earliest recorded job start; for older records the mtime of multirun.yaml."""
     first_done: float | None
     last_done: float | None
-    """Earliest and latest metrics.json mtime."""
+    """Earliest and latest job finish (recorded, or metrics.json mtime for older records)."""
     expected_jobs: int | None = None
     """Jobs the sweep asked for (expected cells x seeds asked), None when unknown."""
 
@@ -197,18 +197,27 @@ def load_sweep(sweep_dir: str | Path, label: str | None = None) -> SweepInfo:
         r["job"] = f"{label}/{r['job']}"
     command, cwd, params = sweep_command(root)
     machines = []
-    mtimes = []
+    done = [t for r in rows if (t := _finished_at(r)) is not None]
     for r in rows:
-        job = Path(r["job_dir"])
-        if (job / "metrics.json").is_file():
-            mtimes.append((job / "metrics.json").stat().st_mtime)
-        if r["status"] == "ok" and (m := _machine_of(job)) is not None:
+        if r["status"] == "ok" and (m := _machine_of(Path(r["job_dir"]))) is not None:
             machines.append(m)
-    start = (root / "multirun.yaml").stat().st_mtime if (root / "multirun.yaml").is_file() else None
+    starts = [float(r["started_at"]) for r in rows if report._finite(r.get("started_at"))]
+    if starts:
+        start = min(starts)
+    else:  # records written before metrics.json had timestamps
+        start = (root / "multirun.yaml").stat().st_mtime if (root / "multirun.yaml").is_file() else None
     cells = report.expected_cells(root, rows)
     expected = len(cells) * _seeds_asked(root) if cells else None
     return SweepInfo(root, label, command, cwd, params, rows, machines, start,
-                     min(mtimes) if mtimes else None, max(mtimes) if mtimes else None, expected)
+                     min(done) if done else None, max(done) if done else None, expected)
+
+
+def _finished_at(row: dict[str, Any]) -> float | None:
+    """When a job wrote metrics.json: its recorded finish time, else (older records) the mtime."""
+    if report._finite(row.get("finished_at")):
+        return float(row["finished_at"])
+    path = Path(row["job_dir"]) / "metrics.json"
+    return path.stat().st_mtime if path.is_file() else None
 
 
 # --------------------------------------------------------------------------------------------
@@ -736,8 +745,9 @@ def _provenance(grids: dict[str, Grid | None]) -> list[str]:
             f"{_hours(totals['eval_s'])}, together {_hours(sum(totals.values()))}. "
             "`train_s` counts only models a job trained itself (models are cached and shared "
             "across a sweep's corruptions, so most jobs train nothing); the wall-time columns "
-            "run from the earliest to the latest metrics.json of the sweep, and from the "
-            "sweep's start (multirun.yaml) to its latest metrics.json. "
+            "run from the earliest to the latest finished job of the sweep, and from the "
+            "sweep's first job start to its last finish (times recorded in metrics.json; "
+            "records without them fall back to file mtimes, which a git checkout resets). "
             f"Last metrics.json: {_when(max((sw.last_done or 0) for _, sw in sweeps) or None)}.",
             ""]
     for kind, g in grids.items():

@@ -52,7 +52,7 @@ def all_fusions(tmp_path_factory):
 
 @pytest.mark.parametrize("fusion", FUSIONS)
 def test_every_fusion_writes_metrics(all_fusions, fusion):
-    rec, _ = all_fusions[fusion]
+    rec, job = all_fusions[fusion]
     assert rec["status"] == "ok", rec.get("error")
     assert set(rec["choices"]) >= {"data", "backbone", "fusion", "corruption", "augment", "seed"}
     m = rec["metrics"]
@@ -60,6 +60,9 @@ def test_every_fusion_writes_metrics(all_fusions, fusion):
         assert key in m
     assert 0.0 <= m["mAP"] <= 1.0 and rec["num_val_samples"] == 4
     assert rec["git_commit"] and rec["config"]["fusion"]["name"] == fusion
+    t = rec["timing"]  # wall-clock times travel with the record (mtimes do not survive git)
+    assert t["started_at"] <= t["finished_at"] <= (job / "metrics.json").stat().st_mtime + 1
+    assert t["finished_at"] - t["started_at"] >= t["total_s"] - 1
 
 
 @pytest.mark.parametrize("fusion", ["ours", "lidar_only"])
@@ -96,4 +99,5 @@ def test_eval_mode_and_refusal(all_fusions, tmp_path):
     assert bad.returncode != 0
     failed = json.loads((tmp_path / "bad" / "metrics.json").read_text())
     assert failed["status"] == "failed" and "fusion" in failed["error"]
+    assert failed["timing"]["started_at"] <= failed["timing"]["finished_at"]
     assert proc.returncode == 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import re
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from fusionlab import results
+from fusionlab import report, results
 from fusionlab.results import FAIL, INCONCLUSIVE, NOT_REPRODUCED, PASS, REPRODUCED, UNCLEAR
 
 REPO = Path(__file__).resolve().parents[1]
@@ -282,6 +283,27 @@ def test_provenance_header(tmp_path):
     assert "Recorded by the jobs themselves" in text
     assert "- 48 jobs: cpu TestCPU 9000, cpu_count 2" in text
     assert "Machine that generated this report" not in text
+
+
+def test_wall_time_from_recorded_timestamps_not_mtimes(tmp_path):
+    """A git checkout resets mtimes; the start/finish times in metrics.json are what counts."""
+    sweep = make_sweep(tmp_path / "misalignment_seed0", "misalignment",
+                       good_world()["misalignment"], 0)
+    for k, path in enumerate(sorted(sweep.glob("*/metrics.json"))):
+        doc = json.loads(path.read_text())
+        doc["timing"].update(started_at=2_000_000 + 10 * k - 3, finished_at=2_000_000 + 10 * k)
+        path.write_text(json.dumps(doc))
+        os.utime(path, (9_000_000,) * 2)  # as if just checked out
+    os.utime(sweep / "multirun.yaml", (9_000_000,) * 2)
+    text = results.render(results.load_grid("misalignment", [sweep]), None, tmp_path / "img",
+                          tmp_path / "results.md")
+    row = next(ln for ln in text.splitlines() if "`misalignment_seed0` |" in ln)
+    # 48 jobs finish 10 s apart: 470 s first to last, 473 s from the first job's start.
+    assert row.endswith("| 0.13 h (470 s) | 0.13 h (473 s) |"), row
+    csv_path = report.write_report(sweep, plot=False, echo=False)["csv"]
+    with csv_path.open() as f:
+        first = next(csv.DictReader(f))
+    assert float(first["started_at"]) == 1_999_997 and float(first["finished_at"]) == 2_000_000
 
 
 def test_duplicate_seed_across_pooled_sweeps_counted_once(tmp_path):
