@@ -74,6 +74,12 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0, started_at = time.perf_counter(), time.time()
+
+    def timing(**seconds) -> dict:
+        """Durations plus wall-clock start and end (UNIX times survive a git checkout; mtimes do not)."""
+        return {**seconds, "total_s": time.perf_counter() - t0, "started_at": started_at,
+                "finished_at": time.time()}
+
     record = {"status": "running", "choices": choices_of(cfg), "git_commit": git_commit(),
               "config": OmegaConf.to_container(cfg, resolve=True)}
     previous = _finished(out_dir, record)
@@ -97,15 +103,11 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
         record.update(
             status="ok", metrics=metrics, applied=applied, num_val_samples=n_val,
             checkpoint=str(ckpt), trained=ctx.trained,
-            timing={"train_s": ctx.train_s, "eval_s": time.perf_counter() - t_eval,
-                    "total_s": time.perf_counter() - t0, "started_at": started_at,
-                    "finished_at": time.time()},
+            timing=timing(train_s=ctx.train_s, eval_s=time.perf_counter() - t_eval),
         )
     except Exception as err:  # noqa: BLE001 - recorded, then re-raised or reported as NaN
         record.update(status="failed", error=f"{type(err).__name__}: {err}",
-                      traceback=traceback.format_exc(),
-                      timing={"total_s": time.perf_counter() - t0, "started_at": started_at,
-                              "finished_at": time.time()})
+                      traceback=traceback.format_exc(), timing=timing())
         if not process_rank():
             write_json(out_dir / "metrics.json", record)
         log.error("job failed: %s", record["error"])
