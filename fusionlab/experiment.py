@@ -30,10 +30,11 @@ from .corrupt import (
 )
 from .data.cache import SampleCache
 from .data.datamodule import FusionDataModule
+from .data.transforms import GlobalAugmentation
 from .grid import BEVGrid
 from .model import build_detector
-from .train.cache import BEFORE_FINAL, INFO, MODEL, ModelCache, config_hash
-from .train.callbacks import LastEpochNoise, SaveBeforeFinalEpoch
+from .train.cache import BEFORE_FINAL, INFO, MODEL, TRAINING_VERSION, ModelCache, config_hash
+from .train.callbacks import AugmentationEpoch, LastEpochNoise, SaveBeforeFinalEpoch
 from .train.evaluation import make_evaluator
 from .train.module import DetectorModule
 
@@ -154,6 +155,7 @@ def validate_config(cfg: DictConfig) -> None:
         raise ValueError(f"schedule.lr must be positive, got {s.lr}")
     if any(not 0 < float(m) <= 1 for m in s.milestones):
         raise ValueError(f"schedule.milestones are fractions of the epochs in (0, 1], got {list(s.milestones)}")
+    global_augmentation(cfg)
 
 
 def model_epochs(schedule: DictConfig, fusion: str) -> int:
@@ -184,6 +186,7 @@ def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -
         "data": data, "backbone": OmegaConf.to_container(cfg.backbone, resolve=True), "fusion": fusion,
         "augment": aug, "schedule": schedule,
         "seed": int(cfg.seed), "precision": str(cfg.trainer.precision),
+        "training_version": TRAINING_VERSION,
     }
 
 
@@ -285,11 +288,18 @@ def _module(ctx: Context, detector, fusion: str, epochs: int, key: str) -> Detec
     )
 
 
-def _datamodule(ctx: Context, corruption=None, train_noise=None) -> FusionDataModule:
+def global_augmentation(cfg: DictConfig) -> GlobalAugmentation:
+    """The training samples' global BEV transform from ``schedule.global_augmentation``."""
+    node = cfg.schedule.get("global_augmentation")
+    return GlobalAugmentation.from_config(None if node is None else OmegaConf.to_container(node, resolve=True))
+
+
+def _datamodule(ctx: Context, corruption=None, train_noise=None,
+                augmentation: GlobalAugmentation | None = None) -> FusionDataModule:
     c = ctx.cfg
     return FusionDataModule(ctx.samples, ctx.train_keys, ctx.val_keys, c.backbone.image_size,
                             int(c.schedule.batch_size), int(c.data.get("num_workers", 0)), int(c.seed),
-                            corruption=corruption, train_noise=train_noise)
+                            corruption=corruption, train_noise=train_noise, augmentation=augmentation)
 
 
 def _progress(cfg: DictConfig) -> bool:
@@ -348,14 +358,16 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
     resume = None
     callbacks: list = [SaveBeforeFinalEpoch(out / BEFORE_FINAL)]
     noise = build_augment(augment)
+    augmentation = global_augmentation(ctx.cfg)
+    dm = _datamodule(ctx, train_noise=None if noise.is_identity else noise,
+                     augmentation=augmentation if augmentation.enabled else None)
+    if augmentation.enabled:
+        callbacks.append(AugmentationEpoch(dm))
     if not noise.is_identity:
-        dm = _datamodule(ctx, train_noise=noise)
         callbacks.append(LastEpochNoise(dm, noise.epochs))
         clean = ctx.models.entry(model_key(ctx, fusion, _no_augment())) / BEFORE_FINAL
         if noise.epochs == 1 and clean.is_file():
             resume = clean  # the authors' procedure: clean model after epoch E-1, train epoch E only
-    else:
-        dm = _datamodule(ctx)
     module = _module(ctx, detector, fusion, epochs, key)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir / "tb"), name=f"train_{key}", version="",
                                default_hp_metric=False)

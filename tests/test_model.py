@@ -240,6 +240,10 @@ def naive_pillars(pfn: PillarFeatureNet, points: torch.Tensor, batch_size: int) 
         )
         own = [xyz, t[:, 4:5], t[:, 5:6]] if pfn.use_intensity else [xyz, t[:, 5:6]]
         f = torch.cat([*own, xyz - xyz.mean(0), xyz - centre], 1)
+        # every feature on a scale of 1: half the grid's extent, seconds / dt_scale, pillars
+        half = [(g.x_max - g.x_min) / 2, (g.y_max - g.y_min) / 2, (g.z_max - g.z_min) / 2]
+        scale = [*half, 1.0, pfn.dt_scale] if pfn.use_intensity else [*half, pfn.dt_scale]
+        f = f / torch.tensor(scale + [g.pillar] * 6)
         h = torch.relu(pfn.norm(pfn.linear(f)))
         out[b, :, py, px] = h.max(0).values
     return out

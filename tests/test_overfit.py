@@ -1,4 +1,5 @@
-"""The detector can learn: two fixed synthetic scenes are fitted to a high training mAP."""
+"""The detector can learn: two fixed synthetic scenes are fitted to a high training mAP, with
+headings and velocities (issue 13: they were not learned even there)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,21 @@ from fusionlab import experiment
 from fusionlab.data.batch import collate
 from fusionlab.data.transforms import resize_images
 from fusionlab.train.evaluation import evaluate_boxes, gt_boxes_of, pred_boxes_of
+
+
+def settle_batch_norm(model: torch.nn.Module, batch, passes: int = 3) -> None:
+    """Replace the BN running statistics by the batch's own (a cumulative average over a few
+    passes), so evaluation mode sees what training saw: with momentum 0.01 and 300 steps the
+    running statistics still lag the weights, and the test is about the head, not BN lag."""
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None
+    model.train()
+    with torch.no_grad():
+        for _ in range(passes):
+            model(batch)
+    model.eval()
 
 
 def test_overfit_two_scenes(compose_cfg, tmp_path):
@@ -28,10 +44,12 @@ def test_overfit_two_scenes(compose_cfg, tmp_path):
         opt.zero_grad()
         loss.backward()
         opt.step()
-    det.eval()
+    settle_batch_norm(det, batch)
     with torch.no_grad():
         preds = det.predict(batch)
     gt = {s.key: gt_boxes_of(s, ctx.classes) for s in samples}
     pred = {s.key: pred_boxes_of(p, ctx.classes) for s, p in zip(samples, preds)}
     metrics = evaluate_boxes(gt, pred, "synthetic")
     assert metrics["mAP"] >= 0.5, metrics["per_class"]
+    assert metrics["mAOE"] < 0.3, metrics["per_class"]
+    assert metrics["mAVE"] < 0.5, metrics["per_class"]

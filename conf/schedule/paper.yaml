@@ -17,3 +17,11 @@ warmup_epochs: 0.5          # paper: 1000 iterations ~ 0.57 of a nuScenes epoch 
 warmup_ratio: 1.0e-3        # warm-up starts at lr * warmup_ratio
 milestones: [0.5, 0.8333333333]  # fractions of the epoch count: after epochs 3 and 5 of 6
 gamma: 0.1
+# Training-data augmentation (SPEC 3), as the paper's mmdet3d pipeline: one global BEV transform
+# per training sample and epoch, applied to every sweep's points, the boxes and the extrinsics
+# (projections stay exact); never at evaluation. `schedule.global_augmentation.enabled=false` is off.
+global_augmentation:
+  enabled: true
+  rotation_deg: 22.5        # U(-22.5, 22.5) degrees about z
+  scale: [0.95, 1.05]       # U(0.95, 1.05), points, boxes and velocities
+  flip_prob: 0.5            # x -> -x and y -> -y, each with this probability

@@ -1,4 +1,4 @@
-"""The LightningDataModule: cached samples -> (augmentation | corruption) -> resize -> collate."""
+"""The LightningDataModule: cached samples -> (augmentation, noise | corruption) -> resize -> collate."""
 
 from __future__ import annotations
 
@@ -12,28 +12,32 @@ from torch.utils.data import DataLoader, Dataset
 from .batch import collate
 from .cache import SampleCache
 from .sample import Sample
-from .transforms import resize_images
+from .transforms import GlobalAugmentation, resize_images
 
 Transform = Callable[[Sample], Sample]
 
 
 class SampleDataset(Dataset):
-    """Samples of one split. ``transform`` is a corruption (validation) or the training noise.
+    """Samples of one split. ``transform`` is a corruption (validation); ``augmentation`` (the global
+    BEV transform) and ``noise`` (the last-epoch misalignment) are for training samples.
 
-    ``noise_on`` is a plain attribute: DataLoader workers are not persistent, so the value set
-    before an epoch's iterator is created reaches the workers of that epoch.
+    ``noise_on`` and ``epoch`` are plain attributes: DataLoader workers are not persistent, so the
+    values set before an epoch's iterator is created reach the workers of that epoch.
     """
 
     def __init__(self, cache: SampleCache, keys: list[str], image_size, transform: Transform | None = None,
-                 noise: Transform | None = None):
+                 noise: Transform | None = None, augmentation: GlobalAugmentation | None = None):
         self.cache, self.keys, self.image_size = cache, list(keys), tuple(image_size)
         self.transform, self.noise, self.noise_on = transform, noise, False
+        self.augmentation, self.epoch = augmentation, 0
 
     def __len__(self) -> int:
         return len(self.keys)
 
     def __getitem__(self, i: int) -> Sample:
         sample = self.cache.get(self.keys[i])
+        if self.augmentation is not None:
+            sample = self.augmentation(sample, self.epoch)
         if self.noise_on and self.noise is not None:
             sample = self.noise(sample)
         if self.transform is not None:
@@ -52,14 +56,20 @@ class FusionDataModule(pl.LightningDataModule):
 
     def __init__(self, cache: SampleCache, train_keys: list[str], val_keys: list[str], image_size,
                  batch_size: int, num_workers: int = 0, seed: int = 0,
-                 corruption: Transform | None = None, train_noise: Transform | None = None):
+                 corruption: Transform | None = None, train_noise: Transform | None = None,
+                 augmentation: GlobalAugmentation | None = None):
         super().__init__()
-        self.train_set = SampleDataset(cache, train_keys, image_size, noise=train_noise)
+        self.train_set = SampleDataset(cache, train_keys, image_size, noise=train_noise,
+                                       augmentation=augmentation)
         self.val_set = SampleDataset(cache, val_keys, image_size, transform=corruption)
         self.batch_size, self.num_workers, self.seed = batch_size, num_workers, seed
 
     def set_train_noise(self, on: bool) -> None:
         self.train_set.noise_on = bool(on)
+
+    def set_train_epoch(self, epoch: int) -> None:
+        """The epoch whose augmentation draws the next training iterator makes."""
+        self.train_set.epoch = int(epoch)
 
     def _loader(self, ds: Dataset, shuffle: bool) -> DataLoader:
         gen = torch.Generator().manual_seed(self.seed)

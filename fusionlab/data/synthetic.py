@@ -36,7 +36,7 @@ from .sensors import HDL32E_ELEVATIONS, HDL32E_MARGIN
 
 CLASSES = ("car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier")
 # Bumped whenever the generator's output changes, so cached samples are rebuilt.
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 4
 
 # ----------------------------------------------------------------------------------------------
 # SPEC 4.1 elevation table (radians, beam 0 = top).
@@ -51,9 +51,14 @@ _RING_HALF = (RING_BIN_HI - RING_BIN_LO) / 2
 # primitive kinds and surface patterns
 
 BOX, CYL = 0, 1
-(P_PLAIN, P_BODY, P_GLASS, P_CAB, P_CONE, P_STRIPES, P_FOLIAGE, P_FACADE, P_BARK, P_CARGO) = range(
-    10
-)
+(
+    P_PLAIN, P_BODY, P_GLASS, P_CAB, P_CONE, P_STRIPES, P_FOLIAGE, P_FACADE, P_BARK, P_CARGO, P_HEAD,
+) = range(11)
+# Car lamps on the body's front and rear faces (headlights, tail lights), so a car's heading can
+# be told from either end; a person's face is skin, the rest of the head hair.
+_HEADLIGHT = np.array([0.97, 0.95, 0.80])
+_TAIL_LIGHT = np.array([0.80, 0.04, 0.03])
+_HAIR = np.array([0.12, 0.08, 0.05])
 SKY, GROUND = -2, -1  # owner ids of rays that hit nothing / the ground
 
 _CAR_COLOURS = np.array(
@@ -210,7 +215,7 @@ class SyntheticReader:
         splits=None,
         seed: int = 0,
         num_sweeps: int = 3,
-        sweep_interval: float = 0.05,
+        sweep_interval: float = 0.4,
         lidar_height: float = 1.84,
         azimuth_res_deg: float = 0.4,
         max_range: float = 70.0,
@@ -654,7 +659,7 @@ def _parts_for(rng, kind: str, size, rider: bool = True):
                 refl,
             ),
             (
-                (-0.06 * L, 0, -H / 2 + body_h + (H - body_h) / 2),
+                (-0.15 * L, 0, -H / 2 + body_h + (H - body_h) / 2),
                 (cab_l / 2, W * 0.44, (H - body_h) / 2),
                 BOX,
                 P_GLASS,
@@ -729,9 +734,9 @@ def _parts_for(rng, kind: str, size, rider: bool = True):
                 (0, 0, H / 2 - head_h / 2),
                 (L * 0.22, W * 0.24, head_h / 2),
                 BOX,
-                P_PLAIN,
+                P_HEAD,
                 skin,
-                skin,
+                _HAIR,
                 refl,
             ),
         ]
@@ -1457,6 +1462,11 @@ def _shade_objects(scene: _Scene, prim, local, normal_l):
     col = base * (1 + 0.05 * tex[:, None])
     m = pat == P_BODY
     col[m & (hz < 0.3)] = c2[m & (hz < 0.3)]
+    lamp = m & front & (hz > 0.5) & (hz < 0.8) & (np.abs(along) > 0.55 * along_half)
+    col[lamp & (normal_l[:, 0] > 0)] = _HEADLIGHT
+    col[lamp & (normal_l[:, 0] < 0)] = _TAIL_LIGHT
+    m = (pat == P_HEAD) & ~(front & (normal_l[:, 0] > 0) & (hz < 0.8))
+    col[m] = c2[m]
     m = (pat == P_GLASS) & ~top & (np.abs(along) < 0.82 * along_half) & (hz > 0.12)
     col[m] = c2[m] + 0.12 * hz[m, None]
     m = (pat == P_CAB) & ~top & (hz > 0.55) & (np.abs(along) < 0.85 * along_half)

@@ -3,7 +3,7 @@
 The paper's code uses an anchor head; fusionlab uses a centre head because it needs no anchor
 tuning per dataset and decodes without NMS. Per class a Gaussian heatmap marks object centres
 (penalty-reduced focal loss, CenterNet); at each object's centre cell the head regresses the
-sub-cell offset, z, log size, yaw as (sin, cos) and velocity (L1). Decoding keeps 3x3 max-pool
+sub-cell offset, z, log size, yaw as (sin, cos) (L1) and velocity (smooth L1). Decoding keeps 3x3 max-pool
 peaks, takes the top k over classes and cells and drops scores below a threshold.
 """
 
@@ -30,14 +30,20 @@ REG_SLICES = {
 }
 REG_CHANNELS = 10
 LOSS_TERMS = ("heatmap", "offset", "z", "size", "yaw", "velocity")
-# CenterPoint's weighting: heatmap 1, box regression 0.25 per term (velocity 0.2 x 0.25).
+# CenterPoint's weighting: heatmap 1, box regression 0.25 per term. CenterPoint also scales
+# velocity by 0.2 (0.05 in all); at this training length (a few thousand steps) that left the
+# velocity term unlearned even on 2 overfitted scenes (issue 13), so it weighs like the others.
+# Velocity is a smooth L1 (Huber) loss, the other terms L1: most objects stand still, and L1's
+# constant pull of every static object towards exactly 0 (the median) held the prediction at 0
+# for every object, moving or not, even while memorising 40 training scenes (issue 13).
+VELOCITY_BETA = 1.0  # m/s: the Huber loss is quadratic below this error
 DEFAULT_WEIGHTS = {
     "heatmap": 1.0,
     "offset": 0.25,
     "z": 0.25,
     "size": 0.25,
     "yaw": 0.25,
-    "velocity": 0.05,
+    "velocity": 0.25,
 }
 
 # Attributes from predicted speed, as nuScenes methods (mmdet3d's CenterPoint/PointPillars export)
@@ -269,6 +275,8 @@ class CenterHead(nn.Module):
         for name, sl in REG_SLICES.items():
             e = err[:, sl].sum(1)
             if name == "velocity":
+                e = F.smooth_l1_loss(pred[:, sl], targets["reg"][:, sl], reduction="none",
+                                     beta=VELOCITY_BETA).sum(1)
                 e = e * targets["vel_ok"].to(e.dtype)
             # `+ 0 * reg.sum()` keeps the graph connected when a batch has no objects.
             out[name] = w[name] * e.sum() / max(n, 1) + 0.0 * reg.sum()

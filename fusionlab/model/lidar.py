@@ -42,7 +42,11 @@ class PillarFeatureNet(nn.Module):
 
     Point features are (x, y, z, dt) [+ intensity if ``use_intensity``], the offsets to the mean of
     the pillar's points (3) and to the pillar's centre (3; z centre = middle of the z range), as
-    the paper's HardVFE. Everything is vectorised: pillar ids are flat canvas indices, means come
+    the paper's HardVFE. Each is divided by a fixed scale so all are of order 1 (x, y, z by half the
+    grid's extent, dt by ``dt_scale`` seconds, offsets by the pillar size): raw, dt (< 0.5 s) and
+    the offsets (< 0.25 m) were some 100x smaller than x and y (metres) and barely reached the
+    features through one linear layer in a few thousand steps, so velocity and sub-cell offsets
+    went unlearned (issue 13). Everything is vectorised: pillar ids are flat canvas indices, means come
     from ``index_add_`` and the max from ``scatter_reduce('amax')``; no loop over pillars or points.
 
     ``max_points_per_pillar``: None keeps every point (the default for small grids: nothing is
@@ -57,8 +61,12 @@ class PillarFeatureNet(nn.Module):
         out_channels: int,
         use_intensity: bool = False,
         max_points_per_pillar: int | None = None,
+        dt_scale: float = 1.0,
     ):
         super().__init__()
+        if not dt_scale > 0:
+            raise ValueError(f"backbone.lidar.dt_scale must be positive (seconds), got {dt_scale}")
+        self.dt_scale = float(dt_scale)
         if max_points_per_pillar is not None and max_points_per_pillar < 1:
             raise ValueError(
                 f"backbone.lidar.max_points_per_pillar must be >= 1 or null, got "
@@ -72,6 +80,10 @@ class PillarFeatureNet(nn.Module):
         self.linear = nn.Linear(self.in_features, out_channels, bias=False)
         self.norm = nn.BatchNorm1d(out_channels, eps=BN_EPS, momentum=BN_MOMENTUM)
         self.canvas_hw = (2 * grid.H, 2 * grid.W)
+        half = [(grid.x_max - grid.x_min) / 2, (grid.y_max - grid.y_min) / 2, (grid.z_max - grid.z_min) / 2]
+        own = [*half, 1.0, self.dt_scale] if use_intensity else [*half, self.dt_scale]
+        scale = torch.tensor(own + [grid.pillar] * 6)
+        self.register_buffer("feature_scale", 1.0 / scale, persistent=False)
 
     def _cap(self, pid: torch.Tensor) -> torch.Tensor:
         """Mask keeping the first ``max_points`` points (input order) of every pillar."""
@@ -131,7 +143,7 @@ class PillarFeatureNet(nn.Module):
             1,
         )
         own = [xyz, points[:, 4:5], points[:, 5:6]] if self.use_intensity else [xyz, points[:, 5:6]]
-        feats = torch.cat([*own, xyz - mean, xyz - centre], 1)
+        feats = torch.cat([*own, xyz - mean, xyz - centre], 1) * self.feature_scale.to(xyz.dtype)
 
         h = self.linear(feats)
         if self.training and len(h) < 2:
@@ -220,6 +232,7 @@ class LidarStream(nn.Module):
         fpn_upsample: Sequence[int] = (1, 2, 4),
         use_intensity: bool = False,
         max_points_per_pillar: int | None = None,
+        dt_scale: float = 1.0,
         channels_last: bool = False,
     ):
         super().__init__()
@@ -239,7 +252,7 @@ class LidarStream(nn.Module):
             )
         self.grid = grid
         self.channels_last = channels_last
-        self.pfn = PillarFeatureNet(grid, pfn_channels, use_intensity, max_points_per_pillar)
+        self.pfn = PillarFeatureNet(grid, pfn_channels, use_intensity, max_points_per_pillar, dt_scale)
         self.backbone = SECOND(
             pfn_channels, list(second_channels), list(second_layers), list(second_strides)
         )

@@ -1,10 +1,28 @@
-"""Training callbacks: the last-epoch noise switch and the checkpoint kept before the final epoch."""
+"""Training callbacks: the augmentation epoch, the last-epoch noise switch and the checkpoint kept
+before the final epoch."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import lightning.pytorch as pl
+
+
+class AugmentationEpoch(pl.Callback):
+    """Tell the training samples which epoch is next, so each epoch draws its own global transforms.
+
+    Set at the end of the previous epoch and at fit start, as ``LastEpochNoise`` does (the first
+    iterator exists before ``on_train_epoch_start``); a resumed fit starts at its own epoch.
+    """
+
+    def __init__(self, datamodule):
+        self.datamodule = datamodule
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        self.datamodule.set_train_epoch(trainer.current_epoch)
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        self.datamodule.set_train_epoch(trainer.current_epoch + 1)
 
 
 class LastEpochNoise(pl.Callback):

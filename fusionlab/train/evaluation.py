@@ -93,9 +93,15 @@ class NuScenesStyleEvaluator:
         return pred_boxes_of(pred, self.classes, self.max_boxes)
 
     def __call__(self, gt: dict, pred: dict) -> dict:
+        """The preset's metrics plus ``errors``: what kind of yaw and velocity errors the true
+        positives have, per class (``fusionlab.eval.errors``)."""
         from ..eval import nuscenes
+        from ..eval.errors import error_breakdown
 
-        return nuscenes.evaluate(gt, pred, self.config, truncate=True)
+        metrics = nuscenes.evaluate(gt, pred, self.config, truncate=True)
+        metrics["errors"] = error_breakdown(gt, pred, list(self.config.classes),
+                                            float(self.config.dist_th_tp))
+        return metrics
 
 
 @dataclass(frozen=True)
@@ -207,7 +213,7 @@ def kitti_metrics(table: dict, nus: dict, classes: list[str]) -> dict:
            "mAP_center": nus["mAP"], "NDS": nus["NDS"],
            **{k: nus[k] for k in ("mATE", "mASE", "mAOE", "mAVE", "mAAE")},
            "per_class": per_class, "num_gt": nus["num_gt"], "num_pred": nus["num_pred"],
-           "config": "kitti", "kitti": table}
+           "config": "kitti", "kitti": table, "errors": nus["errors"]}
     return out
 
 

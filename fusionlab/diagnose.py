@@ -1,0 +1,111 @@
+"""``python -m fusionlab.diagnose [overrides]``: what kind of errors a trained model makes.
+
+For the cached model of the config (``fusion=``, ``seed=`` and the rest, as a job would use it;
+nothing is trained here), per class: AP, AOE and AVE, and the error breakdown of
+``fusionlab.eval.errors`` (front/back flips, velocity sign, axis swap, scale), on
+
+- ``val``: the val split, clean (what every job scores);
+- ``val_no_dt``: the same with every sweep's time offset set to 0 (what the LiDAR stream takes
+  from the sweep times: if velocity is read from them, AVE rises);
+- ``train``: the first ``+diagnose.train_samples=N`` (default 100) training samples, unaugmented
+  (a gap to ``val`` is generalisation; the same errors on both are not).
+
+Prints one table per set and writes ``diagnose.json`` into the Hydra run directory.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+from .data.batch import collate
+from .data.sample import Sample
+from .data.transforms import resize_images
+from .preview import CONFIG_DIR
+
+
+def without_sweep_times(sample: Sample) -> Sample:
+    """The sample with every sweep's time offset set to 0 (points and poses unchanged)."""
+    return replace(sample, sweeps=tuple(replace(sw, dt=0.0) for sw in sample.sweeps))
+
+
+def score(ctx, detector, keys: list[str], transform=None, batch_size: int = 4) -> dict:
+    """The evaluator's metrics (with ``errors``) of ``detector`` on ``keys``."""
+    from .train.evaluation import make_evaluator
+
+    evaluator = make_evaluator(str(ctx.cfg.data.eval), ctx.classes, ctx.reader)
+    gt, pred = {}, {}
+    detector.eval()
+    for i in range(0, len(keys), batch_size):
+        samples = [ctx.samples.get(k) for k in keys[i:i + batch_size]]
+        if transform is not None:
+            samples = [transform(s) for s in samples]
+        samples = [resize_images(s, ctx.cfg.backbone.image_size) for s in samples]
+        with torch.no_grad():
+            preds = detector.predict(collate(samples))
+        for s, p in zip(samples, preds):
+            gt[s.key], pred[s.key] = evaluator.gt_of(s), evaluator.pred_of(p)
+    return evaluator(gt, pred)
+
+
+def table(name: str, metrics: dict) -> str:
+    """One Markdown table: a row per class with AP, AOE, AVE and the breakdown's figures."""
+    def f(v, digits=2):
+        return "–" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{digits}f}"
+
+    lines = [f"### {name}: mAP {metrics['mAP']:.4f}, NDS {metrics['NDS']:.4f}, "
+             f"mAOE {metrics['mAOE']:.3f}, mAVE {metrics['mAVE']:.3f}", "",
+             "| class | AP | AOE | AVE | matches | yaw flips | yaw < pi/8 | vel slope | vel err | "
+             "negated | swapped | zero |", "|---|" + "---:|" * 11]
+    for cls, row in metrics["per_class"].items():
+        e = metrics["errors"].get(cls, {})
+        lines.append(
+            f"| {cls} | {f(row['AP'], 3)} | {f(row.get('AOE'))} | {f(row.get('AVE'))} | {e.get('n', 0)} | "
+            f"{f(e.get('yaw_flip'))} | {f(e.get('yaw_good'))} | {f(e.get('vel_slope'))} | "
+            f"{f(e.get('vel_err'))} | {f(e.get('vel_err_negated'))} | {f(e.get('vel_err_swapped'))} | "
+            f"{f(e.get('vel_err_zero'))} |")
+    return "\n".join(lines)
+
+
+def diagnose(cfg: DictConfig, out_dir: Path) -> dict:
+    from . import experiment
+    from .corrupt import build_augment
+
+    ctx = experiment.make_context(cfg, out_dir)
+    fusion = str(cfg.fusion.name)
+    key = experiment.model_key(ctx, fusion, cfg.augment)
+    if not ctx.models.has(key):
+        raise FileNotFoundError(
+            f"no cached model {key} for this config (fusion={fusion}, seed={cfg.seed}, "
+            f"augment={build_augment(cfg.augment).name}); run `python -m fusionlab` with the same "
+            f"overrides first")
+    detector = experiment.new_detector(ctx, fusion)
+    ckpt = experiment.load_checkpoint(ctx.models.entry(key) / "model.ckpt")
+    detector.load_state_dict(experiment.detector_state(ckpt))
+    n_train = int(cfg.get("diagnose", {}).get("train_samples", 100))
+    sets = {"val": score(ctx, detector, ctx.val_keys),
+            "val_no_dt": score(ctx, detector, ctx.val_keys, without_sweep_times),
+            "train": score(ctx, detector, ctx.train_keys[:n_train])}
+    out = {"model": key, **{name: {k: m[k] for k in ("mAP", "NDS", "mAOE", "mAVE", "per_class", "errors")}
+                            for name, m in sets.items()}}
+    (out_dir / "diagnose.json").write_text(json.dumps(out, indent=1, default=float))
+    for name, m in sets.items():
+        print(table(name, m), end="\n\n")
+    return out
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
+def main(cfg: DictConfig) -> None:
+    from hydra.core.hydra_config import HydraConfig
+
+    diagnose(cfg, Path(HydraConfig.get().runtime.output_dir))
+
+
+if __name__ == "__main__":
+    main()

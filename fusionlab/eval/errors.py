@@ -1,0 +1,89 @@
+"""What kind of orientation and velocity errors a detector makes, per class (issue 13's diagnosis).
+
+The nuScenes TP errors (AOE, AVE) say how large the errors are, not what they are. Here the
+predictions are matched to ground truth as the devkit matches its true positives (per class, in
+descending score order, nearest unmatched centre within ``dist`` metres; the devkit's class
+ranges are not applied), and for each class:
+
+- ``yaw_flip``: the share of matches whose heading is off by more than 3/4 pi (front/back
+  confusion), ``yaw_good`` the share within pi/8, ``yaw_median`` the median error (radians);
+- for matches with a finite labelled velocity: ``vel_slope``, the least-squares b in
+  pred ~ b * gt (1 = right scale, 0 = regression to zero, < 0 = sign error); and the mean velocity
+  error (m/s) as predicted (``vel_err``), negated (``vel_err_negated``), with x/y swapped
+  (``vel_err_swapped``) and if zero were predicted (``vel_err_zero``). A sign or axis defect shows
+  as a much smaller error under that hypothesis; ``moving_opposite`` is the share of moving
+  objects (over 1 m/s) whose predicted velocity points backwards.
+
+Inputs are the evaluator's per-sample dicts (``center``, ``yaw``, ``velocity``, ``name``, and
+``score`` for predictions), as ``fusionlab.train.evaluation`` builds them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+MOVING = 1.0  # m/s: a labelled speed above this counts as moving for ``moving_opposite``
+
+
+def _matches(gt: dict, pred: dict, cls: str, dist: float) -> list[tuple[dict, int, dict, int]]:
+    """(gt sample, gt index, pred sample, pred index) pairs, the devkit's greedy centre matching."""
+    cand = []
+    for key, p in pred.items():
+        for j in np.flatnonzero(np.asarray(p["name"]) == cls):
+            cand.append((-float(p["score"][j]), key, int(j)))
+    cand.sort()
+    taken: set[tuple[str, int]] = set()
+    pairs = []
+    for _, key, j in cand:
+        g = gt.get(key)
+        if g is None:
+            continue
+        idx = np.flatnonzero(np.asarray(g["name"]) == cls)
+        if not len(idx):
+            continue
+        d = np.linalg.norm(g["center"][idx, :2] - pred[key]["center"][j, :2], axis=1)
+        best, best_d = None, math.inf
+        for i, di in zip(idx, d):
+            if (key, int(i)) not in taken and di < best_d:
+                best, best_d = int(i), float(di)
+        if best is not None and best_d <= dist:
+            taken.add((key, best))
+            pairs.append((g, best, pred[key], j))
+    return pairs
+
+
+def _mean_err(pred: np.ndarray, gt: np.ndarray) -> float:
+    return float(np.linalg.norm(pred - gt, axis=1).mean())
+
+
+def error_breakdown(gt: dict, pred: dict, classes: list[str], dist: float = 2.0) -> dict:
+    """Per class: ``n`` matches and the yaw and velocity figures described in the module doc."""
+    out = {}
+    for cls in classes:
+        pairs = _matches(gt, pred, cls, dist)
+        row: dict = {"n": len(pairs)}
+        if pairs:
+            dyaw = np.array([g["yaw"][i] - p["yaw"][j] for g, i, p, j in pairs])
+            err = np.abs((dyaw + np.pi) % (2 * np.pi) - np.pi)
+            row.update(yaw_median=float(np.median(err)), yaw_flip=float(np.mean(err > 0.75 * np.pi)),
+                       yaw_good=float(np.mean(err < np.pi / 8)))
+            gv = np.array([g["velocity"][i] for g, i, _, _ in pairs], float)
+            pv = np.array([p["velocity"][j] for _, _, p, j in pairs], float)
+            ok = np.isfinite(gv).all(1) & np.isfinite(pv).all(1)
+            gv, pv = gv[ok], pv[ok]
+            if len(gv):
+                denom = float((gv * gv).sum())
+                moving = np.linalg.norm(gv, axis=1) > MOVING
+                row.update(
+                    n_velocity=int(len(gv)),
+                    vel_slope=float((pv * gv).sum() / denom) if denom > 0 else None,
+                    vel_err=_mean_err(pv, gv), vel_err_negated=_mean_err(-pv, gv),
+                    vel_err_swapped=_mean_err(pv[:, ::-1], gv),
+                    vel_err_zero=_mean_err(np.zeros_like(pv), gv),
+                    moving_opposite=(float(np.mean((pv[moving] * gv[moving]).sum(1) < 0))
+                                     if moving.any() else None),
+                )
+        out[cls] = row
+    return out

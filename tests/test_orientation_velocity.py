@@ -1,0 +1,243 @@
+"""Issue 13's oracles: orientation and velocity survive the head's round trip through the
+evaluator, the global training augmentation keeps every projection exact and moves yaw and
+velocity with the boxes, the pillar features see the sweep times, and the error breakdown names
+the kind of error."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from fusionlab.data.batch import collate
+from fusionlab.data.datamodule import FusionDataModule
+from fusionlab.data.sample import Boxes, Sample
+from fusionlab.data.synthetic import SyntheticReader
+from fusionlab.data.transforms import GlobalAugmentation, transform_frame
+from fusionlab.eval.errors import error_breakdown
+from fusionlab.grid import BEVGrid
+from fusionlab.model.head import CenterHead
+from fusionlab.model.lidar import PillarFeatureNet
+from fusionlab.train.evaluation import NuScenesStyleEvaluator, box_corners_lidar, gt_boxes_of
+from fusionlab.viz import project_points
+
+CLASSES = ["car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier"]
+GRID = BEVGrid(-32, -32, 32, 32, -5, 3, 1.0)
+
+
+def perfect_maps(head: CenterHead, boxes: list[torch.Tensor], labels: list[torch.Tensor]):
+    """The head's targets written as if they were its outputs (logit heatmap, regression)."""
+    t = head.targets(boxes, labels)
+    g = head.grid
+    logits = torch.logit(t["heatmap"].clamp(1e-6, 1 - 1e-6))
+    reg = torch.zeros(len(boxes), 10, g.H * g.W)
+    reg[t["batch"], :, t["cell"]] = t["reg"]
+    return logits, reg.view(len(boxes), 10, g.H, g.W)
+
+
+def round_trip(samples: list[Sample], classes: list[str], grid: BEVGrid) -> dict:
+    """Ground truth -> targets -> decoded boxes -> the evaluator, as validation runs it."""
+    head = CenterHead(8, grid, classes)
+    batch = collate(samples)
+    preds = head.decode_maps(*perfect_maps(head, batch.gt_boxes, batch.gt_labels))
+    ev = NuScenesStyleEvaluator("synthetic", classes)
+    gt = {s.key: ev.gt_of(s) for s in samples}
+    pred = {s.key: ev.pred_of(p) for s, p in zip(samples, preds)}
+    return ev(gt, pred)
+
+
+def lattice_sample(key: str = "lattice") -> Sample:
+    """Every class on a 8 m lattice (one box per cell, far apart), yaws on both sides of +-pi."""
+    rng = np.random.default_rng(0)
+    xy = np.array([(x, y) for x in range(-28, 29, 8) for y in range(-28, 29, 8)], float) + 0.37
+    n = len(xy)
+    label = np.arange(n) % len(CLASSES)
+    sizes = {0: (4.5, 1.9, 1.6), 1: (8.0, 2.6, 3.2), 2: (0.7, 0.7, 1.8), 3: (1.8, 0.6, 1.4),
+             4: (0.4, 0.4, 0.8), 5: (2.0, 0.5, 1.0)}
+    yaw = np.concatenate([[np.pi - 1e-3, -np.pi + 1e-3, np.pi, -np.pi / 2, 0.0],
+                          rng.uniform(-np.pi, np.pi, n - 5)])
+    velocity = rng.normal(0, 4, (n, 2))
+    velocity[label >= 4] = 0.0  # cones and barriers stand still
+    boxes = Boxes(np.c_[xy, np.full(n, -1.0)], np.array([sizes[i] for i in label]), yaw, velocity,
+                  label, np.array([""] * n), np.full(n, 20))
+    return Sample(key, (), np.zeros((1, 8, 8, 3), np.uint8), np.eye(3)[None], np.eye(4)[None], boxes)
+
+
+def test_round_trip_is_exact_for_yaw_and_velocity_of_every_class():
+    m = round_trip([lattice_sample()], CLASSES, GRID)
+    assert m["mAP"] == pytest.approx(1.0)
+    for cls in CLASSES:
+        row = m["per_class"][cls]
+        assert row["AP"] == pytest.approx(1.0), cls
+        if cls != "traffic_cone":  # the devkit scores no orientation for cones
+            assert row["AOE"] < 1e-5, (cls, row["AOE"])
+        if cls not in ("traffic_cone", "barrier"):  # nor velocity for cones and barriers
+            assert row["AVE"] < 1e-5, (cls, row["AVE"])
+
+
+def test_round_trip_on_the_worlds_samples(compose_cfg):
+    """The real frames, axis order and wrapping: only boxes sharing a 1 m cell can be lost."""
+    reader = SyntheticReader()
+    samples = [reader.load(f"synthetic-train-{i:06d}") for i in range(2)]
+    m = round_trip(samples, list(reader.classes), GRID)
+    assert m["mAP"] > 0.9
+    assert m["mAOE"] < 1e-4 and m["mAVE"] < 1e-4 and m["mATE"] < 1e-4
+
+
+# ---------------------------------------------------------------------------------------------
+# global training augmentation
+
+
+@pytest.fixture(scope="module")
+def world_sample() -> Sample:
+    return SyntheticReader().load("synthetic-train-000003")
+
+
+def flip_scale_rotate() -> np.ndarray:
+    """A transform with every part at once: rotation, scale and one flip (det < 0)."""
+    a = np.deg2rad(17.0)
+    m = np.eye(4)
+    m[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    m[:3, :3] *= 1.04
+    m[:3, :3] = np.diag([1.0, -1.0, 1.0]) @ m[:3, :3]
+    return m
+
+
+def test_augmentation_keeps_every_projection_exact(world_sample):
+    s = world_sample
+    m = flip_scale_rotate()
+    t = transform_frame(s, m)
+    b, bt = s.boxes, t.boxes
+    corners = box_corners_lidar(b.center, b.size, b.yaw).reshape(-1, 3)
+    corners_t = box_corners_lidar(bt.center, bt.size, bt.yaw).reshape(-1, 3)
+    # the augmented boxes are the original boxes moved by m (corners as sets per box)
+    moved = (corners @ m[:3, :3].T + m[:3, 3]).reshape(len(b), 8, 3)
+    for i in range(len(b)):
+        a = np.array(sorted(map(tuple, np.round(moved[i], 6))))
+        c = np.array(sorted(map(tuple, np.round(corners_t.reshape(len(b), 8, 3)[i], 6))))
+        np.testing.assert_allclose(a, c, atol=1e-5)
+    # and a moved corner lands on the same pixel in every camera
+    hw = s.images.shape[1:3]
+    for cam in range(s.num_cameras):
+        uv, _, ok = project_points(corners, s.lidar2img[cam], hw)
+        uv_t, _, ok_t = project_points(moved.reshape(-1, 3), t.lidar2img[cam], hw)
+        assert ok.sum() > 0
+        np.testing.assert_array_equal(ok, ok_t)
+        np.testing.assert_allclose(uv_t[ok], uv[ok], atol=1e-6)
+    # points go with the scene; the images and the sweeps' own points do not change
+    p, pt = s.merged_points(), t.merged_points()
+    np.testing.assert_allclose(pt[:, :3], p[:, :3] @ m[:3, :3].T.astype(np.float32), atol=1e-3)
+    np.testing.assert_array_equal(pt[:, 3:], p[:, 3:])
+    assert t.images is s.images
+    for sw, swt in zip(s.sweeps, t.sweeps):
+        assert swt.points is sw.points
+
+
+def test_augmentation_turns_and_flips_yaw_and_velocity_with_the_boxes(world_sample):
+    s = world_sample
+    m = flip_scale_rotate()
+    b, bt = s.boxes, transform_frame(s, m).boxes
+    lin = m[:2, :2]
+    heading = np.c_[np.cos(b.yaw), np.sin(b.yaw)] @ lin.T
+    heading /= np.linalg.norm(heading, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.c_[np.cos(bt.yaw), np.sin(bt.yaw)], heading, atol=1e-9)
+    np.testing.assert_allclose(bt.velocity, b.velocity @ lin.T, atol=1e-9)
+    np.testing.assert_allclose(bt.size, b.size * 1.04, atol=1e-9)
+    # a flip about x (y -> -y) mirrors the heading: yaw -> -(yaw + 17 deg) up to 2 pi
+    expected = -(b.yaw + np.deg2rad(17.0))
+    np.testing.assert_allclose(np.cos(bt.yaw - expected), 1.0, atol=1e-9)
+    assert np.abs(bt.velocity).max() > 1.0  # the sample has moving boxes to check
+
+
+def test_augmentation_draws_per_sample_and_epoch_and_only_for_training(compose_cfg, tmp_path):
+    aug = GlobalAugmentation()
+    assert np.array_equal(aug.matrix("a", 0), aug.matrix("a", 0))
+    assert not np.allclose(aug.matrix("a", 0), aug.matrix("a", 1))
+    assert not np.allclose(aug.matrix("a", 0), aug.matrix("b", 0))
+    draws = [aug.matrix(f"k{i}", 0) for i in range(400)]
+    dets = np.array([np.linalg.det(d[:3, :3]) for d in draws])
+    assert (dets < 0).any() and (dets > 0).any()  # flips happen, both ways
+    assert 0.95**3 - 1e-9 <= np.abs(dets).min() and np.abs(dets).max() <= 1.05**3 + 1e-9
+    s = lattice_sample()
+    assert GlobalAugmentation(enabled=False)(s, 0) is s
+
+    from fusionlab import experiment
+
+    cfg = compose_cfg("experiment=smoke")
+    assert cfg.schedule.global_augmentation.enabled  # on by default
+    assert compose_cfg("experiment=smoke", "schedule=scratch").schedule.global_augmentation.enabled
+    ctx = experiment.make_context(cfg, tmp_path)
+    dm = FusionDataModule(ctx.samples, ctx.train_keys, ctx.val_keys, cfg.backbone.image_size, 2,
+                          augmentation=experiment.global_augmentation(cfg))
+    key = ctx.train_keys[0]
+    clean = ctx.samples.get(key)
+    first = dm.train_set[0]
+    dm.set_train_epoch(1)
+    second = dm.train_set[0]
+    assert not np.allclose(first.boxes.center, clean.boxes.center)
+    assert not np.allclose(first.boxes.center, second.boxes.center)
+    np.testing.assert_array_equal(dm.val_set[0].boxes.center, ctx.samples.get(ctx.val_keys[0]).boxes.center)
+    assert np.array_equal(dm.val_set[0].lidar2cam, ctx.samples.get(ctx.val_keys[0]).lidar2cam)
+
+
+@pytest.mark.parametrize("key, value", [("rotation_deg", -1.0), ("scale", [1.1, 0.9]),
+                                        ("flip_prob", 1.5), ("shear", 0.1)])
+def test_bad_augmentation_values_name_the_key(compose_cfg, key, value):
+    from fusionlab import experiment
+
+    cfg = compose_cfg("experiment=smoke", f"+schedule.global_augmentation.{key}={value}"
+                      if key == "shear" else f"schedule.global_augmentation.{key}={value}")
+    with pytest.raises(ValueError, match=f"schedule.global_augmentation.{key}"):
+        experiment.validate_config(cfg)
+
+
+# ---------------------------------------------------------------------------------------------
+# what the LiDAR stream sees of time
+
+
+def test_pillar_features_see_the_sweep_time():
+    """Zeroing dt must change the features of the filled pillars by a good part of their size
+    (about a third here); with raw features (dt < 0.5 s beside x, y in metres) it was 1 %."""
+    torch.manual_seed(0)
+    pfn = PillarFeatureNet(GRID, 16).eval()
+    n = 4000
+    pts = torch.cat([torch.zeros(n, 1), torch.rand(n, 2) * 60 - 30, torch.rand(n, 1) * 2 - 2,
+                     torch.zeros(n, 1), (torch.randint(0, 3, (n, 1)) * 0.4)], 1)
+    no_dt = pts.clone()
+    no_dt[:, 5] = 0
+    with torch.no_grad():
+        base, without = pfn(pts, 1), pfn(no_dt, 1)
+    filled = base.abs().sum(1) > 0
+    change = (without - base).abs().sum(1)[filled].mean() / base.abs().sum(1)[filled].mean()
+    assert change > 0.1
+
+
+# ---------------------------------------------------------------------------------------------
+# the error breakdown
+
+
+def _records(yaw_pred, vel_pred):
+    s = lattice_sample()
+    gt = {s.key: gt_boxes_of(s, CLASSES)}
+    p = {k: v.copy() for k, v in gt[s.key].items()}
+    p["yaw"], p["velocity"] = yaw_pred(p["yaw"]), vel_pred(p["velocity"])
+    p["score"] = np.linspace(1, 0.5, len(p["yaw"]))
+    return gt, {s.key: p}
+
+
+def test_error_breakdown_names_flips_signs_swaps_and_shrinkage():
+    gt, pred = _records(lambda y: y + np.pi, lambda v: -v)
+    car = error_breakdown(gt, pred, CLASSES)["car"]
+    assert car["yaw_flip"] == 1.0 and car["yaw_good"] == 0.0
+    assert car["vel_slope"] == pytest.approx(-1.0) and car["vel_err_negated"] == pytest.approx(0.0)
+    assert car["moving_opposite"] == 1.0
+
+    gt, pred = _records(lambda y: y, lambda v: v[:, ::-1].copy())
+    car = error_breakdown(gt, pred, CLASSES)["car"]
+    assert car["yaw_flip"] == 0.0 and car["yaw_good"] == 1.0
+    assert car["vel_err_swapped"] == pytest.approx(0.0) and car["vel_err"] > 1.0
+
+    gt, pred = _records(lambda y: y, lambda v: 0.3 * v)
+    car = error_breakdown(gt, pred, CLASSES)["car"]
+    assert car["vel_slope"] == pytest.approx(0.3)
+    assert car["vel_err"] < car["vel_err_zero"]
