@@ -202,7 +202,7 @@ def test_pillar_features_see_the_sweep_time():
     pfn = PillarFeatureNet(GRID, 16).eval()
     n = 4000
     pts = torch.cat([torch.zeros(n, 1), torch.rand(n, 2) * 60 - 30, torch.rand(n, 1) * 2 - 2,
-                     torch.zeros(n, 1), (torch.randint(0, 3, (n, 1)) * 0.4)], 1)
+                     torch.zeros(n, 1), (torch.randint(0, 3, (n, 1)) * 0.225)], 1)
     no_dt = pts.clone()
     no_dt[:, 5] = 0
     with torch.no_grad():

@@ -98,7 +98,7 @@ def test_sample_follows_the_contract(reader, renders):
         s = r.sample
         assert s.images.shape == (4, 96, 256, 3) and s.images.dtype == np.uint8
         assert s.K.shape == (4, 3, 3) and s.lidar2cam.shape == (4, 4, 4) and s.K.dtype == np.float64
-        assert [sw.dt for sw in s.sweeps] == [0.0, 0.4, 0.8]
+        assert [sw.dt for sw in s.sweeps] == [0.0, 0.225, 0.45]
         assert np.array_equal(s.sweeps[0].sensor2key, np.eye(4))
         for sw in s.sweeps:
             assert (
@@ -237,7 +237,7 @@ def test_moving_objects_and_ego_move_between_sweeps(renders):
             total += len(p)
     assert total > 100 and in_back == total and in_key < 0.9 * total
     shifts = [np.linalg.norm(r.sample.sweeps[-1].sensor2key[:2, 3]) for r in renders]
-    assert max(shifts) > 0.5  # the ego drove ~v * 0.8 s
+    assert max(shifts) > 0.5  # the ego drove ~v * 0.45 s
 
 
 def test_boxes_do_not_overlap_and_the_cameras_see_all_of_them(renders):

@@ -17,7 +17,7 @@ lidar:
   fpn_upsample: [1, 2, 4]
   use_intensity: false
   max_points_per_pillar: 64
-  dt_scale: 1.0           # seconds that count as 1 in the pillar features (sweep time offset)
+  dt_scale: 0.5           # seconds that count as 1 in the pillar features (sweep time offset)
 camera:
   image_channels: [32, 64, 128, 256, 512]   # strides 2..32; the neck merges 8, 16, 32
   image_blocks: [1, 2, 2, 2, 2]

@@ -15,7 +15,7 @@ lidar:
   fpn_upsample: [1, 2, 4]
   use_intensity: false    # the paper uses x, y, z, dt only
   max_points_per_pillar: null   # keep every point (no sort); paper: 64
-  dt_scale: 1.0           # seconds that count as 1 in the pillar features (sweep time offset)
+  dt_scale: 0.5           # seconds that count as 1 in the pillar features (sweep time offset)
 camera:
   image_channels: [16, 32, 64, 128]   # stages at strides 2, 4, 8, 16
   image_blocks: [0, 1, 1, 1]          # extra 3x3 CBRs per stage

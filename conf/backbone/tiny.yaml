@@ -12,7 +12,7 @@ lidar:
   fpn_upsample: [1, 2, 4]
   use_intensity: false
   max_points_per_pillar: 16
-  dt_scale: 1.0           # seconds that count as 1 in the pillar features (sweep time offset)
+  dt_scale: 0.5           # seconds that count as 1 in the pillar features (sweep time offset)
 camera:
   image_channels: [8, 8, 16]
   image_blocks: [0, 0, 1]

@@ -19,7 +19,7 @@ reader:
   seed: 0                       # world seed: a different seed gives different scenes per key
   # LiDAR: spinning 32 beams at the HDL-32E elevations of SPEC 4.1
   num_sweeps: 3                 # keyframe + 2 earlier sweeps
-  sweep_interval: 0.4           # s between sweeps: 3 sweeps span 0.8 s, so a walker moves 0.6-1.4 m (pillars are 0.5 m)
+  sweep_interval: 0.225         # s between sweeps: 3 sweeps span 0.45 s, as nuScenes' 10 do
   lidar_height: 1.84            # m above the ground
   azimuth_res_deg: 0.4
   max_range: 70.0               # m

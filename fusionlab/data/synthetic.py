@@ -215,7 +215,7 @@ class SyntheticReader:
         splits=None,
         seed: int = 0,
         num_sweeps: int = 3,
-        sweep_interval: float = 0.4,
+        sweep_interval: float = 0.225,
         lidar_height: float = 1.84,
         azimuth_res_deg: float = 0.4,
         max_range: float = 70.0,

@@ -36,7 +36,7 @@ LOSS_TERMS = ("heatmap", "offset", "z", "size", "yaw", "velocity")
 # Velocity is a smooth L1 (Huber) loss, the other terms L1: most objects stand still, and L1's
 # constant pull of every static object towards exactly 0 (the median) held the prediction at 0
 # for every object, moving or not, even while memorising 40 training scenes (issue 13).
-VELOCITY_BETA = 1.0  # m/s: the Huber loss is quadratic below this error
+VELOCITY_BETA = 2.0  # m/s: the Huber loss is quadratic below this error
 DEFAULT_WEIGHTS = {
     "heatmap": 1.0,
     "offset": 0.25,

@@ -61,7 +61,7 @@ class PillarFeatureNet(nn.Module):
         out_channels: int,
         use_intensity: bool = False,
         max_points_per_pillar: int | None = None,
-        dt_scale: float = 1.0,
+        dt_scale: float = 0.5,
     ):
         super().__init__()
         if not dt_scale > 0:
@@ -232,7 +232,7 @@ class LidarStream(nn.Module):
         fpn_upsample: Sequence[int] = (1, 2, 4),
         use_intensity: bool = False,
         max_points_per_pillar: int | None = None,
-        dt_scale: float = 1.0,
+        dt_scale: float = 0.5,
         channels_last: bool = False,
     ):
         super().__init__()
