@@ -75,6 +75,21 @@ def test_round_trip_is_exact_for_yaw_and_velocity_of_every_class():
             assert row["AVE"] < 1e-5, (cls, row["AVE"])
 
 
+def test_half_turn_classes_get_one_yaw_target_for_both_ends():
+    """A barrier turned by pi is the same barrier (the devkit scores it modulo pi): both get the
+    same (sin, cos) target; a car turned by pi is another heading and keeps its own."""
+    head = CenterHead(8, GRID, CLASSES)
+    yaw = 2.5
+    boxes = torch.tensor([[-10.3, 0.2, -1, 2.0, 0.5, 1.0, yaw, 0, 0],
+                          [10.3, 0.2, -1, 2.0, 0.5, 1.0, yaw - np.pi, 0, 0],
+                          [-10.3, 20.2, -1, 4.5, 1.9, 1.6, yaw, 0, 0],
+                          [10.3, 20.2, -1, 4.5, 1.9, 1.6, yaw - np.pi, 0, 0]], dtype=torch.float32)
+    labels = torch.tensor([CLASSES.index("barrier")] * 2 + [CLASSES.index("car")] * 2)
+    reg = head.targets([boxes], [labels])["reg"][:, 6:8]
+    torch.testing.assert_close(reg[0], reg[1])
+    torch.testing.assert_close(reg[2], -reg[3])
+
+
 def test_round_trip_on_the_worlds_samples(compose_cfg):
     """The real frames, axis order and wrapping: only boxes sharing a 1 m cell can be lost."""
     reader = SyntheticReader()

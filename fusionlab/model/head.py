@@ -110,6 +110,7 @@ class CenterHead(nn.Module):
         max_detections: int = 500,
         score_threshold: float = 0.05,
         weights: Mapping[str, float] | None = None,
+        half_turn_classes: Sequence[str] = ("barrier",),
     ):
         super().__init__()
         if not classes:
@@ -127,6 +128,10 @@ class CenterHead(nn.Module):
         self.max_detections = int(max_detections)
         self.score_threshold = float(score_threshold)
         self.weights = {**DEFAULT_WEIGHTS, **dict(weights or {})}
+        # Classes that look the same turned by pi (the devkit scores barrier yaw modulo pi): their
+        # yaw target is folded into [-pi/2, pi/2), else a flipped copy of the same barrier asks
+        # for the opposite (sin, cos) and the regression learns their average (issue 13).
+        self.half_turn = torch.tensor([c in set(half_turn_classes) for c in self.classes])
         k = len(self.classes)
         self.shared = cbr(in_channels, channels, 3)
         self.heatmap = nn.Sequential(cbr(channels, channels, 3), nn.Conv2d(channels, k, 1))
@@ -222,6 +227,9 @@ class CenterHead(nn.Module):
             heat.scatter_reduce_(0, flat[ok], val[ok], "amax")
         heat = heat.view(bsz, k, g.H, g.W)
 
+        yaw = boxes[:, 6]
+        half = self.half_turn.to(dev)[labels]
+        yaw = torch.where(half, torch.remainder(yaw + math.pi / 2, math.pi) - math.pi / 2, yaw)
         reg = (
             torch.stack(
                 [
@@ -231,8 +239,8 @@ class CenterHead(nn.Module):
                     torch.log(boxes[:, 3]),
                     torch.log(boxes[:, 4]),
                     torch.log(boxes[:, 5]),
-                    torch.sin(boxes[:, 6]),
-                    torch.cos(boxes[:, 6]),
+                    torch.sin(yaw),
+                    torch.cos(yaw),
                     torch.nan_to_num(boxes[:, 7]),
                     torch.nan_to_num(boxes[:, 8]),
                 ],

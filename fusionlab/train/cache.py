@@ -18,7 +18,7 @@ from filelock import FileLock
 
 # Bumped whenever code changes what a given config trains into (features, targets, losses,
 # augmentation), so cached models from older code retrain instead of being reused.
-TRAINING_VERSION = 2
+TRAINING_VERSION = 3
 MODEL = "model.ckpt"
 BEFORE_FINAL = "before_final.ckpt"
 INFO = "train.json"
