@@ -18,6 +18,8 @@ seed: 0            # honoured even when 0
 mode: train        # train: train (or reuse cached) then evaluate; eval: evaluate ckpt only
 ckpt: null         # checkpoint for mode=eval
 fail_fast: false   # true: a failing job raises (stops a sweep) instead of recording status failed
+sweep:
+  allow_failures: false   # true: a sweep whose jobs failed still exits 0 (the grid marks them)
 
 hydra:
   callbacks:
@@ -26,6 +28,9 @@ hydra:
   job:
     name: fusionlab
     chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [sweep.allow_failures]   # how a sweep ends is not part of a job's name
   run:
     dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:

@@ -4,22 +4,28 @@ corruption, write ``metrics.json``. The only module besides ``cli`` that knows a
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import math
 import os
+import pickle
+import signal
 import subprocess
 import sys
+import threading
 import time
 import traceback
 import warnings
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import lightning.pytorch as pl
 import torch
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf.errors import OmegaConfBaseException
 
 from .corrupt import (
     build_augment,
@@ -30,6 +36,7 @@ from .corrupt import (
 )
 from .data.cache import SampleCache
 from .data.datamodule import FusionDataModule
+from .data.realdata import register_resolver
 from .data.transforms import GlobalAugmentation
 from .grid import BEVGrid
 from .model import build_detector
@@ -39,10 +46,16 @@ from .train.evaluation import make_evaluator
 from .train.module import DetectorModule
 
 log = logging.getLogger("fusionlab")
+register_resolver()  # ${from_export:...} in conf/data
 
 STREAMS = ("lidar_only", "camera_only")
 NOT_TRAINING_DATA_KEYS = ("num_workers", "progress", "verbose", "index_dir", "lidar_sensor")
 CHOICE_GROUPS = ("data", "backbone", "fusion", "corruption", "augment", "schedule", "trainer")
+# Lightning's precision names (lightning.fabric.connector._PRECISION_INPUT_STR)
+PRECISIONS = ("64-true", "32-true", "16-true", "bf16-true", "16-mixed", "bf16-mixed", "transformer-engine",
+              "transformer-engine-float16", "64", "32", "16", "bf16")
+# what a checkpoint fixes about the model it holds; mode=eval takes them from the checkpoint
+FROM_CHECKPOINT = ("fusion", "backbone", "augment", "seed")
 
 
 @dataclass
@@ -66,11 +79,51 @@ class Context:
 # entry point
 
 
+class Interrupted(BaseException):
+    """SIGTERM or SIGINT ended the job: recorded as ``status: interrupted``, then re-raised.
+
+    A BaseException, like KeyboardInterrupt, so no ``except Exception`` on the way swallows it, and
+    not a KeyboardInterrupt, which Lightning turns into ``sys.exit(1)``.
+    """
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        super().__init__(f"interrupted by {signal.Signals(self.signum).name}")
+
+    @property
+    def exit_code(self) -> int:
+        """What a shell reports for a process killed by the signal: 128 + its number."""
+        return 128 + self.signum
+
+
+@contextmanager
+def _interruptible():
+    """While a job runs, SIGTERM and SIGINT raise Interrupted (once; later ones are ignored while
+    the record is written). Restores the previous handlers afterwards."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired: list[int] = []
+
+    def handler(signum, frame):
+        if not fired:
+            fired.append(signum)
+            raise Interrupted(signum)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
 def run(cfg: DictConfig, out_dir: str | Path) -> dict:
     """Run one job and write ``out_dir/metrics.json``; returns its content.
 
     A failure is recorded as ``status: failed`` with the error (the sweep goes on) unless
-    ``fail_fast`` is set, in which case it is raised after being recorded.
+    ``fail_fast`` is set, in which case it is raised after being recorded. SIGTERM or SIGINT is
+    recorded as ``status: interrupted`` and raised as :class:`Interrupted`.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -82,39 +135,45 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
                 "finished_at": time.time()}
 
     record = {"status": "running", "choices": choices_of(cfg), "git_commit": git_commit(),
-              "config": OmegaConf.to_container(cfg, resolve=True)}
-    previous = _finished(out_dir, record)
-    if previous is not None:
-        log.info("job already finished in %s: skipping", out_dir)
-        return previous
-    try:
-        _reset_process_state(cfg)
-        validate_config(cfg)
-        ctx = make_context(cfg, out_dir)
-        if cfg.mode == "eval":
-            if not cfg.ckpt:
-                raise ValueError("mode=eval needs ckpt=PATH (a model.ckpt written by fusionlab)")
-            ckpt = Path(str(cfg.ckpt))
-        elif cfg.mode == "train":
-            ckpt = obtain_model(ctx, str(cfg.fusion.name), cfg.augment) / MODEL
-        else:
-            raise ValueError(f"mode must be 'train' or 'eval', got {cfg.mode!r}")
-        t_eval = time.perf_counter()
-        metrics, applied, n_val = evaluate(ctx, ckpt)
-        record.update(
-            status="ok", metrics=metrics, applied=applied, num_val_samples=n_val,
-            checkpoint=str(ckpt), trained=ctx.trained,
-            timing=timing(train_s=ctx.train_s, eval_s=time.perf_counter() - t_eval),
-        )
-    except Exception as err:  # noqa: BLE001 - recorded, then re-raised or reported as NaN
-        record.update(status="failed", error=f"{type(err).__name__}: {err}",
-                      traceback=traceback.format_exc(), timing=timing())
-        if not process_rank():
-            write_json(out_dir / "metrics.json", record)
-        log.error("job failed: %s", record["error"])
-        if cfg.get("fail_fast", False):
+              "config": _config_record(cfg)}
+    _quiet_lightning()
+    with _interruptible():
+        try:
+            validate_config(cfg)
+            if cfg.mode == "eval":
+                ckpt = Path(str(cfg.ckpt))
+                cfg = config_from_checkpoint(cfg, ckpt, _explicit_overrides())
+                record.update(choices=choices_of(cfg), config=_config_record(cfg))
+            previous = _finished(out_dir, record)
+            if previous is not None:
+                log.info("job already finished in %s: skipping", out_dir)
+                return previous
+            _reset_process_state(cfg)
+            ctx = make_context(cfg, out_dir)
+            if cfg.mode == "train":
+                ckpt = obtain_model(ctx, str(cfg.fusion.name), cfg.augment) / MODEL
+            t_eval = time.perf_counter()
+            metrics, applied, n_val = evaluate(ctx, ckpt)
+            record.update(
+                status="ok", metrics=metrics, applied=applied, num_val_samples=n_val,
+                checkpoint=str(ckpt), trained=ctx.trained,
+                timing=timing(train_s=ctx.train_s, eval_s=time.perf_counter() - t_eval),
+            )
+        except Interrupted as err:
+            record.update(status="interrupted", error=str(err), timing=timing())
+            if not process_rank():
+                write_json(out_dir / "metrics.json", record)
+            log.error("job %s; rerun the same command to resume", err)
             raise
-        return record
+        except Exception as err:  # noqa: BLE001 - recorded, then re-raised or reported as NaN
+            record.update(status="failed", error=f"{type(err).__name__}: {err}",
+                          traceback=traceback.format_exc(), timing=timing())
+            if not process_rank():
+                write_json(out_dir / "metrics.json", record)
+            log.error("job failed: %s", record["error"])
+            if cfg.get("fail_fast", False) is True:
+                raise
+            return record
     if not process_rank():  # one result file per job, whatever the number of DDP ranks
         write_json(out_dir / "metrics.json", record)
     m = record["metrics"]
@@ -134,12 +193,83 @@ def objective(record: dict) -> float:
 
 def choices_of(cfg: DictConfig) -> dict:
     out = {g: str(cfg[g].get("name", "?")) for g in CHOICE_GROUPS if g in cfg}
-    out["seed"] = int(cfg.seed)
+    seed = cfg.get("seed")
+    out["seed"] = seed if isinstance(seed, str) else int(seed)  # a bad seed is recorded, then refused
     return out
+
+
+def _config_record(cfg: DictConfig) -> dict:
+    """The resolved config for the record; unresolved where it cannot be resolved (a missing
+    value), so a job refused by validation is still recorded with what it was given."""
+    try:
+        return OmegaConf.to_container(cfg, resolve=True)
+    except OmegaConfBaseException:
+        return OmegaConf.to_container(cfg, resolve=False)
+
+
+def _missing_keys(node, prefix: str = "") -> list[str]:
+    """Dotted keys whose value is still ``???`` (without resolving anything)."""
+    if isinstance(node, dict):
+        items = node.items()
+    elif isinstance(node, list):
+        items = enumerate(node)
+    else:
+        return []
+    out = []
+    for k, v in items:
+        key = f"{prefix}{k}"
+        out += [key] if v == "???" else _missing_keys(v, key + ".")
+    return out
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def validate_top_level(cfg: DictConfig) -> None:
+    """The job's own keys and the trainer's, before anything is read or built."""
+    missing = _missing_keys(OmegaConf.to_container(cfg, resolve=False))
+    if missing:
+        raise ValueError(f"{missing[0]} is required and has no value: add {missing[0]}=... "
+                         f"(data={cfg.data.get('name', '?')})")
+    if not _is_int(cfg.get("seed")):
+        raise ValueError(f"seed must be an integer, got {cfg.get('seed')!r}")
+    mode = cfg.get("mode")
+    if mode not in ("train", "eval"):
+        raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
+    ckpt = cfg.get("ckpt")
+    if mode == "eval" and not ckpt:
+        raise ValueError("mode=eval needs ckpt=PATH (a model.ckpt written by fusionlab)")
+    if mode == "eval" and not Path(str(ckpt)).is_file():
+        raise ValueError(f"ckpt={ckpt}: no such file")
+    if mode == "train" and ckpt:
+        raise ValueError(f"ckpt={ckpt} is only read with mode=eval; add mode=eval to evaluate it")
+    for key in ("fail_fast", "sweep.allow_failures"):
+        value = OmegaConf.select(cfg, key, default=False)
+        if not isinstance(value, bool):
+            raise ValueError(f"{key} must be true or false, got {value!r}")
+    t = cfg.trainer
+    if str(t.precision) not in PRECISIONS:
+        raise ValueError(f"trainer.precision must be one of {', '.join(PRECISIONS)}; got {t.precision!r}")
+    threads = t.get("num_threads")
+    if threads is not None and not (_is_int(threads) and threads >= 1):
+        raise ValueError(f"trainer.num_threads must be null or an integer >= 1, got {threads!r}")
+    for key in ("log_every_n_steps", "num_nodes"):
+        if not (_is_int(t.get(key)) and t.get(key) >= 1):
+            raise ValueError(f"trainer.{key} must be an integer >= 1, got {t.get(key)!r}")
+    if t.get("progress", "auto") not in ("auto", True, False):
+        raise ValueError(f"trainer.progress must be auto, true or false, got {t.get('progress')!r}")
+    workers = cfg.data.get("num_workers", 0)
+    if not (_is_int(workers) and workers >= 0):
+        raise ValueError(f"data.num_workers must be an integer >= 0, got {workers!r}")
+    for split, limit in (cfg.data.get("max_samples") or {}).items():
+        if limit is not None and not (_is_int(limit) and limit >= 1):
+            raise ValueError(f"data.max_samples.{split} must be null or an integer >= 1, got {limit!r}")
 
 
 def validate_config(cfg: DictConfig) -> None:
     """Refuse nonsense before any work, naming the key."""
+    validate_top_level(cfg)
     corruption = validate_corruption(cfg.corruption)
     validate_augment(cfg.augment)
     sensor = cfg.data.get("lidar_sensor")
@@ -156,6 +286,64 @@ def validate_config(cfg: DictConfig) -> None:
     if any(not 0 < float(m) <= 1 for m in s.milestones):
         raise ValueError(f"schedule.milestones are fractions of the epochs in (0, 1], got {list(s.milestones)}")
     global_augmentation(cfg)
+
+
+def _explicit_overrides() -> list[str]:
+    """The keys given on the command line (and by a sweep) of the running Hydra job; [] outside Hydra."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        if not HydraConfig.initialized():
+            return []
+        task = HydraConfig.get().overrides.task
+    except Exception:  # noqa: BLE001 - not under Hydra (tests call run() directly)
+        return []
+    return [str(o).split("=", 1)[0].lstrip("+~") for o in task]
+
+
+def fusion_node(cfg: DictConfig, fusion: str) -> dict:
+    """The config node of fusion step ``fusion``: the job's own, else conf/fusion/<name>.yaml."""
+    if str(cfg.fusion.get("name")) == fusion:
+        return OmegaConf.to_container(cfg.fusion, resolve=True)
+    from .cli import CONFIG_DIR
+
+    path = Path(CONFIG_DIR) / "fusion" / f"{fusion}.yaml"
+    return OmegaConf.to_container(OmegaConf.load(path)) if path.is_file() else {"name": fusion}
+
+
+def training_config(cfg: DictConfig, fusion: str, augment) -> dict:
+    """What a checkpoint records about the config that trained it (see FROM_CHECKPOINT)."""
+    aug = OmegaConf.to_container(augment, resolve=True) if isinstance(augment, DictConfig) else dict(augment)
+    return {"fusion": fusion_node(cfg, fusion), "backbone": OmegaConf.to_container(cfg.backbone, resolve=True),
+            "augment": aug, "seed": int(cfg.seed)}
+
+
+def config_from_checkpoint(cfg: DictConfig, path: Path, explicit: list[str]) -> DictConfig:
+    """mode=eval: the job's config with the fusion step, backbone, augment and seed the checkpoint was
+    trained with; one given explicitly (``explicit``: override keys) that disagrees is refused.
+
+    Checkpoints from before they recorded their training config give their fusion step only.
+    """
+    hp = load_checkpoint(path).get("hyper_parameters", {})
+    trained = dict(hp.get("training_config") or {})
+    trained.setdefault("fusion", fusion_node(cfg, str(hp.get("fusion") or hp["signature"]["fusion"])))
+    cfg = copy.deepcopy(cfg)
+    for key in FROM_CHECKPOINT:
+        if key not in trained:
+            continue
+        mine = OmegaConf.to_container(cfg[key], resolve=True) if key != "seed" else cfg.seed
+        theirs = trained[key]
+        same = (mine.get("name") == theirs.get("name")) if key == "fusion" else mine == theirs
+        given = any(k == key or k.startswith(f"{key}.") or (k == "method" and key in ("fusion", "augment"))
+                    for k in explicit)
+        if given and not same:
+            what = theirs.get("name", theirs) if isinstance(theirs, dict) else theirs
+            raise ValueError(f"{key}={mine.get('name', '…') if isinstance(mine, dict) else mine} disagrees with "
+                             f"the checkpoint {path}, which holds a model trained with {key}={what}; "
+                             f"drop {key}= (mode=eval reads it from the checkpoint)")
+        with open_dict(cfg):
+            cfg[key] = theirs
+    return cfg
 
 
 def model_epochs(schedule: DictConfig, fusion: str) -> int:
@@ -205,20 +393,56 @@ def make_context(cfg: DictConfig, out_dir: Path) -> Context:
     cache_root = Path(str(cfg.paths.cache_dir))
     samples = SampleCache(reader, cache_root / "data")
     needed = keys["val"] if cfg.get("mode") == "eval" else keys["train"] + keys["val"]
+    models = ModelCache(cache_root / "models")
+    if not process_rank():
+        models.clean_leftovers()
     samples.prepare(needed, workers=int(cfg.data.get("num_workers", 0)), progress=_progress(cfg))
     return Context(cfg=cfg, out_dir=out_dir, reader=reader, samples=samples, grid=grid,
                    classes=list(cfg.data.classes), train_keys=keys["train"], val_keys=keys["val"],
-                   models=ModelCache(cache_root / "models"))
+                   models=models)
 
 
 def _reset_process_state(cfg: DictConfig) -> None:
     """Seeds and threads per job: joblib reuses worker processes between jobs."""
     # the frozen camera stream stays in eval mode on purpose (BN statistics must not move)
     warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode")
+    # torch's own deprecation inside Lightning's pytree helper: nothing for the user to do
+    warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)")
     threads = cfg.trainer.get("num_threads")
     if threads:
         torch.set_num_threads(int(threads))
     seed_from_config(cfg)
+
+
+class _LightningNoise(logging.Filter):
+    """Drops Lightning's advertisement for its cloud logger and repeats of its hardware lines
+    (every model trained and every evaluation builds a Trainer)."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen: set[str] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        msg = record.getMessage()
+        if "litlogger" in msg:
+            return False
+        if msg.split(":")[0] in ("GPU available", "TPU available", "HPU available"):
+            if msg in self.seen:
+                return False
+            self.seen.add(msg)
+        return True
+
+
+def _quiet_lightning() -> None:
+    """Each Lightning line once: its package logger prints with its own handler *and* propagates
+    to the root logger that Hydra configured, so drop its handler when the root has one."""
+    lightning = logging.getLogger("lightning")
+    if logging.getLogger().handlers and lightning.propagate:
+        for h in [h for h in lightning.handlers if isinstance(h, logging.StreamHandler)]:
+            lightning.removeHandler(h)
+    rank_zero = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+    if not any(isinstance(f, _LightningNoise) for f in rank_zero.filters):
+        rank_zero.addFilter(_LightningNoise())
 
 
 def seed_from_config(cfg: DictConfig) -> None:
@@ -265,17 +489,34 @@ def new_detector(ctx: Context, fusion: str):
 
 
 def load_checkpoint(path: Path) -> dict:
-    """A fusionlab checkpoint, loaded with ``weights_only=True`` (only primitives and tensors)."""
-    if not Path(path).is_file():
+    """A fusionlab checkpoint, loaded with ``weights_only=True`` (only primitives and tensors).
+
+    Anything else is refused in one line naming the file; the safe loader is never turned off.
+    """
+    path = Path(path)
+    if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
-    return torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        with warnings.catch_warnings():  # torch's notes on the pickle protocol of a refused file
+            warnings.simplefilter("ignore")
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise ValueError(f"{path} is not a fusionlab checkpoint: the safe loader (tensors and plain "
+                         f"values only) refuses its contents") from None
+    except Exception as err:  # noqa: BLE001 - truncated, empty, not a zip: one line naming the file
+        raise ValueError(f"{path} is not a fusionlab checkpoint: it cannot be read "
+                         f"({type(err).__name__}; truncated, empty or another format)") from None
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt \
+            or "signature" not in (ckpt.get("hyper_parameters") or {}):
+        raise ValueError(f"{path} is not a fusionlab checkpoint: no state_dict and model signature")
+    return ckpt
 
 
 def detector_state(ckpt: dict) -> dict:
     return {k[len("detector."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("detector.")}
 
 
-def _module(ctx: Context, detector, fusion: str, epochs: int, key: str) -> DetectorModule:
+def _module(ctx: Context, detector, fusion: str, epochs: int, key: str, augment) -> DetectorModule:
     s = ctx.cfg.schedule
     return DetectorModule(
         detector, ctx.classes, str(ctx.cfg.data.eval), lr=float(s.lr), betas=list(s.betas),
@@ -284,7 +525,7 @@ def _module(ctx: Context, detector, fusion: str, epochs: int, key: str) -> Detec
         channels_last=bool(ctx.cfg.trainer.get("channels_last", False)),
         evaluator=make_evaluator(str(ctx.cfg.data.eval), ctx.classes, ctx.reader),
         hparams={"fusion": fusion, "cache_key": key, "signature": detector.signature(),
-                 "choices": choices_of(ctx.cfg)},
+                 "choices": choices_of(ctx.cfg), "training_config": training_config(ctx.cfg, fusion, augment)},
     )
 
 
@@ -365,16 +606,17 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
         callbacks.append(AugmentationEpoch(dm))
     if not noise.is_identity:
         callbacks.append(LastEpochNoise(dm, noise.epochs))
-        clean = ctx.models.entry(model_key(ctx, fusion, _no_augment())) / BEFORE_FINAL
-        if noise.epochs == 1 and clean.is_file():
+        clean_key = model_key(ctx, fusion, _no_augment())
+        clean = ctx.models.entry(clean_key) / BEFORE_FINAL
+        if noise.epochs == 1 and clean.is_file() and ctx.models.has(clean_key):
             resume = clean  # the authors' procedure: clean model after epoch E-1, train epoch E only
-    module = _module(ctx, detector, fusion, epochs, key)
+    module = _module(ctx, detector, fusion, epochs, key, augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir / "tb"), name=f"train_{key}", version="",
                                default_hp_metric=False)
     trainer = make_trainer(ctx, epochs, logger, callbacks, validate_each_epoch=True)
     log.info("training %s for %d epochs%s", key, epochs, f" (resuming {resume})" if resume else "")
     trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None, weights_only=True)
-    trainer.save_checkpoint(out / MODEL)  # a collective (barrier) that writes on rank 0 only
+    trainer.save_checkpoint(out / MODEL, weights_only=False)  # a collective (barrier) that writes on rank 0 only
     if not trainer.is_global_zero:  # so this rank keeps its own (identical) weights for evaluation
         torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, out / MODEL)
     seconds = time.perf_counter() - t0
@@ -396,16 +638,14 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int]:
     from .train.images import log_eval_images
 
     ckpt = load_checkpoint(ckpt_path)
-    hp = ckpt.get("hyper_parameters", {})
+    hp = ckpt["hyper_parameters"]
     fusion = str(ctx.cfg.fusion.name)
     detector = new_detector(ctx, fusion)
-    if "signature" not in hp:
-        raise ValueError(f"{ckpt_path} is not a fusionlab checkpoint (no signature in hyper_parameters)")
     detector.check_compatible(hp["signature"])
     detector.load_state_dict(detector_state(ckpt))
     corruption = build_corruption(ctx.cfg.corruption)
     dm = _datamodule(ctx, corruption=corruption)
-    module = _module(ctx, detector, fusion, 1, str(hp.get("cache_key", "")))
+    module = _module(ctx, detector, fusion, 1, str(hp.get("cache_key", "")), ctx.cfg.augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir), name="tb", version="", default_hp_metric=False)
     trainer = make_trainer(ctx, 1, logger, [], validate_each_epoch=True)
     trainer.validate(module, datamodule=dm, verbose=False)
@@ -424,15 +664,27 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int]:
 
 
 def write_json(path: Path, payload: dict) -> None:
-    """Atomic write: temp file + rename, so a reader never sees half a file."""
+    """Atomic write of strict JSON (NaN and infinities as null): temp file + rename, so a reader
+    never sees half a file."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(payload, indent=2, default=_json_default))
+    tmp.write_text(json.dumps(_strict(payload), indent=2, allow_nan=False, default=_json_default))
     os.replace(tmp, path)
+
+
+def _strict(obj):
+    """NaN and infinities -> None, through dicts, lists and tuples."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    return obj
 
 
 def _json_default(obj):
     if hasattr(obj, "tolist"):
-        return obj.tolist()
+        return _strict(obj.tolist())
     return str(obj)
 
 
@@ -445,7 +697,11 @@ def _finished(out_dir: Path, record: dict) -> dict | None:
         previous = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    same = previous.get("config") == json.loads(json.dumps(record["config"], default=_json_default))
+    def job(config) -> dict:  # sweep.* says how the sweep ends, not what the job computes
+        return {k: v for k, v in (config or {}).items() if k != "sweep"}
+
+    same = job(previous.get("config")) == job(json.loads(json.dumps(_strict(record["config"]),
+                                                                    default=_json_default)))
     return previous if previous.get("status") == "ok" and same else None
 
 

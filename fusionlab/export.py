@@ -20,11 +20,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .data.realdata import inv_rigid, matrix_to_quat, rigid, rot_z
+from .data.realdata import (
+    EXPORT_MANIFEST,
+    inv_rigid,
+    matrix_to_quat,
+    register_resolver,
+    rigid,
+    rot_z,
+)
 from .data.sample import RING, Sample
 from .seeding import rng_for
 
-MANIFEST = "fusionlab_export.json"
+MANIFEST = EXPORT_MANIFEST
+register_resolver()  # conf/data reads an export's manifest when data.root holds one
 
 # nuScenes camera channels and the nominal azimuth (deg, LiDAR frame) of their optical axes.
 NUSCENES_CAMERA_AZIMUTH = {"CAM_FRONT": 0.0, "CAM_FRONT_LEFT": 55.0, "CAM_FRONT_RIGHT": -55.0,
@@ -116,7 +124,7 @@ def _class_names(reader) -> list[str]:
 
 def export_nuscenes(reader, splits: dict[str, list[str]], out, version: str = "v1.0-mini",
                     jpeg_quality: int = 95, overwrite: bool = False,
-                    progress: bool = True) -> dict:
+                    progress: bool = True, bev_range=None) -> dict:
     """Write the samples of ``splits`` ('train', 'val') as a nuScenes version the devkit loads.
 
     Splits: train samples fill the devkit's mini_train scenes (val: mini_val) in order, a
@@ -125,7 +133,9 @@ def export_nuscenes(reader, splits: dict[str, list[str]], out, version: str = "v
     token is the source key, and every box is its own instance; box velocities are written
     exactly in the ``fusionlab_velocity`` field of sample_annotation (global frame) because a
     single keyframe per instance gives the devkit's ``box_velocity`` nothing to difference.
-    Returns the manifest (also written to ``out/fusionlab_export.json``).
+    Returns the manifest (also written to ``out/fusionlab_export.json``); its ``config`` section
+    holds the conf/data/nuscenes.yaml values that read the export back (version, cameras, images
+    at scale 1, and ``bev_range``, the source's range, when given).
     """
     from .data.nuscenes import DETECTION_TO_CATEGORY, LIDAR, SPLITS, VELOCITY_FIELD
 
@@ -237,6 +247,10 @@ def export_nuscenes(reader, splits: dict[str, list[str]], out, version: str = "v
               "map": maps}
     for name, rows in tables.items():
         _write_json(vdir / f"{name}.json", rows)
+    manifest["config"] = {"version": version, "reader.cameras": manifest["cameras"],
+                          "reader.image_scale": 1.0}
+    if bev_range is not None:
+        manifest["config"]["bev_range"] = [float(v) for v in bev_range]
     _write_json(out / MANIFEST, manifest)
     return manifest
 
@@ -398,7 +412,7 @@ def _fmt(v: float) -> str:
 
 
 def export_kitti(reader, splits: dict[str, list[str]], out, camera: int | str = "auto",
-                 overwrite: bool = False, progress: bool = True) -> dict:
+                 overwrite: bool = False, progress: bool = True, bev_range=None) -> dict:
     """Write the samples as the KITTI object layout (training/, ImageSets/).
 
     Frame ids run 000000.. over the splits in order (``fusionlab_export.json`` maps them to the
@@ -407,7 +421,9 @@ def export_kitti(reader, splits: dict[str, list[str]], out, camera: int | str = 
     reader. One camera (``camera``: index, or 'auto' = the one facing +x) becomes image_2 (PNG,
     lossless). Labels: the boxes seen by that camera (in front of it, overlapping the image),
     classes via KITTI_TYPE (car -> Car, pedestrian -> Pedestrian, bicycle -> Cyclist); boxes of
-    other classes become DontCare regions. Occlusion is written as 0 (not known).
+    other classes become DontCare regions. Occlusion is written as 0 (not known). The manifest's
+    ``config`` section holds the conf/data/kitti.yaml values that read it back: the number of
+    rings, and the front half of ``bev_range`` (KITTI labels what the camera sees) when given.
     """
     out = Path(out)
     classes = _class_names(reader)
@@ -422,6 +438,7 @@ def export_kitti(reader, splits: dict[str, list[str]], out, camera: int | str = 
                 "source": {"reader": type(reader).__name__, "fingerprint": reader.fingerprint()}}
     R0 = _kitti_r0()
     n = 0
+    rings = 0
     for split, keys in splits.items():
         ids = []
         for key in _progress(keys, f"export KITTI {split}", progress):
@@ -443,6 +460,7 @@ def export_kitti(reader, splits: dict[str, list[str]], out, camera: int | str = 
                 p[:, :3] = (p[:, :3].astype(np.float64) @ sw.sensor2key[:3, :3].T
                             + sw.sensor2key[:3, 3]).astype(np.float32)
             p = p[kitti_scan_order(p)]
+            rings = max(rings, int(np.rint(p[:, RING].max())) + 1 if len(p) else 0)
             np.ascontiguousarray(p[:, :4], dtype="<f4").tofile(d / "velodyne" / f"{fid}.bin")
             Image.fromarray(s.images[c]).save(d / "image_2" / f"{fid}.png")
             # calibration: lidar2cam = [I | t2] R0 Tr  =>  Tr = R0^T [I | -t2] lidar2cam
@@ -460,6 +478,10 @@ def export_kitti(reader, splits: dict[str, list[str]], out, camera: int | str = 
             (d / "label_2" / f"{fid}.txt").write_text(
                 _kitti_labels(s, c, classes, rigid(R0) @ Tr))
         (out / "ImageSets" / f"{split}.txt").write_text("".join(f"{i}\n" for i in ids))
+    manifest["config"] = {"reader.num_rings": rings}
+    if bev_range is not None:
+        x0, y0, x1, y1 = (float(v) for v in bev_range)
+        manifest["config"]["bev_range"] = [max(x0, 0.0), y0, x1, y1]
     _write_json(out / MANIFEST, manifest)
     return manifest
 
@@ -518,15 +540,19 @@ def run(cfg) -> dict:
     splits = split_keys(reader, cfg.data.get("max_samples"))
     out = Path(str(cfg.out)).expanduser().resolve()
     progress = bool(cfg.get("progress", True))
+    bev_range = list(cfg.data.bev_range)
     if fmt == "nuscenes":
         manifest = export_nuscenes(reader, splits, out, version=str(cfg.nuscenes_version),
                                    jpeg_quality=int(cfg.jpeg_quality),
-                                   overwrite=bool(cfg.overwrite), progress=progress)
+                                   overwrite=bool(cfg.overwrite), progress=progress,
+                                   bev_range=bev_range)
     else:
         manifest = export_kitti(reader, splits, out, camera=cfg.kitti_camera,
-                                overwrite=bool(cfg.overwrite), progress=progress)
+                                overwrite=bool(cfg.overwrite), progress=progress,
+                                bev_range=bev_range)
     counts = {s: len(k) for s, k in splits.items()}
     print(f"exported {counts} samples as {fmt} to {out}")
+    print(f"train on it: python -m fusionlab data={fmt} data.root={out}")
     return manifest
 
 

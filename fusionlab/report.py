@@ -243,17 +243,22 @@ def _read_job(root: Path, job_dir: Path) -> dict[str, Any]:
         row[key] = choices.get(key, fallback.get(key))
     row["seed"] = _coerce_seed(row["seed"])
     status = doc.get("status")
-    row["status"] = {"ok": "ok", "running": "missing"}.get(status, "failed")
+    row["status"] = {"ok": "ok", "running": "missing", "interrupted": "missing"}.get(status, "failed")
     if status == "running":
         row["error"] = "metrics.json says running (job still running or was killed)"
+    elif status == "interrupted":
+        row["error"] = f"{doc.get('error') or 'interrupted'}; rerun the sweep to resume"
     elif row["status"] == "failed":
         row["error"] = str(doc.get("error") or f"status {status!r} in {path}")
     for key, value in doc.items():  # other scalar records, e.g. trained, checkpoint
         if key not in _HANDLED_KEYS and not isinstance(value, (dict, list)):
             row.setdefault(key, value)
+    row["_metrics"] = []  # the metric names this job records (what --metrics may name)
     for key, value in (doc.get("metrics") or {}).items():
         if key != "per_class" and not isinstance(value, dict):
             row[key] = value
+            if isinstance(value, (int, float, type(None))) and not isinstance(value, bool):
+                row["_metrics"].append(key)
     per_class = (doc.get("metrics") or {}).get("per_class") or {}
     for cls, vals in per_class.items():
         if isinstance(vals, dict) and "AP" in vals:
@@ -842,21 +847,54 @@ def write_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
     return path
 
 
+def check_metrics(rows: list[dict[str, Any]], metrics: Sequence[str], where: Path) -> None:
+    """ValueError listing the valid names when a metric is not one the finished jobs record."""
+    known = {m for r in rows if r["status"] == "ok" for m in r.get("_metrics", ())}
+    unknown = [m for m in metrics if m not in known]
+    if known and unknown:
+        raise ValueError(f"unknown metric(s) {', '.join(unknown)}: the jobs in {where} record "
+                         f"{', '.join(sorted(known))}")
+
+
+def finished_cells(rows: list[dict[str, Any]]) -> set[tuple[str, str]]:
+    """(method, corruption) cells with at least one finished job."""
+    return {(str(r.get("method")), str(r.get("corruption"))) for r in rows if r.get("status") == "ok"}
+
+
+def _cells_on_disk(path: Path) -> set[tuple[str, str]]:
+    """The finished cells an earlier grid.csv holds (empty when there is none or it is unreadable)."""
+    try:
+        with path.open(newline="") as f:
+            return finished_cells(list(csv.DictReader(f)))
+    except (OSError, csv.Error, UnicodeDecodeError):
+        return set()
+
+
 def write_report(
     sweep_dir: str | Path,
     metrics: Sequence[str] = ("mAP", "NDS"),
     delta: bool = False,
     plot: bool = True,
     echo: bool = True,
+    force: bool = False,
 ) -> dict[str, Path]:
     """Write grid.csv, grid.md, grid.tex (and grid.png) into ``sweep_dir``; return their paths.
 
-    ``delta`` adds a ΔmAP row per method; ``echo`` prints the Markdown table to stdout.
+    ``delta`` adds a ΔmAP row per method; ``echo`` prints the Markdown table to stdout. Refuses
+    (ValueError) a metric no finished job records, and to replace grid files that hold more
+    finished cells than this report would, unless ``force``.
     """
     root = Path(sweep_dir)
     rows = collect(root)
     if not rows:
         raise FileNotFoundError(f"no job directories (metrics.json or .hydra/) under {root}")
+    check_metrics(rows, metrics, root)
+    before, now = _cells_on_disk(root / "grid.csv"), finished_cells(rows)
+    if len(now) < len(before) and not force:
+        lost = sorted(before - now)[:5]
+        raise ValueError(f"{root / 'grid.csv'} holds {len(before)} finished cells, this report only "
+                         f"{len(now)} (e.g. no finished job for {', '.join(f'{m} / {c}' for m, c in lost)}); "
+                         f"not replacing the grid files (--force replaces them)")
     table = build_table(rows, metrics, expected=_expected_cells(root, rows))
     paths = {"csv": write_csv(rows, root / "grid.csv")}
     md = format_markdown(table, delta=delta)
@@ -885,11 +923,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="metrics shown as table rows and plot panels (default: mAP NDS)")
     parser.add_argument("--no-plot", action="store_true", help="skip grid.png")
     parser.add_argument("--quiet", action="store_true", help="do not print the Markdown table")
+    parser.add_argument("--force", action="store_true",
+                        help="replace grid files even when they hold more finished cells")
     args = parser.parse_args(argv)
     try:
         write_report(args.sweep_dir, metrics=args.metrics, delta=args.delta,
-                     plot=not args.no_plot, echo=not args.quiet)
-    except FileNotFoundError as exc:
+                     plot=not args.no_plot, echo=not args.quiet, force=args.force)
+    except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -8,8 +8,10 @@ Wire it in ``conf/config.yaml``::
           _target_: fusionlab.sweep_callback.ReportCallback
           delta: false
 
-A report problem must never turn a finished sweep into a failed command, so every error is
-logged, not raised; ``python -m fusionlab.report SWEEP_DIR`` redoes the report on demand.
+A report problem must never turn a finished sweep into a failed command, so every report error
+is logged, not raised; ``python -m fusionlab.report SWEEP_DIR`` redoes the report on demand.
+A job that did not finish does: after the grid files are written the command exits 1 naming
+those cells, unless ``sweep.allow_failures=true``.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from hydra.experimental.callback import Callback
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger(__name__)
 
@@ -49,3 +51,20 @@ class ReportCallback(Callback):
                 "fusionlab sweep report failed; rerun it with `python -m fusionlab.report "
                 "SWEEP_DIR` once fixed"
             )
+        if not OmegaConf.select(config, "sweep.allow_failures", default=False):
+            exit_unless_all_ok(OmegaConf.select(config, "hydra.sweep.dir", default=None))
+
+
+def exit_unless_all_ok(sweep_dir) -> None:
+    """SystemExit (status 1) naming every job of the sweep that failed or did not finish."""
+    from fusionlab.report import _describe, collect
+
+    try:
+        rows = collect(Path(str(sweep_dir)))
+    except Exception:  # noqa: BLE001 - nothing readable: the report error above says why
+        return
+    bad = [r for r in rows if r["status"] != "ok"]
+    if bad:
+        lines = "\n".join(f"  {_describe(r)}" for r in bad)
+        raise SystemExit(f"fusionlab: {len(bad)} of {len(rows)} jobs in {sweep_dir} did not finish "
+                         f"(the grid files mark them; sweep.allow_failures=true exits 0):\n{lines}")

@@ -182,7 +182,7 @@ def test_nuscenes_index_cache_skips_devkit_and_json(exported, tmp_path, monkeypa
     cams = exported["nus"]["cameras"]
     first = nus_reader(root, cameras=cams, index_dir=tmp_path / "idx")
     keys = first.keys("train")
-    assert first._nusc is not None and len(list((tmp_path / "idx").glob("*.pkl"))) == 1
+    assert first._nusc is not None and len(list((tmp_path / "idx").glob("*.npz"))) == 1
     blob = pickle.dumps(first)
     assert pickle.loads(blob)._nusc is None  # the devkit never travels to workers
 
@@ -198,6 +198,20 @@ def test_nuscenes_index_cache_skips_devkit_and_json(exported, tmp_path, monkeypa
                                   exported["samples"][keys[0]].sweeps[0].points)
     worker = pickle.loads(pickle.dumps(second))
     assert worker.load(keys[1]).key == keys[1]
+
+
+def test_nuscenes_index_is_never_unpickled(exported, tmp_path):
+    """The index lives in a shared cache folder: a planted pickle in its place is not loaded."""
+    root = exported["base"] / "nuscenes"
+    cams = exported["nus"]["cameras"]
+    first = nus_reader(root, cameras=cams, index_dir=tmp_path / "idx")
+    keys = first.keys("val")
+    (path,) = (tmp_path / "idx").glob("*.npz")
+    np.savez(path, tokens=np.array([object()], dtype=object))  # needs pickle to load
+    with pytest.warns(RuntimeWarning, match=f"unreadable file {path}"):
+        again = nus_reader(root, cameras=cams, index_dir=tmp_path / "idx")
+        assert again.keys("val") == keys
+    np.testing.assert_array_equal(again.load(keys[0]).K, first.load(keys[0]).K)
 
 
 def test_fingerprint_follows_config_and_files(exported, tmp_path):

@@ -88,7 +88,10 @@ def test_nuscenes_export_trains_and_evaluates(work, nus_root):
 @pytest.fixture(scope="module")
 def kitti_clean(work, kitti_root) -> dict:
     """The clean KITTI job (it trains the models the corruption job then reuses)."""
-    return run_job(work, "kitti", ["data=kitti", f"data.root={kitti_root}", "data.reader.num_rings=32"])
+    # no data.reader.num_rings=32: the export's manifest gives its ring count (and range)
+    rec = run_job(work, "kitti", ["data=kitti", f"data.root={kitti_root}"])
+    assert rec["config"]["data"]["reader"]["num_rings"] == 32
+    return rec
 
 
 def test_kitti_export_trains_and_evaluates_with_ap_r40(kitti_clean):
@@ -107,7 +110,7 @@ def test_kitti_export_trains_and_evaluates_with_ap_r40(kitti_clean):
 
 
 def test_kitti_beam_removal_with_ring64_reuses_the_models(work, kitti_root, kitti_clean):
-    base = ["data=kitti", f"data.root={kitti_root}", "data.reader.num_rings=32", "corruption=layers4"]
+    base = ["data=kitti", f"data.root={kitti_root}", "corruption=layers4"]
     rec = run_job(work, "kitti_layers4", base)  # the beam table follows data.lidar_sensor
     assert_ok(rec)
     assert rec["trained"] == []  # the clean job's models, from the cache

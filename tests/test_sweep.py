@@ -61,8 +61,9 @@ def test_rerun_skips_finished_jobs(grid_sweep):
 
 def test_failed_job_is_recorded_and_grid_still_written(tmp_path):
     sweep = tmp_path / "grid"
-    run_cli(["-m", *SMOKE, "fusion=lidar_only", "corruption=points50", "corruption.points.keep=0.5,2.0",
-             f"hydra.sweep.dir={sweep}"], tmp_path)
+    proc = run_cli(["-m", *SMOKE, "fusion=lidar_only", "corruption=points50", "corruption.points.keep=0.5,2.0",
+                    f"hydra.sweep.dir={sweep}"], tmp_path, check=False)
+    assert proc.returncode == 1 and "corruption.points.keep=2.0" in proc.stderr  # names the failed cell
     records = jobs(sweep)
     assert sorted(r["status"] for r in records) == ["failed", "ok"]
     failed = next(r for r in records if r["status"] == "failed")

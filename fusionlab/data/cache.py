@@ -8,9 +8,12 @@ name; a file that cannot be read anyway is rebuilt with a warning naming it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import tempfile
+import threading
 import warnings
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -161,13 +164,35 @@ class SampleCache:
                 max_workers=int(workers), mp_context=get_context("spawn")
             ) as pool:
                 chunk = max(1, min(16, len(missing) // (4 * int(workers))))
-                for _ in pool.map(_build, [self] * len(missing), missing, chunksize=chunk):
-                    bar.advance()
+                # workers start with Ctrl+C ignored (the parent stops them), so a Ctrl+C to the
+                # process group does not print a traceback per worker
+                with _sigint_ignored():
+                    results = pool.map(_build, [self] * len(missing), missing, chunksize=chunk)
+                try:
+                    for _ in results:
+                        bar.advance()
+                except BaseException:
+                    pool.shutdown(wait=False, cancel_futures=True)  # not the rest of the queue
+                    raise
         bar.close()
         return len(missing)
 
     def __repr__(self) -> str:
         return f"SampleCache({self.root})"
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while worker processes are started: they inherit it (Python keeps an
+    ignored SIGINT ignored instead of raising KeyboardInterrupt)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _build(cache: SampleCache, key: str) -> str:

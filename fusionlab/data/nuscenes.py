@@ -1,8 +1,9 @@
 """nuScenes reader through the official devkit (``pip install fusionlab[nuscenes]``).
 
 The devkit (``nuscenes.NuScenes``) is used once, to build a plain index of every sample of the
-version (file paths, calibration, boxes); the index is pickled under ``index_dir`` and the devkit
-object is never kept in pickles, so DataLoader workers and later runs do not re-parse the JSON.
+version (file paths, calibration, boxes); the index is kept under ``index_dir`` as plain arrays
+(``.npz``, loaded without pickle: the folder may be shared) and the devkit object is never kept
+in pickles, so DataLoader workers and later runs do not re-parse the JSON.
 
 Frames. The *keyframe LiDAR frame* of a sample has its origin at the LIDAR_TOP sensor and the
 axes of the keyframe's ego frame (x forward, y left, z up), as the fusionlab contract requires.
@@ -15,7 +16,7 @@ removal reads the true elevations; ``sensor2key`` = key<-global @ ego_pose(sweep
 from __future__ import annotations
 
 import os
-import pickle
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -79,7 +80,7 @@ class NuScenesReader:
     image_scale: resize factor for the images (K is adapted exactly); 1 keeps 1600x900.
     on_bad_sample: 'skip' drops samples whose LiDAR files are empty or truncated (one warning
         lists them with their tokens), 'raise' refuses them.
-    index_dir: where the pickled index is kept between runs (None: rebuild per process).
+    index_dir: where the index is kept between runs (None: rebuild per process).
     progress: show a progress bar while the index is built; verbose: the devkit's own prints.
     """
 
@@ -197,22 +198,25 @@ class NuScenesReader:
     def _index_path(self) -> Path | None:
         if self.index_dir is None:
             return None
-        return self.index_dir / f"nuscenes-{self.version}-{self.fingerprint()}.pkl"
+        return self.index_dir / f"nuscenes-{self.version}-{self.fingerprint()}.npz"
 
     def _get_index(self) -> dict:
         if self._index is not None:
             return self._index
         path = self._index_path()
         if path is not None and path.is_file():
-            with open(path, "rb") as f:
-                self._index = pickle.load(f)
-            return self._index
+            try:
+                with np.load(path, allow_pickle=False) as f:
+                    self._index = _index_from_arrays(f)
+                return self._index
+            except Exception as err:  # noqa: BLE001 - any unreadable index is rebuilt
+                warnings.warn(f"nuScenes index: unreadable file {path} ({type(err).__name__}: {err}); "
+                              f"rebuilding it", RuntimeWarning, stacklevel=2)
         self._index = self._build_index()
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".tmp{os.getpid()}")
-            with open(tmp, "wb") as f:
-                pickle.dump(self._index, f, protocol=pickle.HIGHEST_PROTOCOL)
+            tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+            np.savez(tmp, **_index_to_arrays(self._index))
             os.replace(tmp, path)
         return self._index
 
@@ -350,6 +354,59 @@ class NuScenesReader:
             "attribute": np.array([r[5] for r in rows], dtype="<U32"),
             "num_pts": np.array([r[6] for r in rows], np.int64),
         }
+
+
+_BOXES = ("center", "size", "yaw", "velocity", "label", "attribute", "num_pts")
+
+
+def _index_to_arrays(index: dict) -> dict[str, np.ndarray]:
+    """The index as flat arrays (no Python objects, so it loads with ``allow_pickle=False``)."""
+    recs = list(index["samples"].values())
+    sweeps = [s for r in recs for s in r["sweeps"]]
+    cams = [c for r in recs for c in r["cams"]]
+    out = {"tokens": np.array(list(index["samples"]), dtype=str),
+           "bad_keys": np.array(list(index["bad"]), dtype=str),
+           "bad_reasons": np.array(list(index["bad"].values()), dtype=str),
+           "split_names": np.array(list(index["splits"]), dtype=str),
+           "sweeps_count": np.array([len(r["sweeps"]) for r in recs], np.int64),
+           "sweeps_path": np.array([s["path"] for s in sweeps], dtype=str),
+           "sweeps_sensor2key": np.array([s["sensor2key"] for s in sweeps], np.float64).reshape(-1, 4, 4),
+           "sweeps_dt": np.array([s["dt"] for s in sweeps], np.float64),
+           "cams_count": np.array([len(r["cams"]) for r in recs], np.int64),
+           "cams_path": np.array([c["path"] for c in cams], dtype=str),
+           "cams_K": np.array([c["K"] for c in cams], np.float64).reshape(-1, 3, 3),
+           "cams_lidar2cam": np.array([c["lidar2cam"] for c in cams], np.float64).reshape(-1, 4, 4),
+           "boxes_count": np.array([len(r["boxes"]["label"]) for r in recs], np.int64)}
+    for i, keys in enumerate(index["splits"].values()):
+        out[f"split_{i}"] = np.array(list(keys), dtype=str)
+    for f in _BOXES:
+        parts = [r["boxes"][f] for r in recs]
+        out[f"boxes_{f}"] = np.concatenate(parts) if parts else np.zeros(0)
+    return out
+
+
+def _index_from_arrays(a) -> dict:
+    """Inverse of :func:`_index_to_arrays`."""
+    def starts(name):
+        count = a[f"{name}_count"]
+        return np.concatenate([[0], np.cumsum(count)]).astype(np.int64)
+
+    sw, cm, bx = starts("sweeps"), starts("cams"), starts("boxes")
+    sw_path, sw_s2k, sw_dt = a["sweeps_path"], a["sweeps_sensor2key"], a["sweeps_dt"]
+    cm_path, cm_K, cm_l2c = a["cams_path"], a["cams_K"], a["cams_lidar2cam"]
+    boxes = {f: a[f"boxes_{f}"] for f in _BOXES}
+    samples = {}
+    for i, tok in enumerate(a["tokens"].tolist()):
+        samples[tok] = {
+            "sweeps": [{"path": str(sw_path[j]), "sensor2key": sw_s2k[j], "dt": float(sw_dt[j])}
+                       for j in range(sw[i], sw[i + 1])],
+            "cams": [{"path": str(cm_path[j]), "K": cm_K[j], "lidar2cam": cm_l2c[j]}
+                     for j in range(cm[i], cm[i + 1])],
+            "boxes": {f: v[bx[i]:bx[i + 1]] for f, v in boxes.items()},
+        }
+    splits = {name: a[f"split_{i}"].tolist() for i, name in enumerate(a["split_names"].tolist())}
+    return {"splits": splits, "samples": samples,
+            "bad": dict(zip(a["bad_keys"].tolist(), a["bad_reasons"].tolist()))}
 
 
 def _progress(items, description: str, show: bool = True):

@@ -17,6 +17,27 @@ import numpy as np
 
 # Bumped whenever a reader changes what it produces, so cached samples and indexes are rebuilt.
 READER_FORMAT_VERSION = 1
+# Written by ``python -m fusionlab.export`` into the dataset folder it makes.
+EXPORT_MANIFEST = "fusionlab_export.json"
+
+
+def from_export(root, key: str, default):
+    """The data config value ``key`` that an export in ``root`` records (its ``config`` section),
+    else ``default``: ``${from_export:${data.root},version,v1.0-trainval}`` in conf/data, so
+    ``data.root=EXPORT`` alone reads an export as it was written; explicit overrides still win."""
+    try:
+        manifest = json.loads((Path(str(root)).expanduser() / EXPORT_MANIFEST).read_text())
+        return manifest["config"][key]
+    except (OSError, ValueError, KeyError, TypeError):
+        return default
+
+
+def register_resolver() -> None:
+    """Make ``${from_export:...}`` known to OmegaConf (idempotent)."""
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.has_resolver("from_export"):
+        OmegaConf.register_new_resolver("from_export", from_export)
 
 
 class BadSampleError(ValueError):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -21,6 +22,16 @@ def _strict(obj):
     return obj
 
 
+def check_writable(path: Path) -> None:
+    """ValueError naming ``--out`` when it cannot be written, before any work is done."""
+    if path.is_dir():
+        raise ValueError(f"--out {path}: is a folder; give a file name")
+    if not path.parent.is_dir():
+        raise ValueError(f"--out {path}: folder {path.parent} does not exist")
+    if not os.access(path.parent, os.W_OK):
+        raise ValueError(f"--out {path}: folder {path.parent} is not writable")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m fusionlab.eval", description=__doc__)
     ap.add_argument("--gt", required=True, help="ground-truth boxes (JSON, fusionlab.eval.io format)")
@@ -34,6 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", help="also write the metrics as JSON here")
     args = ap.parse_args(argv)
     try:
+        if args.out:
+            check_writable(Path(args.out))
         gt, pred = load_boxes(args.gt), load_boxes(args.pred)
         if args.kitti:
             from .kitti import evaluate_kitti, format_kitti_table

@@ -2,19 +2,24 @@
 
 Entries are written into a temporary directory and renamed into place when complete, so a
 half-written entry is never used; concurrent jobs that need the same model wait on a file lock.
+Each entry records the size and SHA-256 of its files when it is published and is checked against
+them when it is used: a damaged entry is moved aside and retrained, never loaded.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
+import re
 import shutil
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 
-from filelock import FileLock
+from filelock import FileLock, Timeout
 
 # Bumped whenever code changes what a given config trains into (features, targets, losses,
 # augmentation), so cached models from older code retrain instead of being reused.
@@ -22,6 +27,11 @@ TRAINING_VERSION = 3
 MODEL = "model.ckpt"
 BEFORE_FINAL = "before_final.ckpt"
 INFO = "train.json"
+SUMS = "checksums.json"
+# what tempfile.mkdtemp(prefix=f".{key}.") leaves behind when its training is killed
+_LEFTOVER = re.compile(r"^\.(?P<key>.+-[0-9a-f]{16})\.[a-z0-9_]+$")
+
+log = logging.getLogger("fusionlab")
 
 
 def config_hash(payload: dict) -> str:
@@ -30,8 +40,17 @@ def config_hash(payload: dict) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
+def file_sum(path: Path) -> dict:
+    """Size and SHA-256 of a file (read in chunks: checkpoints can be large)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return {"size": path.stat().st_size, "sha256": h.hexdigest()}
+
+
 class ModelCache:
-    """``root/<key>/`` holds model.ckpt, before_final.ckpt (if any) and train.json."""
+    """``root/<key>/`` holds model.ckpt, before_final.ckpt (if any), train.json and checksums.json."""
 
     def __init__(self, root: str | Path):
         self.root = Path(root)
@@ -40,10 +59,54 @@ class ModelCache:
         return self.root / key
 
     def has(self, key: str) -> bool:
-        return (self.entry(key) / MODEL).is_file()
+        """An intact entry exists (every file as recorded when it was published)."""
+        return self.problem(key) is None
+
+    def problem(self, key: str) -> str | None:
+        """Why the entry of ``key`` cannot be used (None when it can): missing or damaged files.
+
+        An entry published before checksums were recorded is accepted when its checkpoints load,
+        and its checksums are recorded then.
+        """
+        entry = self.entry(key)
+        if not (entry / MODEL).is_file():
+            return f"no {MODEL}"
+        try:
+            sums = json.loads((entry / SUMS).read_text())
+        except FileNotFoundError:
+            return self._adopt(entry)
+        except (OSError, ValueError) as err:
+            return f"unreadable {SUMS} ({type(err).__name__})"
+        if not isinstance(sums, dict) or MODEL not in sums:
+            return f"{SUMS} does not list {MODEL}"
+        for name, want in sums.items():
+            path = entry / name
+            if not path.is_file():
+                return f"{path} is missing"
+            size = path.stat().st_size
+            if size != want.get("size"):
+                return f"{path} has {size} bytes, {want.get('size')} when it was published"
+            if file_sum(path)["sha256"] != want.get("sha256"):
+                return f"{path} does not match the SHA-256 recorded when it was published"
+        return None
+
+    def _adopt(self, entry: Path) -> str | None:
+        """Check an entry without checksums by loading its checkpoints; record them if they load."""
+        import torch
+
+        names = [n for n in (MODEL, BEFORE_FINAL, INFO) if (entry / n).is_file()]
+        for name in names:
+            if name.endswith(".ckpt"):
+                try:
+                    torch.load(entry / name, map_location="cpu", weights_only=True)
+                except Exception as err:  # noqa: BLE001 - any unreadable checkpoint is rebuilt
+                    return f"{entry / name} cannot be loaded ({type(err).__name__})"
+        _write_sums(entry, names)
+        return None
 
     def get_or_train(self, key: str, train: Callable[[Path], None], scratch: Path | None = None) -> Path:
-        """Return the entry for ``key``; if missing, run ``train(tmp_dir)`` under a lock, then publish.
+        """Return the entry for ``key``; if missing or damaged, run ``train(tmp_dir)`` under a lock,
+        then publish.
 
         ``scratch``: set on secondary DDP ranks, which train alongside rank 0 (which holds the lock
         and publishes) into this private directory and use it, publishing nothing.
@@ -56,18 +119,51 @@ class ModelCache:
             train(scratch)
             return scratch
         with FileLock(str(self.root / f"{key}.lock")):
-            if self.has(key):  # trained by a concurrent job while we waited
+            self._remove_leftovers(key)  # we hold the lock: nobody is training into them
+            problem = self.problem(key)
+            if problem is None:  # trained by a concurrent job while we waited
                 return self.entry(key)
+            final = self.entry(key)
+            if final.exists():
+                aside = self.root / f"{key}.damaged-{time.strftime('%Y%m%d-%H%M%S')}"
+                os.replace(final, aside)
+                log.warning("model cache: %s; moved the entry aside to %s and retraining it",
+                            problem, aside)
             tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=self.root))
             try:
                 train(tmp)
                 if not (tmp / MODEL).is_file():
                     raise RuntimeError(f"training for cache entry {key} wrote no {MODEL}")
-                final = self.entry(key)
-                if final.exists():  # a stale incomplete entry (no model.ckpt): replace it
-                    shutil.rmtree(final)
+                _write_sums(tmp, [n for n in (MODEL, BEFORE_FINAL, INFO) if (tmp / n).is_file()])
                 os.replace(tmp, final)
             finally:
                 if tmp.exists():
                     shutil.rmtree(tmp, ignore_errors=True)
         return self.entry(key)
+
+    def _remove_leftovers(self, key: str) -> None:
+        for path in self.root.glob(f".{key}.*"):
+            if path.is_dir() and _LEFTOVER.match(path.name):
+                log.info("model cache: removing %s, left by a training that did not finish", path)
+                shutil.rmtree(path, ignore_errors=True)
+
+    def clean_leftovers(self) -> None:
+        """Remove the temporary folders of killed trainings, each only when its key's lock is free
+        (a folder whose lock is held belongs to a training still running)."""
+        if not self.root.is_dir():
+            return
+        keys = {m["key"] for p in self.root.iterdir() if (m := _LEFTOVER.match(p.name)) and p.is_dir()}
+        for key in sorted(keys):
+            lock = FileLock(str(self.root / f"{key}.lock"), timeout=0)
+            try:
+                with lock:
+                    self._remove_leftovers(key)
+            except Timeout:
+                continue
+
+
+def _write_sums(entry: Path, names: list[str]) -> None:
+    """``checksums.json``: size and SHA-256 of each file, written atomically."""
+    tmp = entry / f".{SUMS}.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps({n: file_sum(entry / n) for n in names}, indent=1))
+    os.replace(tmp, entry / SUMS)

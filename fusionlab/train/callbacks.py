@@ -59,4 +59,4 @@ class SaveBeforeFinalEpoch(pl.Callback):
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:
         if trainer.current_epoch + 1 == trainer.max_epochs - 1:
-            trainer.save_checkpoint(self.path)
+            trainer.save_checkpoint(self.path, weights_only=False)  # resumable: optimizer too
