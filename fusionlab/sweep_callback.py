@@ -46,6 +46,8 @@ class ReportCallback(Callback):
                 sweep_dir, metrics=self.metrics, delta=self.delta, plot=self.plot, echo=True
             )
             log.info("sweep report: %s", ", ".join(str(p) for p in paths.values()))
+        except ValueError as err:  # a refusal (e.g. it would replace a fuller grid): its reason
+            log.error("fusionlab sweep report not written: %s", err)
         except Exception:  # noqa: BLE001 - a report bug must not fail a finished sweep
             log.exception(
                 "fusionlab sweep report failed; rerun it with `python -m fusionlab.report "
