@@ -194,7 +194,7 @@ def objective(record: dict) -> float:
 def choices_of(cfg: DictConfig) -> dict:
     out = {g: str(cfg[g].get("name", "?")) for g in CHOICE_GROUPS if g in cfg}
     seed = cfg.get("seed")
-    out["seed"] = seed if isinstance(seed, str) else int(seed)  # a bad seed is recorded, then refused
+    out["seed"] = seed if _is_int(seed) else str(seed)  # a bad seed is recorded, then refused
     return out
 
 
@@ -337,10 +337,13 @@ def config_from_checkpoint(cfg: DictConfig, path: Path, explicit: list[str]) -> 
         given = any(k == key or k.startswith(f"{key}.") or (k == "method" and key in ("fusion", "augment"))
                     for k in explicit)
         if given and not same:
-            what = theirs.get("name", theirs) if isinstance(theirs, dict) else theirs
-            raise ValueError(f"{key}={mine.get('name', '…') if isinstance(mine, dict) else mine} disagrees with "
-                             f"the checkpoint {path}, which holds a model trained with {key}={what}; "
-                             f"drop {key}= (mode=eval reads it from the checkpoint)")
+            def name(node):
+                return node.get("name", "?") if isinstance(node, dict) else node
+
+            how = " (same name, other settings)" if name(mine) == name(theirs) else ""
+            raise ValueError(f"{key}={name(mine)} disagrees with the checkpoint {path}, which holds a model "
+                             f"trained with {key}={name(theirs)}{how}; drop {key}= (mode=eval reads it "
+                             f"from the checkpoint)")
         with open_dict(cfg):
             cfg[key] = theirs
     return cfg

@@ -68,6 +68,18 @@ def test_damaged_model_is_moved_aside_and_retrained(trained, damage, caplog):
     assert again["status"] == "ok" and again["trained"] == []
 
 
+def test_entry_from_before_checksums_is_checked_by_loading_it(trained):
+    out, key, entry = trained
+    (entry / "checksums.json").unlink()  # as published by earlier code
+    rec = experiment.run(compose_in(out, "corruption=rot1"), out / "jobs" / "legacy")
+    assert rec["status"] == "ok" and rec["trained"] == []  # it loads: adopted, not retrained
+    assert (entry / "checksums.json").is_file()
+    (entry / "checksums.json").unlink()
+    os.truncate(entry / "model.ckpt", 10000)
+    rec = experiment.run(compose_in(out, "corruption=rot3"), out / "jobs" / "legacy-damaged")
+    assert rec["status"] == "ok" and rec["trained"] == [key]
+
+
 def test_leftover_of_a_killed_training_is_removed_unless_its_lock_is_held(trained):
     out, key, entry = trained
     models = entry.parent
