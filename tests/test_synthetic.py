@@ -53,6 +53,58 @@ def digest(sample) -> str:
     return h.hexdigest()
 
 
+def render_digest(render) -> str:
+    """``digest`` of the sample plus every owner map the generator returns with it."""
+    h = hashlib.sha256(digest(render.sample).encode())
+    for a in [*render.point_owner, render.cam_owner, render.cam_depth, render.owner_box]:
+        h.update(str(a.dtype).encode() + str(a.shape).encode() + np.ascontiguousarray(a).tobytes())
+    h.update(repr(render.owner_kind).encode())
+    return h.hexdigest()
+
+
+# A handful of samples of the default world and of two others (more cameras and objects, no
+# look-alikes; few cameras at set yaws and pitch, no noise, fewer classes), as generated at
+# GENERATOR_VERSION 4. Any change to generation changes these: bump GENERATOR_VERSION then (the
+# cache keys on it) and record the new digests. Recorded with numpy 1.26 on x86-64 (the same
+# with AVX-512 disabled); another numpy may round some float differently.
+GOLDEN_WORLDS = {
+    "default": ({}, KEYS),
+    "six_cameras": (
+        {"num_cameras": 6, "density": 2.0, "lookalikes": 0, "seed": 3},
+        ["synthetic-train-000001"],
+    ),
+    "three_cameras": (
+        {
+            "seed": 7, "num_sweeps": 2, "sweep_interval": 0.3, "range_noise": 0.0,
+            "image_noise": 0.0, "num_cameras": 3, "camera_yaws_deg": [10.0, 100.0, 200.0],
+            "camera_pitch_deg": 4.0, "image_hw": [40, 120], "azimuth_res_deg": 1.0,
+            "density": 0.4, "lookalikes": 3.0, "elevation_jitter_deg": 0.0,
+            "classes": ["car", "pedestrian", "barrier"],
+        },
+        ["synthetic-val-000007"],
+    ),
+}
+GOLDEN_DIGESTS = {
+    ("default", "synthetic-val-000000"): "c059d4b72fe1210ab5c1fa250abf6cf83501a5d819f32c0a2d777b223d721b49",
+    ("default", "synthetic-val-000001"): "8d1439df505fa54ae2495c294f613b644b3e2846838f7f56739131242bd1bdbe",
+    ("default", "synthetic-val-000002"): "15ba413f90810f4db769171c8fe33e5e9619cd828c6c9efe35e8f2bc5397a961",
+    ("six_cameras", "synthetic-train-000001"): "acfe1fba6fae841c9c37e7f9eb0d6b62310b5eaea0486a4b83d540a102aa3f69",
+    ("three_cameras", "synthetic-val-000007"): "331046180b6dcbd58a9449e3da14f36ec5d360eec73b08ce0b68f934da4654e7",
+}
+
+
+def test_samples_hash_as_recorded(renders):
+    got = {("default", r.sample.key): render_digest(r) for r in renders}
+    for name, (kwargs, keys) in GOLDEN_WORLDS.items():
+        if name != "default":
+            reader = SyntheticReader(**kwargs)
+            got.update({(name, k): render_digest(reader.render(k)) for k in keys})
+    changed = sorted(k for k in GOLDEN_DIGESTS if got[k] != GOLDEN_DIGESTS[k])
+    assert not changed, f"generated samples changed: {changed}"
+    # The cache key of the default world (version and parameters), so cached samples stay valid.
+    assert SyntheticReader().fingerprint() == "synthetic-a949db211414021b"
+
+
 def test_same_key_gives_identical_arrays_other_keys_differ(reader, renders):
     again = SyntheticReader().load(KEYS[0])
     first = renders[0].sample
