@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import math
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +16,13 @@ from shapely.geometry import Polygon
 
 from fusionlab.data.reader import Reader
 from fusionlab.data.sample import RING
-from fusionlab.data.synthetic import CLASSES, RING_BIN_HI, RING_BIN_LO, SyntheticReader
+from fusionlab.data.synthetic import (
+    CLASSES,
+    RING_BIN_HI,
+    RING_BIN_LO,
+    SyntheticReader,
+    WorldParams,
+)
 from fusionlab.viz import box_corners_bev, project_points
 
 REPO = Path(__file__).resolve().parent.parent
@@ -85,11 +94,16 @@ GOLDEN_WORLDS = {
     ),
 }
 GOLDEN_DIGESTS = {
-    ("default", "synthetic-val-000000"): "c059d4b72fe1210ab5c1fa250abf6cf83501a5d819f32c0a2d777b223d721b49",
-    ("default", "synthetic-val-000001"): "8d1439df505fa54ae2495c294f613b644b3e2846838f7f56739131242bd1bdbe",
-    ("default", "synthetic-val-000002"): "15ba413f90810f4db769171c8fe33e5e9619cd828c6c9efe35e8f2bc5397a961",
-    ("six_cameras", "synthetic-train-000001"): "acfe1fba6fae841c9c37e7f9eb0d6b62310b5eaea0486a4b83d540a102aa3f69",
-    ("three_cameras", "synthetic-val-000007"): "331046180b6dcbd58a9449e3da14f36ec5d360eec73b08ce0b68f934da4654e7",
+    ("default", "synthetic-val-000000"):
+        "c059d4b72fe1210ab5c1fa250abf6cf83501a5d819f32c0a2d777b223d721b49",
+    ("default", "synthetic-val-000001"):
+        "8d1439df505fa54ae2495c294f613b644b3e2846838f7f56739131242bd1bdbe",
+    ("default", "synthetic-val-000002"):
+        "15ba413f90810f4db769171c8fe33e5e9619cd828c6c9efe35e8f2bc5397a961",
+    ("six_cameras", "synthetic-train-000001"):
+        "acfe1fba6fae841c9c37e7f9eb0d6b62310b5eaea0486a4b83d540a102aa3f69",
+    ("three_cameras", "synthetic-val-000007"):
+        "331046180b6dcbd58a9449e3da14f36ec5d360eec73b08ce0b68f934da4654e7",
 }
 
 
@@ -361,6 +375,36 @@ def test_far_small_objects_get_few_points_but_stay_visible_and_lookalikes_exist(
 def test_bad_values_raise_naming_the_key(kwargs, key):
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
         SyntheticReader(**kwargs)
+
+
+def test_unknown_keys_are_refused_naming_the_key():
+    with pytest.raises(TypeError, match=r"data\.reader\.max_rnage is not a parameter"):
+        SyntheticReader(max_rnage=50.0)
+
+
+def test_world_params_check_and_normalise_themselves():
+    """WorldParams is the one list of world values: it refuses nonsense by itself, stores plain
+    floats / ints / tuples whatever the YAML gave, and pickles (DataLoader workers)."""
+    with pytest.raises(ValueError, match=r"data\.reader\.lookalikes must be >= 0"):
+        WorldParams(lookalikes=-1)
+    with pytest.raises(ValueError, match=r"data\.reader\.elevation_jitter_deg must be in"):
+        WorldParams(elevation_jitter_deg=1.0)
+    p = WorldParams(bev_range=[-32, -32, 32, 32], image_hw=[96, 256], num_cameras=3, max_range=70)
+    assert p.bev_range == (-32.0, -32.0, 32.0, 32.0) and type(p.max_range) is float
+    assert p.image_hw == (96, 256) and p.camera_yaws_deg == (0.0, 120.0, 240.0)
+    assert p.record()["elevation_jitter"] == math.radians(p.elevation_jitter_deg)
+    reader = SyntheticReader(num_cameras=3)
+    assert reader.params == p and pickle.loads(pickle.dumps(reader)).params == p
+
+
+def test_the_config_sets_every_world_parameter(compose_cfg):
+    """``conf/data/synthetic.yaml`` lists each WorldParams field once, with its default."""
+    from omegaconf import OmegaConf
+
+    node = OmegaConf.to_container(compose_cfg().data.reader, resolve=True)
+    world = {k: v for k, v in node.items() if k not in ("_target_", "_convert_", "splits")}
+    assert list(world) == [f.name for f in dataclasses.fields(WorldParams)]
+    assert WorldParams(**world) == WorldParams()
 
 
 def test_config_builds_the_default_reader_and_rejects_nonsense(compose_cfg):

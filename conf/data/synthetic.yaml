@@ -1,5 +1,6 @@
-# The embedded synthetic camera+LiDAR dataset (fusionlab/data/synthetic.py): procedural driving
-# scenes rebuilt bit for bit from each sample key; nothing to download.
+# The embedded synthetic camera+LiDAR dataset (the package fusionlab/data/synthetic/): procedural
+# driving scenes rebuilt bit for bit from each sample key; nothing to download. The reader's keys
+# below are the fields of fusionlab.data.synthetic.WorldParams (plus splits), which checks them.
 name: synthetic
 classes: [car, truck, pedestrian, bicycle, traffic_cone, barrier]
 bev_range: [-32, -32, 32, 32]   # x_min, y_min, x_max, y_max (m): labelled objects lie inside
