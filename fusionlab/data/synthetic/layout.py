@@ -38,16 +38,9 @@ if TYPE_CHECKING:
 def build_scene(key: str, params: WorldParams) -> Scene:
     """The scene of one sample key (the same bits every time)."""
     rng = rng_for(key, "synthesis.scene", params.seed)
-    lane_width = rng.uniform(3.2, 3.7)
-    lanes = int(rng.choice([1, 2], p=[0.35, 0.65]))
-    ego_lateral = -(int(rng.integers(lanes)) + 0.5) * lane_width
-    road_yaw = rng.uniform(-0.06, 0.06)
-    ego_speed = 0.0 if rng.random() < 0.2 else rng.uniform(3.0, 13.0)
-    ego_yaw_rate = rng.normal(0, 0.03)
-    sides = {side: _draw_roadside(rng, lanes * lane_width) for side in (1, -1)}
-    road = Road(road_yaw, lane_width, lanes, ego_lateral, sides)
+    road, ego_speed, ego_yaw_rate = _draw_road(rng)
     builder = SceneBuilder(params, rng, road)
-    for side in sides:
+    for side in road.sides:
         _add_infrastructure(builder, side)
     density = params.density
     if rng.random() < 0.4 * min(density, 2):
@@ -67,6 +60,19 @@ def build_scene(key: str, params: WorldParams) -> Scene:
         **_draw_light_and_texture(rng),
         ground_z=-params.lidar_height,
     )
+
+
+def _draw_road(rng):
+    """The road through the ego position, and the ego's speed and yaw rate (drawn between the
+    lanes and the roadsides)."""
+    lane_width = rng.uniform(3.2, 3.7)
+    lanes = int(rng.choice([1, 2], p=[0.35, 0.65]))
+    ego_lateral = -(int(rng.integers(lanes)) + 0.5) * lane_width
+    road_yaw = rng.uniform(-0.06, 0.06)
+    ego_speed = 0.0 if rng.random() < 0.2 else rng.uniform(3.0, 13.0)
+    ego_yaw_rate = rng.normal(0, 0.03)
+    sides = {side: _draw_roadside(rng, lanes * lane_width) for side in (1, -1)}
+    return Road(road_yaw, lane_width, lanes, ego_lateral, sides), ego_speed, ego_yaw_rate
 
 
 def _draw_roadside(rng, road_half: float) -> Roadside:
