@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import math
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +16,13 @@ from shapely.geometry import Polygon
 
 from fusionlab.data.reader import Reader
 from fusionlab.data.sample import RING
-from fusionlab.data.synthetic import CLASSES, RING_BIN_HI, RING_BIN_LO, SyntheticReader
+from fusionlab.data.synthetic import (
+    CLASSES,
+    RING_BIN_HI,
+    RING_BIN_LO,
+    SyntheticReader,
+    WorldParams,
+)
 from fusionlab.viz import box_corners_bev, project_points
 
 REPO = Path(__file__).resolve().parent.parent
@@ -51,6 +60,63 @@ def digest(sample) -> str:
     for a in arrays(sample):
         h.update(str(a.dtype).encode() + str(a.shape).encode() + np.ascontiguousarray(a).tobytes())
     return h.hexdigest()
+
+
+def render_digest(render) -> str:
+    """``digest`` of the sample plus every owner map the generator returns with it."""
+    h = hashlib.sha256(digest(render.sample).encode())
+    for a in [*render.point_owner, render.cam_owner, render.cam_depth, render.owner_box]:
+        h.update(str(a.dtype).encode() + str(a.shape).encode() + np.ascontiguousarray(a).tobytes())
+    h.update(repr(render.owner_kind).encode())
+    return h.hexdigest()
+
+
+# A handful of samples of the default world and of two others (more cameras and objects, no
+# look-alikes; few cameras at set yaws and pitch, no noise, fewer classes), as generated at
+# GENERATOR_VERSION 4. Any change to generation changes these: bump GENERATOR_VERSION then (the
+# cache keys on it) and record the new digests. Recorded with numpy 1.26 on x86-64 (the same
+# with AVX-512 disabled); another numpy may round some float differently.
+GOLDEN_WORLDS = {
+    "default": ({}, KEYS),
+    "six_cameras": (
+        {"num_cameras": 6, "density": 2.0, "lookalikes": 0, "seed": 3},
+        ["synthetic-train-000001"],
+    ),
+    "three_cameras": (
+        {
+            "seed": 7, "num_sweeps": 2, "sweep_interval": 0.3, "range_noise": 0.0,
+            "image_noise": 0.0, "num_cameras": 3, "camera_yaws_deg": [10.0, 100.0, 200.0],
+            "camera_pitch_deg": 4.0, "image_hw": [40, 120], "azimuth_res_deg": 1.0,
+            "density": 0.4, "lookalikes": 3.0, "elevation_jitter_deg": 0.0,
+            "classes": ["car", "pedestrian", "barrier"],
+        },
+        ["synthetic-val-000007"],
+    ),
+}
+GOLDEN_DIGESTS = {
+    ("default", "synthetic-val-000000"):
+        "c059d4b72fe1210ab5c1fa250abf6cf83501a5d819f32c0a2d777b223d721b49",
+    ("default", "synthetic-val-000001"):
+        "8d1439df505fa54ae2495c294f613b644b3e2846838f7f56739131242bd1bdbe",
+    ("default", "synthetic-val-000002"):
+        "15ba413f90810f4db769171c8fe33e5e9619cd828c6c9efe35e8f2bc5397a961",
+    ("six_cameras", "synthetic-train-000001"):
+        "acfe1fba6fae841c9c37e7f9eb0d6b62310b5eaea0486a4b83d540a102aa3f69",
+    ("three_cameras", "synthetic-val-000007"):
+        "331046180b6dcbd58a9449e3da14f36ec5d360eec73b08ce0b68f934da4654e7",
+}
+
+
+def test_samples_hash_as_recorded(renders):
+    got = {("default", r.sample.key): render_digest(r) for r in renders}
+    for name, (kwargs, keys) in GOLDEN_WORLDS.items():
+        if name != "default":
+            reader = SyntheticReader(**kwargs)
+            got.update({(name, k): render_digest(reader.render(k)) for k in keys})
+    changed = sorted(k for k in GOLDEN_DIGESTS if got[k] != GOLDEN_DIGESTS[k])
+    assert not changed, f"generated samples changed: {changed}"
+    # The cache key of the default world (version and parameters), so cached samples stay valid.
+    assert SyntheticReader().fingerprint() == "synthetic-a949db211414021b"
 
 
 def test_same_key_gives_identical_arrays_other_keys_differ(reader, renders):
@@ -309,6 +375,36 @@ def test_far_small_objects_get_few_points_but_stay_visible_and_lookalikes_exist(
 def test_bad_values_raise_naming_the_key(kwargs, key):
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
         SyntheticReader(**kwargs)
+
+
+def test_unknown_keys_are_refused_naming_the_key():
+    with pytest.raises(TypeError, match=r"data\.reader\.max_rnage is not a parameter"):
+        SyntheticReader(max_rnage=50.0)
+
+
+def test_world_params_check_and_normalise_themselves():
+    """WorldParams is the one list of world values: it refuses nonsense by itself, stores plain
+    floats / ints / tuples whatever the YAML gave, and pickles (DataLoader workers)."""
+    with pytest.raises(ValueError, match=r"data\.reader\.lookalikes must be >= 0"):
+        WorldParams(lookalikes=-1)
+    with pytest.raises(ValueError, match=r"data\.reader\.elevation_jitter_deg must be in"):
+        WorldParams(elevation_jitter_deg=1.0)
+    p = WorldParams(bev_range=[-32, -32, 32, 32], image_hw=[96, 256], num_cameras=3, max_range=70)
+    assert p.bev_range == (-32.0, -32.0, 32.0, 32.0) and type(p.max_range) is float
+    assert p.image_hw == (96, 256) and p.camera_yaws_deg == (0.0, 120.0, 240.0)
+    assert p.record()["elevation_jitter"] == math.radians(p.elevation_jitter_deg)
+    reader = SyntheticReader(num_cameras=3)
+    assert reader.params == p and pickle.loads(pickle.dumps(reader)).params == p
+
+
+def test_the_config_sets_every_world_parameter(compose_cfg):
+    """``conf/data/synthetic.yaml`` lists each WorldParams field once, with its default."""
+    from omegaconf import OmegaConf
+
+    node = OmegaConf.to_container(compose_cfg().data.reader, resolve=True)
+    world = {k: v for k, v in node.items() if k not in ("_target_", "_convert_", "splits")}
+    assert list(world) == [f.name for f in dataclasses.fields(WorldParams)]
+    assert WorldParams(**world) == WorldParams()
 
 
 def test_config_builds_the_default_reader_and_rejects_nonsense(compose_cfg):
