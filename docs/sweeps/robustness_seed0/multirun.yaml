@@ -2,7 +2,7 @@ hydra:
   run:
     dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:
-    dir: outputs/sweeps/trial2_rob
+    dir: outputs/sweeps/i13_rob
     subdir: ${hydra:job.num}_${hydra:job.override_dirname}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -114,16 +114,16 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=outputs/sweeps/trial2_rob
+    - hydra.sweep.dir=outputs/sweeps/i13_rob
     - hydra.mode=MULTIRUN
     task:
     - experiment=robustness_grid
-    - method=lidar_only,camera_only,conv_se
     - seed=0
+    - trainer.num_threads=1
   job:
     name: fusionlab
     chdir: false
-    override_dirname: experiment=robustness_grid,method=lidar_only,camera_only,conv_se,seed=0
+    override_dirname: experiment=robustness_grid,seed=0,trainer.num_threads=1
     id: ???
     num: ???
     config_name: config
@@ -137,12 +137,12 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/run
+    cwd: .
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/run/conf
+    - path: ./conf
       schema: file
       provider: main
     - path: ''
@@ -209,7 +209,7 @@ data:
     splits: ${data.splits}
     seed: 0
     num_sweeps: 3
-    sweep_interval: 0.05
+    sweep_interval: 0.225
     lidar_height: 1.84
     azimuth_res_deg: 0.4
     max_range: 70.0
@@ -261,6 +261,7 @@ backbone:
     - 4
     use_intensity: false
     max_points_per_pillar: null
+    dt_scale: 0.5
   camera:
     image_channels:
     - 16
@@ -329,6 +330,13 @@ schedule:
   - 0.5
   - 0.8333333333
   gamma: 0.1
+  global_augmentation:
+    enabled: true
+    rotation_deg: 22.5
+    scale:
+    - 0.95
+    - 1.05
+    flip_prob: 0.5
 trainer:
   name: cpu
   accelerator: cpu
@@ -336,7 +344,7 @@ trainer:
   num_nodes: 1
   strategy: auto
   precision: 32-true
-  num_threads: null
+  num_threads: 1
   channels_last: true
   log_every_n_steps: 5
   progress: auto

@@ -1,4 +1,0 @@
-- method=ours
-- corruption=none
-- experiment=misalignment_grid
-- seed=0

@@ -1,4 +1,0 @@
-- method=ours_aug
-- corruption=rot3
-- experiment=misalignment_grid
-- seed=0

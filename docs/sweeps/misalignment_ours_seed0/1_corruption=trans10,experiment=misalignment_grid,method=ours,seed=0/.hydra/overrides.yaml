@@ -1,4 +1,0 @@
-- method=ours
-- corruption=trans10
-- experiment=misalignment_grid
-- seed=0

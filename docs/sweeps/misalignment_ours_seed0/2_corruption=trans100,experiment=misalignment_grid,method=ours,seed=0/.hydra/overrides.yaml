@@ -1,4 +1,0 @@
-- method=ours
-- corruption=trans100
-- experiment=misalignment_grid
-- seed=0

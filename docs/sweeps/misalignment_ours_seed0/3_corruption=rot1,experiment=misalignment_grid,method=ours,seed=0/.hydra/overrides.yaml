@@ -1,4 +1,0 @@
-- method=ours
-- corruption=rot1
-- experiment=misalignment_grid
-- seed=0

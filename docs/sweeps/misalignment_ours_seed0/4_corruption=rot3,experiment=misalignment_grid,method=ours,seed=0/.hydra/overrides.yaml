@@ -1,4 +1,0 @@
-- method=ours
-- corruption=rot3
-- experiment=misalignment_grid
-- seed=0

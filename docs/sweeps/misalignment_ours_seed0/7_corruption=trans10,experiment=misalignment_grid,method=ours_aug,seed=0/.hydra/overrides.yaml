@@ -1,4 +1,0 @@
-- method=ours_aug
-- corruption=trans10
-- experiment=misalignment_grid
-- seed=0

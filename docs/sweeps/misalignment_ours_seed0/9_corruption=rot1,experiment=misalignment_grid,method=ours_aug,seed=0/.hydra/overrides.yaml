@@ -1,4 +1,0 @@
-- method=ours_aug
-- corruption=rot1
-- experiment=misalignment_grid
-- seed=0

@@ -1,4 +1,0 @@
-- method=lidar_only
-- corruption=none
-- experiment=misalignment_grid
-- seed=0

@@ -1,4 +1,0 @@
-- method=camera_only
-- corruption=rot3
-- experiment=misalignment_grid
-- seed=0

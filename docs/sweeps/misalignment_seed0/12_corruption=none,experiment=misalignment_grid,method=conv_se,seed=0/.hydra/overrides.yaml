@@ -1,4 +1,0 @@
-- method=conv_se
-- corruption=none
-- experiment=misalignment_grid
-- seed=0

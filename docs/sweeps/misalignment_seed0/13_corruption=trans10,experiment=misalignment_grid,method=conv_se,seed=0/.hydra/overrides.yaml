@@ -1,4 +1,0 @@
-- method=conv_se
-- corruption=trans10
-- experiment=misalignment_grid
-- seed=0

@@ -1,4 +1,0 @@
-- method=conv_se
-- corruption=trans100
-- experiment=misalignment_grid
-- seed=0

@@ -1,4 +1,0 @@
-- method=conv_se
-- corruption=rot1
-- experiment=misalignment_grid
-- seed=0

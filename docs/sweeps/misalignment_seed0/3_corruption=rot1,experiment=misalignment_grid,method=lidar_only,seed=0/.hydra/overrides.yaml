@@ -1,4 +1,0 @@
-- method=lidar_only
-- corruption=rot1
-- experiment=misalignment_grid
-- seed=0

@@ -1,4 +1,0 @@
-- method=camera_only
-- corruption=none
-- experiment=misalignment_grid
-- seed=0

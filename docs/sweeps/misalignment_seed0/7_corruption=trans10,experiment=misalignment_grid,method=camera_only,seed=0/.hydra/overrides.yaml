@@ -1,4 +1,0 @@
-- method=camera_only
-- corruption=trans10
-- experiment=misalignment_grid
-- seed=0

@@ -1,4 +1,0 @@
-- method=ours_aug
-- corruption=none
-- experiment=robustness_grid
-- seed=0

@@ -1,4 +1,0 @@
-- method=camera_only
-- corruption=points90
-- experiment=robustness_grid
-- seed=0

@@ -1,4 +1,0 @@
-- method=conv_se
-- corruption=none
-- experiment=robustness_grid
-- seed=0

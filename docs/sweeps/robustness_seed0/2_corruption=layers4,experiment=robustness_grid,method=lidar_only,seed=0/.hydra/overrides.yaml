@@ -1,4 +1,0 @@
-- method=lidar_only
-- corruption=layers4
-- experiment=robustness_grid
-- seed=0

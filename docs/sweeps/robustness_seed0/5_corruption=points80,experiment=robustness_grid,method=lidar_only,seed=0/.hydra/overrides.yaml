@@ -1,4 +1,0 @@
-- method=lidar_only
-- corruption=points80
-- experiment=robustness_grid
-- seed=0

@@ -1,4 +1,0 @@
-- method=camera_only
-- corruption=layers16
-- experiment=robustness_grid
-- seed=0
