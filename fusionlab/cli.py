@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
 from .data.realdata import register_resolver
+from .utils import CONFIG_DIR
 
-# Resolved from this file, not the working directory, so imports and console scripts work too.
-CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 register_resolver()  # ${from_export:...} in conf/data
 
 

@@ -27,7 +27,7 @@ from omegaconf import DictConfig
 from .data.batch import collate
 from .data.sample import Sample
 from .data.transforms import resize_images
-from .preview import CONFIG_DIR
+from .utils import CONFIG_DIR
 
 
 def without_sweep_times(sample: Sample) -> Sample:
@@ -76,10 +76,11 @@ def table(name: str, metrics: dict) -> str:
 def diagnose(cfg: DictConfig, out_dir: Path) -> dict:
     from . import experiment
     from .corrupt import build_augment
+    from .train.cache import model_key
 
     ctx = experiment.make_context(cfg, out_dir)
     fusion = str(cfg.fusion.name)
-    key = experiment.model_key(ctx, fusion, cfg.augment)
+    key = model_key(cfg, fusion, cfg.augment)
     if not ctx.models.has(key):
         raise FileNotFoundError(
             f"no cached model {key} for this config (fusion={fusion}, seed={cfg.seed}, "

@@ -11,14 +11,13 @@ import math
 import os
 import pickle
 import signal
-import subprocess
 import sys
 import threading
 import time
 import traceback
 import warnings
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -40,16 +39,24 @@ from .data.realdata import register_resolver
 from .data.transforms import GlobalAugmentation
 from .grid import BEVGrid
 from .model import build_detector
-from .train.cache import BEFORE_FINAL, INFO, MODEL, TRAINING_VERSION, ModelCache, config_hash
+from .train.cache import (
+    BEFORE_FINAL,
+    INFO,
+    MODEL,
+    STREAMS,
+    ModelCache,
+    model_epochs,
+    model_key,
+    training_payload,
+)
 from .train.callbacks import AugmentationEpoch, LastEpochNoise, SaveBeforeFinalEpoch
 from .train.evaluation import make_evaluator
 from .train.module import DetectorModule
+from .utils import CONFIG_DIR, git_commit, json_default, process_rank, strict_json, write_json
 
 log = logging.getLogger("fusionlab")
 register_resolver()  # ${from_export:...} in conf/data
 
-STREAMS = ("lidar_only", "camera_only")
-NOT_TRAINING_DATA_KEYS = ("num_workers", "progress", "verbose", "index_dir", "lidar_sensor")
 CHOICE_GROUPS = ("data", "backbone", "fusion", "corruption", "augment", "schedule", "trainer")
 # Lightning's precision names (lightning.fabric.connector._PRECISION_INPUT_STR)
 PRECISIONS = ("64-true", "32-true", "16-true", "bf16-true", "16-mixed", "bf16-mixed", "transformer-engine",
@@ -305,8 +312,6 @@ def fusion_node(cfg: DictConfig, fusion: str) -> dict:
     """The config node of fusion step ``fusion``: the job's own, else conf/fusion/<name>.yaml."""
     if str(cfg.fusion.get("name")) == fusion:
         return OmegaConf.to_container(cfg.fusion, resolve=True)
-    from .cli import CONFIG_DIR
-
     path = Path(CONFIG_DIR) / "fusion" / f"{fusion}.yaml"
     return OmegaConf.to_container(OmegaConf.load(path)) if path.is_file() else {"name": fusion}
 
@@ -347,38 +352,6 @@ def config_from_checkpoint(cfg: DictConfig, path: Path, explicit: list[str]) -> 
         with open_dict(cfg):
             cfg[key] = theirs
     return cfg
-
-
-def model_epochs(schedule: DictConfig, fusion: str) -> int:
-    """Epochs this model trains: a pretrained stream its own count, anything else ``epochs``."""
-    if fusion in STREAMS and schedule.pretrain:
-        return int(schedule.lidar_pretrain_epochs if fusion == "lidar_only" else schedule.camera_pretrain_epochs)
-    return int(schedule.epochs)
-
-
-def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -> dict:
-    """The part of the config that determines a trained model (the cache key's content)."""
-    data = OmegaConf.to_container(cfg.data, resolve=True)
-    for key in NOT_TRAINING_DATA_KEYS:  # how samples are fetched or shown, not what they are
-        data.pop(key, None)
-        data.get("reader", {}).pop(key, None)
-    data.get("max_samples", {}).pop("val", None)
-    aug = build_augment(augment)
-    aug = "none" if aug.is_identity else asdict(aug)
-    schedule = OmegaConf.to_container(cfg.schedule, resolve=True)
-    if fusion in STREAMS and schedule.get("pretrain"):
-        # a pretrained stream depends on its own epoch count only, not on the other stream's,
-        # the fusion model's or the camera freezing that applies after it
-        own = model_epochs(cfg.schedule, fusion)
-        for k in ("lidar_pretrain_epochs", "camera_pretrain_epochs", "freeze_camera"):
-            schedule.pop(k, None)
-        schedule["epochs"] = own
-    return {
-        "data": data, "backbone": OmegaConf.to_container(cfg.backbone, resolve=True), "fusion": fusion,
-        "augment": aug, "schedule": schedule,
-        "seed": int(cfg.seed), "precision": str(cfg.trainer.precision),
-        "training_version": TRAINING_VERSION,
-    }
 
 
 def make_context(cfg: DictConfig, out_dir: Path) -> Context:
@@ -458,29 +431,11 @@ def seed_from_config(cfg: DictConfig) -> None:
 # training
 
 
-def model_key(ctx: Context, fusion: str, augment) -> str:
-    return f"{fusion}-{config_hash(training_payload(ctx.cfg, fusion, augment))}"
-
-
 def obtain_model(ctx: Context, fusion: str, augment) -> Path:
     """The cache entry of the model for this training config, training it (once) if missing."""
-    key = model_key(ctx, fusion, augment)
+    key = model_key(ctx.cfg, fusion, augment)
     scratch = ctx.out_dir / f".rank{process_rank()}" / key if process_rank() else None
     return ctx.models.get_or_train(key, lambda tmp: train_model(ctx, fusion, augment, tmp, key), scratch)
-
-
-def process_rank() -> int:
-    """This process's global rank in a DDP job before Lightning sets up (0 when not distributed).
-
-    Lightning starts ranks > 0 by re-running the same command (LOCAL_RANK set); SLURM starts
-    every task itself (SLURM_PROCID); torchrun sets RANK.
-    """
-    for var in ("RANK", "SLURM_PROCID", "LOCAL_RANK"):
-        if os.environ.get(var, "").isdigit() and int(os.environ[var]) > 0:
-            if var == "SLURM_PROCID" and int(os.environ.get("SLURM_NTASKS", "1")) <= 1:
-                continue
-            return int(os.environ[var])
-    return 0
 
 
 def _no_augment() -> dict:
@@ -609,7 +564,7 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
         callbacks.append(AugmentationEpoch(dm))
     if not noise.is_identity:
         callbacks.append(LastEpochNoise(dm, noise.epochs))
-        clean_key = model_key(ctx, fusion, _no_augment())
+        clean_key = model_key(ctx.cfg, fusion, _no_augment())
         clean = ctx.models.entry(clean_key) / BEFORE_FINAL
         if noise.epochs == 1 and clean.is_file() and ctx.models.has(clean_key):
             resume = clean  # the authors' procedure: clean model after epoch E-1, train epoch E only
@@ -666,31 +621,6 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int]:
 # files
 
 
-def write_json(path: Path, payload: dict) -> None:
-    """Atomic write of strict JSON (NaN and infinities as null): temp file + rename, so a reader
-    never sees half a file."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(_strict(payload), indent=2, allow_nan=False, default=_json_default))
-    os.replace(tmp, path)
-
-
-def _strict(obj):
-    """NaN and infinities -> None, through dicts, lists and tuples."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _strict(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_strict(v) for v in obj]
-    return obj
-
-
-def _json_default(obj):
-    if hasattr(obj, "tolist"):
-        return _strict(obj.tolist())
-    return str(obj)
-
-
 def _finished(out_dir: Path, record: dict) -> dict | None:
     """The previous result of this very job (same resolved config), so a rerun sweep skips it."""
     path = out_dir / "metrics.json"
@@ -703,19 +633,6 @@ def _finished(out_dir: Path, record: dict) -> dict | None:
     def job(config) -> dict:  # sweep.* says how the sweep ends, not what the job computes
         return {k: v for k, v in (config or {}).items() if k != "sweep"}
 
-    same = job(previous.get("config")) == job(json.loads(json.dumps(_strict(record["config"]),
-                                                                    default=_json_default)))
+    same = job(previous.get("config")) == job(json.loads(json.dumps(strict_json(record["config"]),
+                                                                    default=json_default)))
     return previous if previous.get("status") == "ok" and same else None
-
-
-def git_commit() -> str:
-    """The code's git commit (with '-dirty' when the tree has changes), or 'unknown'."""
-    here = Path(__file__).resolve().parent
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
-                             timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, timeout=5).stdout.strip()
-        return sha + ("-dirty" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"

@@ -18,9 +18,9 @@ from omegaconf import DictConfig
 from PIL import Image, ImageDraw
 
 from .data.realdata import register_resolver
+from .utils import CONFIG_DIR
 from .viz import draw_bev, draw_camera
 
-CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 register_resolver()  # ${from_export:...} in conf/data
 UPSCALE = 3  # the 96 x 256 default images are small; pictures are drawn 3x larger
 

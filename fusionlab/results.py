@@ -31,13 +31,13 @@ from typing import Any
 import yaml
 
 from fusionlab import report
+from fusionlab.train.cache import STREAMS
 
 KINDS = ("misalignment", "robustness")
 KIND_TITLES = {
     "misalignment": "Camera-LiDAR misalignment grid (the paper's Table III)",
     "robustness": "LiDAR degradation grid (the paper's Tables I and IV)",
 }
-STREAMS = ("lidar_only", "camera_only")
 SIMPLE_STEPS = ("add", "concat", "fc", "conv")
 PAPER_STEPS = (*SIMPLE_STEPS, "conv_encdec", "conv_se", "ours")  # the steps a claim ranks
 AUGMENTED = "last_epoch_noise"

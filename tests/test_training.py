@@ -157,11 +157,11 @@ def test_cached_stream_does_not_depend_on_what_trained_before(compose_cfg, tmp_p
 
 def test_stream_cache_key_holds_its_own_epochs_only(compose_cfg):
     """Changing one stream's epochs, or the fusion epochs, retrains nothing else."""
-    from fusionlab.train.cache import config_hash
+    from fusionlab.train.cache import config_hash, training_payload
 
     def key(fusion, *overrides):
         cfg = compose_cfg("experiment=smoke", *overrides)
-        return config_hash(experiment.training_payload(cfg, fusion, {"name": "none"}))
+        return config_hash(training_payload(cfg, fusion, {"name": "none"}))
 
     base = {f: key(f) for f in ("lidar_only", "camera_only", "conv_se")}
     cam = {f: key(f, "schedule.camera_pretrain_epochs=3") for f in base}

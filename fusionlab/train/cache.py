@@ -1,4 +1,5 @@
-"""Content-addressed model cache: one entry per training-relevant config, trained once.
+"""Content-addressed model cache: one entry per training-relevant config, trained once, and the
+key (the part of the config that determines a trained model).
 
 Entries are written into a temporary directory and renamed into place when complete, so a
 half-written entry is never used; concurrent jobs that need the same model wait on a file lock.
@@ -17,9 +18,13 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 
 from filelock import FileLock, Timeout
+from omegaconf import DictConfig, OmegaConf
+
+from ..corrupt import build_augment
 
 # Bumped whenever code changes what a given config trains into (features, targets, losses,
 # augmentation), so cached models from older code retrain instead of being reused.
@@ -28,6 +33,9 @@ MODEL = "model.ckpt"
 BEFORE_FINAL = "before_final.ckpt"
 INFO = "train.json"
 SUMS = "checksums.json"
+STREAMS = ("lidar_only", "camera_only")  # the single-sensor models a fusion model starts from
+# how samples are fetched or shown, not what they are: not part of a model's key
+NOT_TRAINING_DATA_KEYS = ("num_workers", "progress", "verbose", "index_dir", "lidar_sensor")
 # what tempfile.mkdtemp(prefix=f".{key}.") leaves behind when its training is killed
 _LEFTOVER = re.compile(r"^\.(?P<key>.+-[0-9a-f]{16})\.[a-z0-9_]+$")
 
@@ -38,6 +46,43 @@ def config_hash(payload: dict) -> str:
     """A short stable hash of a JSON-able dict."""
     blob = json.dumps(payload, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def model_epochs(schedule: DictConfig, fusion: str) -> int:
+    """Epochs this model trains: a pretrained stream its own count, anything else ``epochs``."""
+    if fusion in STREAMS and schedule.pretrain:
+        return int(schedule.lidar_pretrain_epochs if fusion == "lidar_only" else schedule.camera_pretrain_epochs)
+    return int(schedule.epochs)
+
+
+def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -> dict:
+    """The part of the config that determines a trained model (the cache key's content)."""
+    data = OmegaConf.to_container(cfg.data, resolve=True)
+    for key in NOT_TRAINING_DATA_KEYS:  # how samples are fetched or shown, not what they are
+        data.pop(key, None)
+        data.get("reader", {}).pop(key, None)
+    data.get("max_samples", {}).pop("val", None)
+    aug = build_augment(augment)
+    aug = "none" if aug.is_identity else asdict(aug)
+    schedule = OmegaConf.to_container(cfg.schedule, resolve=True)
+    if fusion in STREAMS and schedule.get("pretrain"):
+        # a pretrained stream depends on its own epoch count only, not on the other stream's,
+        # the fusion model's or the camera freezing that applies after it
+        own = model_epochs(cfg.schedule, fusion)
+        for k in ("lidar_pretrain_epochs", "camera_pretrain_epochs", "freeze_camera"):
+            schedule.pop(k, None)
+        schedule["epochs"] = own
+    return {
+        "data": data, "backbone": OmegaConf.to_container(cfg.backbone, resolve=True), "fusion": fusion,
+        "augment": aug, "schedule": schedule,
+        "seed": int(cfg.seed), "precision": str(cfg.trainer.precision),
+        "training_version": TRAINING_VERSION,
+    }
+
+
+def model_key(cfg: DictConfig, fusion: str, augment) -> str:
+    """The cache key of the model ``fusion`` trained with ``augment`` under ``cfg``."""
+    return f"{fusion}-{config_hash(training_payload(cfg, fusion, augment))}"
 
 
 def file_sum(path: Path) -> dict:
