@@ -21,7 +21,8 @@ from torch.profiler import ProfilerActivity, profile
 from torch.utils.flop_counter import FlopCounterMode
 
 from fusionlab.cli import CONFIG_DIR
-from fusionlab.experiment import _datamodule, make_context, new_detector
+from fusionlab.experiment import make_context
+from fusionlab.train.builders import build_datamodule, new_detector
 from fusionlab.train.module import param_groups
 
 ALL = ["add", "concat", "fc", "conv", "conv_encdec", "conv_se", "ours", "lidar_only", "camera_only"]
@@ -50,7 +51,7 @@ def bench(cfg, fusion: str, steps: int, bf16: bool, profile: bool = False) -> di
     if cfg.trainer.get("channels_last"):
         detector = detector.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(param_groups(detector, 0.05), lr=1e-4)
-    loader = _datamodule(ctx).train_dataloader()
+    loader = build_datamodule(ctx).train_dataloader()
 
     def step(batch):
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):

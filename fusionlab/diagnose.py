@@ -76,6 +76,7 @@ def table(name: str, metrics: dict) -> str:
 def diagnose(cfg: DictConfig, out_dir: Path) -> dict:
     from . import experiment
     from .corrupt import build_augment
+    from .train.builders import new_detector
     from .train.cache import model_key
 
     ctx = experiment.make_context(cfg, out_dir)
@@ -86,7 +87,7 @@ def diagnose(cfg: DictConfig, out_dir: Path) -> dict:
             f"no cached model {key} for this config (fusion={fusion}, seed={cfg.seed}, "
             f"augment={build_augment(cfg.augment).name}); run `python -m fusionlab` with the same "
             f"overrides first")
-    detector = experiment.new_detector(ctx, fusion)
+    detector = new_detector(ctx, fusion)
     ckpt = experiment.load_checkpoint(ctx.models.entry(key) / "model.ckpt")
     detector.load_state_dict(experiment.detector_state(ckpt))
     n_train = int(cfg.get("diagnose", {}).get("train_samples", 100))

@@ -8,16 +8,13 @@ import copy
 import json
 import logging
 import math
-import os
 import pickle
 import signal
-import sys
 import threading
 import time
 import traceback
 import warnings
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -34,11 +31,17 @@ from .corrupt import (
     validate_corruption,
 )
 from .data.cache import SampleCache
-from .data.datamodule import FusionDataModule
 from .data.realdata import register_resolver
-from .data.transforms import GlobalAugmentation
 from .grid import BEVGrid
-from .model import build_detector
+from .train.builders import (
+    Context,
+    build_datamodule,
+    build_module,
+    build_trainer,
+    global_augmentation,
+    new_detector,
+    show_progress,
+)
 from .train.cache import (
     BEFORE_FINAL,
     INFO,
@@ -50,7 +53,6 @@ from .train.cache import (
     training_payload,
 )
 from .train.callbacks import AugmentationEpoch, LastEpochNoise, SaveBeforeFinalEpoch
-from .train.evaluation import make_evaluator
 from .train.module import DetectorModule
 from .utils import CONFIG_DIR, git_commit, json_default, process_rank, strict_json, write_json
 
@@ -63,23 +65,6 @@ PRECISIONS = ("64-true", "32-true", "16-true", "bf16-true", "16-mixed", "bf16-mi
               "transformer-engine-float16", "64", "32", "16", "bf16")
 # what a checkpoint fixes about the model it holds; mode=eval takes them from the checkpoint
 FROM_CHECKPOINT = ("fusion", "backbone", "augment", "seed")
-
-
-@dataclass
-class Context:
-    """Everything a job builds once from its config and then shares between trainings."""
-
-    cfg: DictConfig
-    out_dir: Path
-    reader: object
-    samples: SampleCache
-    grid: BEVGrid
-    classes: list[str]
-    train_keys: list[str]
-    val_keys: list[str]
-    models: ModelCache
-    trained: list[str] = field(default_factory=list)
-    train_s: float = 0.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -372,7 +357,7 @@ def make_context(cfg: DictConfig, out_dir: Path) -> Context:
     models = ModelCache(cache_root / "models")
     if not process_rank():
         models.clean_leftovers()
-    samples.prepare(needed, workers=int(cfg.data.get("num_workers", 0)), progress=_progress(cfg))
+    samples.prepare(needed, workers=int(cfg.data.get("num_workers", 0)), progress=show_progress(cfg))
     return Context(cfg=cfg, out_dir=out_dir, reader=reader, samples=samples, grid=grid,
                    classes=list(cfg.data.classes), train_keys=keys["train"], val_keys=keys["val"],
                    models=models)
@@ -442,10 +427,6 @@ def _no_augment() -> dict:
     return {"name": "none"}
 
 
-def new_detector(ctx: Context, fusion: str):
-    return build_detector(ctx.cfg.backbone, fusion, ctx.grid, ctx.classes)
-
-
 def load_checkpoint(path: Path) -> dict:
     """A fusionlab checkpoint, loaded with ``weights_only=True`` (only primitives and tensors).
 
@@ -475,65 +456,10 @@ def detector_state(ckpt: dict) -> dict:
 
 
 def _module(ctx: Context, detector, fusion: str, epochs: int, key: str, augment) -> DetectorModule:
-    s = ctx.cfg.schedule
-    return DetectorModule(
-        detector, ctx.classes, str(ctx.cfg.data.eval), lr=float(s.lr), betas=list(s.betas),
-        weight_decay=float(s.weight_decay), epochs=epochs, milestones=list(s.milestones),
-        gamma=float(s.gamma), warmup_epochs=float(s.warmup_epochs), warmup_ratio=float(s.warmup_ratio),
-        channels_last=bool(ctx.cfg.trainer.get("channels_last", False)),
-        evaluator=make_evaluator(str(ctx.cfg.data.eval), ctx.classes, ctx.reader),
-        hparams={"fusion": fusion, "cache_key": key, "signature": detector.signature(),
-                 "choices": choices_of(ctx.cfg), "training_config": training_config(ctx.cfg, fusion, augment)},
-    )
-
-
-def global_augmentation(cfg: DictConfig) -> GlobalAugmentation:
-    """The training samples' global BEV transform from ``schedule.global_augmentation``."""
-    node = cfg.schedule.get("global_augmentation")
-    return GlobalAugmentation.from_config(None if node is None else OmegaConf.to_container(node, resolve=True))
-
-
-def _datamodule(ctx: Context, corruption=None, train_noise=None,
-                augmentation: GlobalAugmentation | None = None) -> FusionDataModule:
-    c = ctx.cfg
-    return FusionDataModule(ctx.samples, ctx.train_keys, ctx.val_keys, c.backbone.image_size,
-                            int(c.schedule.batch_size), int(c.data.get("num_workers", 0)), int(c.seed),
-                            corruption=corruption, train_noise=train_noise, augmentation=augmentation)
-
-
-def _progress(cfg: DictConfig) -> bool:
-    p = cfg.trainer.get("progress", "auto")
-    if isinstance(p, bool):
-        return p
-    return sys.stdout.isatty() and not os.environ.get("CI") and not _in_multirun()
-
-
-def _in_multirun() -> bool:
-    try:
-        from hydra.core.hydra_config import HydraConfig
-        from hydra.types import RunMode
-
-        return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
-    except Exception:  # noqa: BLE001 - not under Hydra (tests call run() directly)
-        return False
-
-
-def make_trainer(ctx: Context, max_epochs: int, logger, callbacks: list, validate_each_epoch: bool):
-    t = ctx.cfg.trainer
-    progress = _progress(ctx.cfg)
-    if progress:
-        from lightning.pytorch.callbacks import RichProgressBar
-
-        callbacks = [*callbacks, RichProgressBar()]
-    return pl.Trainer(
-        accelerator=str(t.accelerator), devices=t.devices, num_nodes=int(t.num_nodes),
-        strategy=str(t.strategy), precision=str(t.precision), max_epochs=max_epochs,
-        gradient_clip_val=float(ctx.cfg.schedule.grad_clip), gradient_clip_algorithm="norm",
-        logger=logger, callbacks=callbacks, enable_checkpointing=False, enable_progress_bar=progress,
-        enable_model_summary=False, log_every_n_steps=int(t.log_every_n_steps),
-        check_val_every_n_epoch=1 if validate_each_epoch else max_epochs, num_sanity_val_steps=0,
-        deterministic=False, benchmark=False,
-    )
+    """The module with what its checkpoint records: the cache key, the signature, the training config."""
+    return build_module(ctx, detector, epochs, {
+        "fusion": fusion, "cache_key": key, "signature": detector.signature(), "choices": choices_of(ctx.cfg),
+        "training_config": training_config(ctx.cfg, fusion, augment)})
 
 
 def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None:
@@ -558,7 +484,7 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
     callbacks: list = [SaveBeforeFinalEpoch(out / BEFORE_FINAL)]
     noise = build_augment(augment)
     augmentation = global_augmentation(ctx.cfg)
-    dm = _datamodule(ctx, train_noise=None if noise.is_identity else noise,
+    dm = build_datamodule(ctx, train_noise=None if noise.is_identity else noise,
                      augmentation=augmentation if augmentation.enabled else None)
     if augmentation.enabled:
         callbacks.append(AugmentationEpoch(dm))
@@ -571,7 +497,7 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
     module = _module(ctx, detector, fusion, epochs, key, augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir / "tb"), name=f"train_{key}", version="",
                                default_hp_metric=False)
-    trainer = make_trainer(ctx, epochs, logger, callbacks, validate_each_epoch=True)
+    trainer = build_trainer(ctx, epochs, logger, callbacks, validate_each_epoch=True)
     log.info("training %s for %d epochs%s", key, epochs, f" (resuming {resume})" if resume else "")
     trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None, weights_only=True)
     trainer.save_checkpoint(out / MODEL, weights_only=False)  # a collective (barrier) that writes on rank 0 only
@@ -602,10 +528,10 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int]:
     detector.check_compatible(hp["signature"])
     detector.load_state_dict(detector_state(ckpt))
     corruption = build_corruption(ctx.cfg.corruption)
-    dm = _datamodule(ctx, corruption=corruption)
+    dm = build_datamodule(ctx, corruption=corruption)
     module = _module(ctx, detector, fusion, 1, str(hp.get("cache_key", "")), ctx.cfg.augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir), name="tb", version="", default_hp_metric=False)
-    trainer = make_trainer(ctx, 1, logger, [], validate_each_epoch=True)
+    trainer = build_trainer(ctx, 1, logger, [], validate_each_epoch=True)
     trainer.validate(module, datamodule=dm, verbose=False)
     metrics = module.val_metrics
     applied = summarize_applied(module.applied)

@@ -177,13 +177,14 @@ def test_augmentation_draws_per_sample_and_epoch_and_only_for_training(compose_c
     assert GlobalAugmentation(enabled=False)(s, 0) is s
 
     from fusionlab import experiment
+    from fusionlab.train.builders import global_augmentation
 
     cfg = compose_cfg("experiment=smoke")
     assert cfg.schedule.global_augmentation.enabled  # on by default
     assert compose_cfg("experiment=smoke", "schedule=scratch").schedule.global_augmentation.enabled
     ctx = experiment.make_context(cfg, tmp_path)
     dm = FusionDataModule(ctx.samples, ctx.train_keys, ctx.val_keys, cfg.backbone.image_size, 2,
-                          augmentation=experiment.global_augmentation(cfg))
+                          augmentation=global_augmentation(cfg))
     key = ctx.train_keys[0]
     clean = ctx.samples.get(key)
     first = dm.train_set[0]

@@ -8,6 +8,7 @@ import torch
 from fusionlab import experiment
 from fusionlab.data.batch import collate
 from fusionlab.data.transforms import resize_images
+from fusionlab.train.builders import new_detector
 from fusionlab.train.evaluation import evaluate_boxes, gt_boxes_of, pred_boxes_of
 
 
@@ -31,7 +32,7 @@ def test_overfit_two_scenes(compose_cfg, tmp_path):
     cfg = compose_cfg("experiment=smoke", "backbone.bev_cell=1.0", "data.max_samples.train=2")
     ctx = experiment.make_context(cfg, tmp_path)
     torch.manual_seed(0)
-    det = experiment.new_detector(ctx, "lidar_only")
+    det = new_detector(ctx, "lidar_only")
     samples = [resize_images(ctx.samples.get(k), cfg.backbone.image_size) for k in ctx.train_keys]
     batch = collate(samples)
     opt = torch.optim.AdamW(det.parameters(), lr=5e-3, weight_decay=0.0)
