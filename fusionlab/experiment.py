@@ -54,7 +54,15 @@ from .train.cache import (
 )
 from .train.callbacks import AugmentationEpoch, LastEpochNoise, SaveBeforeFinalEpoch
 from .train.module import DetectorModule
-from .utils import CONFIG_DIR, git_commit, json_default, process_rank, strict_json, write_json
+from .utils import (
+    CONFIG_DIR,
+    git_commit,
+    json_default,
+    process_rank,
+    split_keys,
+    strict_json,
+    write_json,
+)
 
 log = logging.getLogger("fusionlab")
 register_resolver()  # ${from_export:...} in conf/data
@@ -341,15 +349,10 @@ def config_from_checkpoint(cfg: DictConfig, path: Path, explicit: list[str]) -> 
 
 def make_context(cfg: DictConfig, out_dir: Path) -> Context:
     reader = instantiate(cfg.data.reader)
-    keys = {}
-    for split in ("train", "val"):
-        k = list(reader.keys(split))
-        limit = cfg.data.get("max_samples", {}).get(split)
-        if limit is not None:
-            k = k[: int(limit)]
+    keys = split_keys(reader, cfg.data.get("max_samples"))
+    for split, k in keys.items():
         if not k:
             raise ValueError(f"data split {split!r} is empty (check data.splits.{split} / data.max_samples.{split})")
-        keys[split] = k
     grid = BEVGrid.from_config(cfg.data.bev_range, cfg.data.z_range, cfg.backbone.bev_cell)
     cache_root = Path(str(cfg.paths.cache_dir))
     samples = SampleCache(reader, cache_root / "data")
@@ -471,7 +474,7 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
     streams = None
     if fusion not in STREAMS and s.pretrain:  # may train them first, nested
         streams = [detector_state(load_checkpoint(obtain_model(ctx, name, _no_augment()) / MODEL))
-                   for name in ("lidar_only", "camera_only")]
+                   for name in STREAMS]
     seed_from_config(ctx.cfg)
     detector = new_detector(ctx, fusion)
     loaded = {}

@@ -26,10 +26,11 @@ from .data.realdata import (
     matrix_to_quat,
     register_resolver,
     rigid,
-    rot_z,
 )
 from .data.sample import RING, Sample
+from .eval.geometry import box_corners, rot_x_rad, rot_y_rad, rot_z_rad
 from .seeding import rng_for
+from .utils import split_keys, track
 
 MANIFEST = EXPORT_MANIFEST
 register_resolver()  # conf/data reads an export's manifest when data.root holds one
@@ -77,14 +78,6 @@ def _write_json(path: Path, obj) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w") as f:
         json.dump(obj, f, indent=1, allow_nan=False)
-
-
-def _progress(items, description: str, show: bool):
-    if not show:
-        return items
-    from rich.progress import track
-
-    return track(list(items), description=description)
 
 
 def _orthonormal(R: np.ndarray) -> np.ndarray:
@@ -211,7 +204,7 @@ def export_nuscenes(reader, splits: dict[str, list[str]], out, version: str = "v
             sample_toks = list(chunk)
             time_us = 1533151600000000 + scene_index * 100_000_000
             scene_index += 1
-            for i, key in enumerate(_progress(chunk, f"export nuScenes {split}", progress)):
+            for i, key in enumerate(track(chunk, f"export nuScenes {split}", progress)):
                 s = reader.load(key)
                 if s.key != key:
                     raise ValueError(f"export: reader.load({key!r}) returned key {s.key!r}")
@@ -264,7 +257,7 @@ def _export_nuscenes_sample(s: Sample, out: Path, t: dict, sample_toks: list[str
     key = s.key
     rng = rng_for(key, "export.nuscenes.pose")
     yaw = rng.uniform(-np.pi, np.pi)
-    ego0 = rigid(rot_z(yaw), [rng.uniform(300, 1500), rng.uniform(600, 1800), 0.0])
+    ego0 = rigid(rot_z_rad(yaw), [rng.uniform(300, 1500), rng.uniform(600, 1800), 0.0])
     key2global = ego0 @ rigid(None, t_lidar)  # keyframe LiDAR frame: ego axes, LiDAR origin
     t["sample"].append({"token": key, "timestamp": int(time_us),
                         "prev": sample_toks[i - 1] if i > 0 else "",
@@ -339,7 +332,7 @@ def _export_nuscenes_sample(s: Sample, out: Path, t: dict, sample_toks: list[str
             "translation": [float(v) for v in key2global[:3, :3] @ b.center[m]
                             + key2global[:3, 3]],
             "size": [float(b.size[m, 1]), float(b.size[m, 0]), float(b.size[m, 2])],
-            "rotation": matrix_to_quat(R @ rot_z(float(b.yaw[m]))),
+            "rotation": matrix_to_quat(R @ rot_z_rad(float(b.yaw[m]))),
             "prev": "", "next": "",
             "num_lidar_pts": int(b.num_pts[m]), "num_radar_pts": 0,
         }
@@ -362,23 +355,12 @@ _KITTI_T2 = np.array([0.0597, -0.0003, 0.0025])
 
 def _kitti_r0() -> np.ndarray:
     a, b = np.radians(0.4), np.radians(-0.3)
-    rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
-    ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
-    return rx @ ry
+    return rot_x_rad(a) @ rot_y_rad(b)
 
 
 def front_camera(sample: Sample) -> int:
     """Index of the camera whose optical axis is closest to the LiDAR's +x."""
     return int(np.argmin(np.abs(camera_azimuths(sample))))
-
-
-def box_corners(center, size, yaw) -> np.ndarray:
-    """(8, 3) corners of an upright box (l, w, h) with heading yaw."""
-    length, w, h = size
-    x = np.array([1, 1, 1, 1, -1, -1, -1, -1]) * length / 2
-    y = np.array([1, -1, 1, -1, 1, -1, 1, -1]) * w / 2
-    z = np.array([1, 1, -1, -1, 1, 1, -1, -1]) * h / 2
-    return np.stack([x, y, z], 1) @ rot_z(yaw).T + center
 
 
 def kitti_bbox(corners_lidar, K, lidar2cam, hw) -> tuple[list[float], float] | None:
@@ -441,7 +423,7 @@ def export_kitti(reader, splits: dict[str, list[str]], out, camera: int | str = 
     rings = 0
     for split, keys in splits.items():
         ids = []
-        for key in _progress(keys, f"export KITTI {split}", progress):
+        for key in track(keys, f"export KITTI {split}", progress):
             s = reader.load(key)
             fid = f"{n:06d}"
             n += 1
@@ -516,18 +498,6 @@ def _kitti_labels(s: Sample, c: int, classes: list[str], velo2rect: np.ndarray) 
 
 # ---------------------------------------------------------------------------------------------
 # the Hydra app
-
-def split_keys(reader, max_samples) -> dict[str, list[str]]:
-    """'train' and 'val' keys of the reader, cut to data.max_samples (int or {split: n})."""
-    out = {}
-    for split in ("train", "val"):
-        keys = list(reader.keys(split))
-        limit = max_samples.get(split) if hasattr(max_samples, "get") else max_samples
-        if limit is not None:
-            keys = keys[: int(limit)]
-        out[split] = keys
-    return out
-
 
 def run(cfg) -> dict:
     """Export ``cfg.data.reader``'s samples per ``cfg.format`` into ``cfg.out``."""

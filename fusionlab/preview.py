@@ -18,7 +18,7 @@ from omegaconf import DictConfig
 from PIL import Image, ImageDraw
 
 from .data.realdata import register_resolver
-from .utils import CONFIG_DIR
+from .utils import CONFIG_DIR, split_keys
 from .viz import draw_bev, draw_camera
 
 register_resolver()  # ${from_export:...} in conf/data
@@ -134,10 +134,7 @@ def write_previews(cfg: DictConfig, out_dir: str | Path) -> list[Path]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     reader = instantiate(cfg.data.reader)
-    keys = list(reader.keys("val"))
-    limit = cfg.data.get("max_samples", {}).get("val")
-    if limit is not None:
-        keys = keys[: int(limit)]
+    keys = split_keys(reader, cfg.data.get("max_samples"), ("val",))["val"]
     preview = cfg.get("preview") or {}
     n = int(preview.get("samples", 3))
     if not keys:

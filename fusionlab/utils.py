@@ -64,3 +64,65 @@ def process_rank() -> int:
                 continue
             return int(os.environ[var])
     return 0
+
+
+def split_keys(reader, max_samples, splits=("train", "val")) -> dict[str, list[str]]:
+    """The reader's keys of each split, cut to ``data.max_samples`` (an int, or {split: n | null})."""
+    out = {}
+    for split in splits:
+        keys = list(reader.keys(split))
+        limit = max_samples.get(split) if hasattr(max_samples, "get") else max_samples
+        if limit is not None:
+            keys = keys[: int(limit)]
+        out[split] = keys
+    return out
+
+
+class ProgressBar:
+    """The project's one progress bar, on rich (silent when disabled)."""
+
+    def __init__(self, total: int, description: str, enabled: bool):
+        self.bar = None
+        if enabled:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeRemainingColumn,
+            )
+
+            self.bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeRemainingColumn(),
+                transient=False,
+            )
+            self.bar.start()
+            self.task = self.bar.add_task(description, total=total)
+
+    def advance(self) -> None:
+        if self.bar is not None:
+            self.bar.advance(self.task)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
+def track(items, description: str, show: bool = True):
+    """``items`` with a :class:`ProgressBar` advancing over them (the items themselves when not shown)."""
+    if not show:
+        return items
+    return _tracked(list(items), description)
+
+
+def _tracked(items: list, description: str):
+    bar = ProgressBar(len(items), description, True)
+    try:
+        for item in items:
+            yield item
+            bar.advance()
+    finally:
+        bar.close()

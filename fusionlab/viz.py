@@ -16,6 +16,8 @@ from collections.abc import Sequence
 import numpy as np
 from PIL import Image, ImageDraw
 
+from .eval.geometry import bev_corners
+
 GT_COLOUR = (40, 230, 80)
 PRED_COLOUR = (255, 70, 40)
 
@@ -123,19 +125,6 @@ def _bev_range(grid_or_range) -> tuple[float, float, float, float]:
     return r[0], r[1], r[2], r[3]
 
 
-def box_corners_bev(boxes) -> np.ndarray:
-    """(M, 4, 2) BEV corners (front-left, front-right, rear-right, rear-left) of boxes."""
-    b = _as_box_array(boxes)
-    c, s = np.cos(b[:, 6]), np.sin(b[:, 6])
-    sx = np.array([1, 1, -1, -1]) * 0.5
-    sy = np.array([1, -1, -1, 1]) * 0.5
-    lx = sx[None] * b[:, 3:4]
-    ly = sy[None] * b[:, 4:5]
-    x = b[:, 0:1] + c[:, None] * lx - s[:, None] * ly
-    y = b[:, 1:2] + s[:, None] * lx + c[:, None] * ly
-    return np.stack([x, y], -1)
-
-
 def draw_bev(
     points,
     grid_or_range,
@@ -185,7 +174,7 @@ def draw_bev(
         img[r[order], c[order]] = np.tile(colours, (k * k, 1))[order]
     pil = Image.fromarray(img)
     draw = ImageDraw.Draw(pil)
-    ego = box_corners_bev(np.array([[0.0, 0.0, 0.0, 4.5, 1.9, 1.6, 0.0]]))[0]
+    ego = bev_corners(np.array([[0.0, 0.0, 4.5, 1.9, 0.0]]))[0]
     draw.polygon(
         [tuple(p) for p in np.stack(to_px(ego[:, 0], ego[:, 1]), -1)], outline=(235, 235, 235)
     )
@@ -193,11 +182,11 @@ def draw_bev(
         arr = _as_box_array(boxes)
         if not len(arr):
             continue
-        corners = box_corners_bev(arr)
+        corners = bev_corners(arr[:, [0, 1, 3, 4, 6]])
         for box, cor in zip(arr, corners):
             px = np.stack(to_px(cor[:, 0], cor[:, 1]), -1)
             draw.polygon([tuple(p) for p in px], outline=colour)
-            front = (px[0] + px[1]) / 2
+            front = (px[0] + px[3]) / 2  # front-left and front-right
             centre = np.array(to_px(box[0], box[1]))
             draw.line([tuple(centre), tuple(front)], fill=colour)
     return np.asarray(pil).copy()
@@ -207,7 +196,6 @@ __all__ = [
     "project_points",
     "draw_camera",
     "draw_bev",
-    "box_corners_bev",
     "GT_COLOUR",
     "PRED_COLOUR",
 ]

@@ -15,10 +15,11 @@ from fusionlab.data.sample import Boxes, Sample
 from fusionlab.data.synthetic import SyntheticReader
 from fusionlab.data.transforms import GlobalAugmentation, transform_frame
 from fusionlab.eval.errors import error_breakdown
+from fusionlab.eval.geometry import box_corners
 from fusionlab.grid import BEVGrid
 from fusionlab.model.head import CenterHead
 from fusionlab.model.lidar import PillarFeatureNet
-from fusionlab.train.evaluation import NuScenesStyleEvaluator, box_corners_lidar, gt_boxes_of
+from fusionlab.train.evaluation import NuScenesStyleEvaluator, gt_boxes_of
 from fusionlab.viz import project_points
 
 CLASSES = ["car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier"]
@@ -123,8 +124,8 @@ def test_augmentation_keeps_every_projection_exact(world_sample):
     m = flip_scale_rotate()
     t = transform_frame(s, m)
     b, bt = s.boxes, t.boxes
-    corners = box_corners_lidar(b.center, b.size, b.yaw).reshape(-1, 3)
-    corners_t = box_corners_lidar(bt.center, bt.size, bt.yaw).reshape(-1, 3)
+    corners = box_corners(b.center, b.size, b.yaw).reshape(-1, 3)
+    corners_t = box_corners(bt.center, bt.size, bt.yaw).reshape(-1, 3)
     # the augmented boxes are the original boxes moved by m (corners as sets per box)
     moved = (corners @ m[:3, :3].T + m[:3, 3]).reshape(len(b), 8, 3)
     for i in range(len(b)):

@@ -22,18 +22,18 @@ import pytest
 from fusionlab.data import kitti as kitti_mod
 from fusionlab.data.kitti import KittiReader, rings_from_scan_order
 from fusionlab.data.nuscenes import CAMERAS, NuScenesReader
-from fusionlab.data.realdata import BadSampleError, inv_rigid, rigid, rot_z
+from fusionlab.data.realdata import BadSampleError, inv_rigid, rigid
 from fusionlab.data.synthetic import SyntheticReader
+from fusionlab.eval.geometry import box_corners, rot_z_deg
 from fusionlab.export import (
     KITTI_TYPE,
     LIDAR_TRANSLATION,
     assign_channels,
-    box_corners,
     export_kitti,
     export_nuscenes,
     kitti_bbox,
-    split_keys,
 )
+from fusionlab.utils import split_keys
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -162,7 +162,7 @@ def test_nuscenes_lidar2cam_includes_ego_motion(exported, tmp_path):
     from fusionlab.data.realdata import pose as to_matrix
 
     E = to_matrix(pose["rotation"], pose["translation"])
-    delta = rigid(rot_z(np.radians(2.0)), [1.0, 0.3, 0.0])  # ego motion in the ego frame
+    delta = rigid(rot_z_deg(2.0), [1.0, 0.3, 0.0])  # ego motion in the ego frame
     E2 = E @ delta
     pose["rotation"], pose["translation"] = matrix_to_quat(E2[:3, :3]), list(E2[:3, 3])
     (tables / "ego_pose.json").write_text(json.dumps(poses))

@@ -23,7 +23,8 @@ from fusionlab.data.synthetic import (
     SyntheticReader,
     WorldParams,
 )
-from fusionlab.viz import box_corners_bev, project_points
+from fusionlab.eval.geometry import bev_corners
+from fusionlab.viz import project_points
 
 REPO = Path(__file__).resolve().parent.parent
 KEYS = [f"synthetic-val-{i:06d}" for i in range(3)]
@@ -311,8 +312,8 @@ def test_boxes_do_not_overlap_and_the_cameras_see_all_of_them(renders):
         s = r.sample
         polys = [
             Polygon(c)
-            for c in box_corners_bev(
-                np.hstack([s.boxes.center, s.boxes.size, s.boxes.yaw[:, None]])
+            for c in bev_corners(
+                np.hstack([s.boxes.center[:, :2], s.boxes.size[:, :2], s.boxes.yaw[:, None]])
             )
         ]
         for i in range(len(polys)):

@@ -19,33 +19,16 @@ import dataclasses
 import numpy as np
 
 from ..data.sample import Sample
+from ..eval.geometry import rot_x_deg, rot_y_deg, rot_z_deg
 from ..seeding import rng_for
 
 SPACES = ("metric", "lidar2img")
 
 
-def rot_x(deg: float) -> np.ndarray:
-    a = np.deg2rad(deg)
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def rot_y(deg: float) -> np.ndarray:
-    a = np.deg2rad(deg)
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def rot_z(deg: float) -> np.ndarray:
-    a = np.deg2rad(deg)
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def rotation_xyz(angles_deg) -> np.ndarray:
     """``Rx(r1) @ Ry(r2) @ Rz(r3)`` for angles in degrees (the authors' ``rotation_matrix``)."""
     r1, r2, r3 = (float(v) for v in angles_deg)
-    return rot_x(r1) @ rot_y(r2) @ rot_z(r3)
+    return rot_x_deg(r1) @ rot_y_deg(r2) @ rot_z_deg(r3)
 
 
 def rotation_angle_deg(rot: np.ndarray) -> float:

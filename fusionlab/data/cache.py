@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..utils import ProgressBar
 from .sample import Boxes, Sample, Sweep
 
 FORMAT_VERSION = 1
@@ -153,7 +154,7 @@ class SampleCache:
         missing = [k for k in keys if not self.path(k).exists()]
         if not missing:
             return 0
-        bar = _Progress(len(missing), f"building {len(missing)} samples", progress)
+        bar = ProgressBar(len(missing), f"building {len(missing)} samples", progress)
         if workers <= 1 or len(missing) == 1:
             for k in missing:
                 self.get(k)
@@ -200,39 +201,6 @@ def _build(cache: SampleCache, key: str) -> str:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     cache.get(key)
     return key
-
-
-class _Progress:
-    """A rich progress bar (silent when disabled)."""
-
-    def __init__(self, total: int, description: str, enabled: bool):
-        self.bar = None
-        if enabled:
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeRemainingColumn,
-            )
-
-            self.bar = Progress(
-                TextColumn("{task.description}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TimeRemainingColumn(),
-                transient=False,
-            )
-            self.bar.start()
-            self.task = self.bar.add_task(description, total=total)
-
-    def advance(self) -> None:
-        if self.bar is not None:
-            self.bar.advance(self.task)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.stop()
 
 
 __all__ = ["SampleCache", "sample_to_arrays", "sample_from_arrays", "FORMAT_VERSION"]

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..utils import track
 from .realdata import (
     READER_FORMAT_VERSION,
     BadSampleError,
@@ -266,7 +267,7 @@ class NuScenesReader:
         samples, bad = {}, {}
         cls_index = {c: i for i, c in enumerate(self.classes)}
         attr_name = {a["token"]: a["name"] for a in nusc.attribute}
-        for tok in _progress(order, f"nuScenes {self.version} index", self.progress):
+        for tok in track(order, f"nuScenes {self.version} index", self.progress):
             if tok in samples:
                 continue
             rec, reason = self._index_sample(nusc, tok, cls_index, attr_name,
@@ -407,12 +408,3 @@ def _index_from_arrays(a) -> dict:
     splits = {name: a[f"split_{i}"].tolist() for i, name in enumerate(a["split_names"].tolist())}
     return {"splits": splits, "samples": samples,
             "bad": dict(zip(a["bad_keys"].tolist(), a["bad_reasons"].tolist()))}
-
-
-def _progress(items, description: str, show: bool = True):
-    """A rich progress bar over a list (silent when not shown or not on a terminal)."""
-    if not show:
-        return items
-    from rich.progress import track
-
-    return track(items, description=description)

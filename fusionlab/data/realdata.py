@@ -206,11 +206,6 @@ def inv_rigid(T: np.ndarray) -> np.ndarray:
     return out
 
 
-def rot_z(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def yaw_of(R: np.ndarray) -> float:
     """Heading (from +x towards +y) of a rotation's x axis."""
     return float(np.arctan2(R[1, 0], R[0, 0]))

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..eval.geometry import rot_z_rad
 from ..seeding import rng_for
 from .sample import Sample
 
@@ -77,9 +78,8 @@ class GlobalAugmentation:
         angle = np.deg2rad(rng.uniform(-self.rotation_deg, self.rotation_deg))
         scale = rng.uniform(*self.scale)
         flip_x, flip_y = rng.random(2) < self.flip_prob
-        c, s = np.cos(angle), np.sin(angle)
         m = np.eye(4)
-        m[:2, :2] = [[c, -s], [s, c]]
+        m[:3, :3] = rot_z_rad(angle)
         m[:3, :3] *= scale
         m[:3, :3] = np.diag([-1.0 if flip_x else 1.0, -1.0 if flip_y else 1.0, 1.0]) @ m[:3, :3]
         return m

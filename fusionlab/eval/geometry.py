@@ -6,6 +6,9 @@ shoelace area), so no GPU kernel and no float32 rounding as in the KITTI GPU cod
 
 BEV boxes are ``(cx, cy, l, w, yaw)`` in any right-handed plane; yaw turns the length axis from
 +x towards +y. 3D boxes are ``(x, y, z, l, w, h, yaw)`` with z up and z the box centre.
+
+The project's one home for box corners (one corner order, used by ``viz``, ``eval``, ``export``
+and ``train``) and for rotation matrices (the unit in each name).
 """
 
 from __future__ import annotations
@@ -47,8 +50,59 @@ def scale_iou(size_a: np.ndarray, size_b: np.ndarray) -> np.ndarray:
     return inter / union
 
 
+# ---------------------------------------------------------------------------------------------
+# rotations: radians inside the code, degrees where the paper gives them
+
+
+def rot_x_rad(a: float) -> np.ndarray:
+    """3x3 rotation about x by ``a`` radians."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y_rad(a: float) -> np.ndarray:
+    """3x3 rotation about y by ``a`` radians."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z_rad(a: float) -> np.ndarray:
+    """3x3 rotation about z by ``a`` radians (a heading: from +x towards +y)."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_x_deg(deg: float) -> np.ndarray:
+    return rot_x_rad(np.deg2rad(deg))
+
+
+def rot_y_deg(deg: float) -> np.ndarray:
+    return rot_y_rad(np.deg2rad(deg))
+
+
+def rot_z_deg(deg: float) -> np.ndarray:
+    return rot_z_rad(np.deg2rad(deg))
+
+
+def rot_2d_rad(a):
+    """2x2 rotation by ``a`` radians (from +x towards +y)."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s], [s, c]])
+
+
+# ---------------------------------------------------------------------------------------------
+# corners: one order. In BEV front-left, rear-left, rear-right, front-right (counter-clockwise for
+# positive l, w); in 3D those four on the top face (z + h/2), then the same four on the bottom.
+
+_BEV_SIGNS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+_HALF_SIGNS = 0.5 * np.concatenate([np.c_[_BEV_SIGNS, np.ones(4)], np.c_[_BEV_SIGNS, -np.ones(4)]])
+# the 12 edges of a box in that order: top ring, bottom ring, verticals
+BOX_EDGES = np.array([(i, (i + 1) % 4) for i in range(4)] + [(4 + i, 4 + (i + 1) % 4) for i in range(4)]
+                     + [(i, i + 4) for i in range(4)])
+
+
 def bev_corners(boxes: np.ndarray) -> np.ndarray:
-    """(N, 5) BEV boxes -> (N, 4, 2) corners, counter-clockwise for positive l, w."""
+    """(N, 5) BEV boxes -> (N, 4, 2) corners in the order above."""
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
     c, s = np.cos(b[:, 4]), np.sin(b[:, 4])
     hl, hw = b[:, 2] / 2, b[:, 3] / 2
@@ -57,6 +111,17 @@ def bev_corners(boxes: np.ndarray) -> np.ndarray:
     x = b[:, None, 0] + lx * c[:, None] - ly * s[:, None]
     y = b[:, None, 1] + lx * s[:, None] + ly * c[:, None]
     return np.stack([x, y], axis=-1)
+
+
+def box_corners(center, size, yaw) -> np.ndarray:
+    """(..., 8, 3) corners of upright boxes: centre (..., 3), size (l, w, h) (..., 3), heading yaw
+    (...), in the order above; keeps the inputs' float precision."""
+    center, size, yaw = np.asarray(center), np.asarray(size), np.asarray(yaw)
+    local = _HALF_SIGNS * size[..., None, :]             # (..., 8, 3)
+    c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
+    x = c * local[..., 0] - s * local[..., 1]
+    y = s * local[..., 0] + c * local[..., 1]
+    return np.stack([x, y, local[..., 2]], -1) + center[..., None, :]
 
 
 def _inside(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:

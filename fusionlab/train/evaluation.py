@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data.sample import Sample
+from ..eval.geometry import BOX_EDGES, box_corners
 
 # ---------------------------------------------------------------------------------------------
 # per-sample records
@@ -239,20 +240,6 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def box_corners_lidar(center: np.ndarray, size: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """(N, 8, 3) corners of upright boxes (l, w, h) with heading yaw; corner i has the sign
-    (-1)^bit of l, w, h for bits 0, 1, 2 of i."""
-    bits = (np.arange(8)[:, None] >> np.arange(3)) & 1
-    local = (0.5 - bits) * size[:, None, :]              # (N, 8, 3)
-    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    x = c * local[..., 0] - s * local[..., 1]
-    y = s * local[..., 0] + c * local[..., 1]
-    return np.stack([x, y, local[..., 2]], -1) + center[:, None, :]
-
-
-_EDGES = np.array([(i, i | (1 << b)) for b in range(3) for i in range(8) if not i >> b & 1])
-
-
 def image_boxes(corners: np.ndarray, P: np.ndarray, image_hw, near: float = 0.1):
     """2-D boxes [x1, y1, x2, y2] of 3-D boxes projected by ``P`` (3, 4) and clipped to the
     image, and a mask of the boxes that reach the image at all.
@@ -265,7 +252,7 @@ def image_boxes(corners: np.ndarray, P: np.ndarray, image_hw, near: float = 0.1)
     if n == 0:
         return np.zeros((0, 4)), np.zeros(0, bool)
     uvw = corners @ P[:, :3].T + P[:, 3]                 # (N, 8, 3), linear in the 3-D point
-    a, b = uvw[:, _EDGES[:, 0]], uvw[:, _EDGES[:, 1]]    # (N, 12, 3)
+    a, b = uvw[:, BOX_EDGES[:, 0]], uvw[:, BOX_EDGES[:, 1]]    # (N, 12, 3)
     wa, wb = a[..., 2], b[..., 2]
     cross = (wa > near) != (wb > near)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -305,7 +292,7 @@ def lidar_to_kitti(pred: dict, calib: KittiCalib) -> tuple[dict, int]:
     ry = -np.arctan2(head[:, 2], head[:, 0])
     alpha = _wrap(ry - np.arctan2(loc[:, 0], loc[:, 2]))
     P = np.asarray(calib.P2, np.float64) @ T             # LiDAR -> image_2 pixels
-    bbox, seen = image_boxes(box_corners_lidar(center, size, yaw), P, calib.image_hw)
+    bbox, seen = image_boxes(box_corners(center, size, yaw), P, calib.image_hw)
     out = {"name": np.asarray(pred["name"], dtype=object)[seen], "score": np.asarray(pred["score"], np.float64)[seen],
            "bbox": bbox[seen], "dimensions": size[seen][:, [2, 1, 0]], "location": loc[seen],
            "rotation_y": ry[seen], "alpha": alpha[seen]}

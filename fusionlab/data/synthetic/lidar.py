@@ -13,9 +13,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ...eval.geometry import rot_2d_rad
 from ..sensors import HDL32E_ELEVATIONS, HDL32E_MARGIN
 from .raycast import GROUND, cast, corners, ragged_rects
-from .scene import rotation_2d, wrap_angle
+from .scene import wrap_angle
 from .surfaces import ground_material
 
 if TYPE_CHECKING:
@@ -59,7 +60,7 @@ def lidar_sweep(scene: Scene, params: WorldParams, t: float, rng):
     pts[:, 3] = intensity[idx]
     pts[:, 4] = idx // n_az  # ring: rays are laid out ring-major
     s2k = np.eye(4)
-    s2k[:2, :2] = rotation_2d(yaw)
+    s2k[:2, :2] = rot_2d_rad(yaw)
     s2k[:2, 3] = pos
     return pts, owner[idx], s2k
 

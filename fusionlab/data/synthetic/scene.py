@@ -13,17 +13,12 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from ...eval.geometry import rot_2d_rad
 from ..sample import Boxes
 from .parts import BOX
 
 if TYPE_CHECKING:
     from .params import WorldParams
-
-
-def rotation_2d(yaw):
-    """2x2 rotation by ``yaw`` (radians, from +x towards +y)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s], [s, c]])
 
 
 def wrap_angle(a):
@@ -132,7 +127,7 @@ class SceneBuilder:
         self.owner_kind: list[str] = []
         self.owner_box: list[int] = []
         self.box_rows: list[tuple] = []
-        self._road_to_ego = rotation_2d(road.yaw)
+        self._road_to_ego = rot_2d_rad(road.yaw)
         # The ego's own footprint (cameras and the sensor live inside it); sweeps move it back.
         self._add_footprint(np.array([0.3, 0.0]), np.array([2.6, 1.3]), 0.0)
 
@@ -208,7 +203,7 @@ class SceneBuilder:
             )
         else:
             self.owner_box.append(-1)
-        to_ego = rotation_2d(yaw)
+        to_ego = rot_2d_rad(yaw)
         for part in parts:
             off = np.asarray(part.offset, float)
             pc = np.empty(3)
