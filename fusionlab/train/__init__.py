@@ -1,1 +1,1 @@
-"""Training: the LightningModule, its callbacks and the content-addressed model cache."""
+"""Training: the LightningModule, its callbacks, the builders and the content-addressed model cache."""
