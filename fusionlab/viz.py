@@ -18,6 +18,9 @@ from PIL import Image, ImageDraw
 
 from .eval.geometry import bev_corners
 
+# the outline is drawn clockwise from the front-left corner (PIL's pixels follow the vertex order)
+_DRAW_ORDER = [0, 3, 2, 1]
+
 GT_COLOUR = (40, 230, 80)
 PRED_COLOUR = (255, 70, 40)
 
@@ -174,7 +177,7 @@ def draw_bev(
         img[r[order], c[order]] = np.tile(colours, (k * k, 1))[order]
     pil = Image.fromarray(img)
     draw = ImageDraw.Draw(pil)
-    ego = bev_corners(np.array([[0.0, 0.0, 4.5, 1.9, 0.0]]))[0]
+    ego = bev_corners(np.array([[0.0, 0.0, 4.5, 1.9, 0.0]]))[0, _DRAW_ORDER]
     draw.polygon(
         [tuple(p) for p in np.stack(to_px(ego[:, 0], ego[:, 1]), -1)], outline=(235, 235, 235)
     )
@@ -182,11 +185,11 @@ def draw_bev(
         arr = _as_box_array(boxes)
         if not len(arr):
             continue
-        corners = bev_corners(arr[:, [0, 1, 3, 4, 6]])
+        corners = bev_corners(arr[:, [0, 1, 3, 4, 6]])[:, _DRAW_ORDER]
         for box, cor in zip(arr, corners):
             px = np.stack(to_px(cor[:, 0], cor[:, 1]), -1)
             draw.polygon([tuple(p) for p in px], outline=colour)
-            front = (px[0] + px[3]) / 2  # front-left and front-right
+            front = (px[0] + px[1]) / 2  # front-left and front-right
             centre = np.array(to_px(box[0], box[1]))
             draw.line([tuple(centre), tuple(front)], fill=colour)
     return np.asarray(pil).copy()
