@@ -8,17 +8,13 @@ import copy
 import json
 import logging
 import math
-import os
 import pickle
 import signal
-import subprocess
-import sys
 import threading
 import time
 import traceback
 import warnings
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -35,44 +31,48 @@ from .corrupt import (
     validate_corruption,
 )
 from .data.cache import SampleCache
-from .data.datamodule import FusionDataModule
 from .data.realdata import register_resolver
-from .data.transforms import GlobalAugmentation
 from .grid import BEVGrid
-from .model import build_detector
-from .train.cache import BEFORE_FINAL, INFO, MODEL, TRAINING_VERSION, ModelCache, config_hash
+from .train.builders import (
+    Context,
+    build_datamodule,
+    build_module,
+    build_trainer,
+    global_augmentation,
+    new_detector,
+    show_progress,
+)
+from .train.cache import (
+    BEFORE_FINAL,
+    INFO,
+    MODEL,
+    STREAMS,
+    ModelCache,
+    model_epochs,
+    model_key,
+    training_payload,
+)
 from .train.callbacks import AugmentationEpoch, LastEpochNoise, SaveBeforeFinalEpoch
-from .train.evaluation import make_evaluator
 from .train.module import DetectorModule
+from .utils import (
+    CONFIG_DIR,
+    git_commit,
+    json_default,
+    process_rank,
+    split_keys,
+    strict_json,
+    write_json,
+)
 
 log = logging.getLogger("fusionlab")
 register_resolver()  # ${from_export:...} in conf/data
 
-STREAMS = ("lidar_only", "camera_only")
-NOT_TRAINING_DATA_KEYS = ("num_workers", "progress", "verbose", "index_dir", "lidar_sensor")
 CHOICE_GROUPS = ("data", "backbone", "fusion", "corruption", "augment", "schedule", "trainer")
 # Lightning's precision names (lightning.fabric.connector._PRECISION_INPUT_STR)
 PRECISIONS = ("64-true", "32-true", "16-true", "bf16-true", "16-mixed", "bf16-mixed", "transformer-engine",
               "transformer-engine-float16", "64", "32", "16", "bf16")
 # what a checkpoint fixes about the model it holds; mode=eval takes them from the checkpoint
 FROM_CHECKPOINT = ("fusion", "backbone", "augment", "seed")
-
-
-@dataclass
-class Context:
-    """Everything a job builds once from its config and then shares between trainings."""
-
-    cfg: DictConfig
-    out_dir: Path
-    reader: object
-    samples: SampleCache
-    grid: BEVGrid
-    classes: list[str]
-    train_keys: list[str]
-    val_keys: list[str]
-    models: ModelCache
-    trained: list[str] = field(default_factory=list)
-    train_s: float = 0.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -305,8 +305,6 @@ def fusion_node(cfg: DictConfig, fusion: str) -> dict:
     """The config node of fusion step ``fusion``: the job's own, else conf/fusion/<name>.yaml."""
     if str(cfg.fusion.get("name")) == fusion:
         return OmegaConf.to_container(cfg.fusion, resolve=True)
-    from .cli import CONFIG_DIR
-
     path = Path(CONFIG_DIR) / "fusion" / f"{fusion}.yaml"
     return OmegaConf.to_container(OmegaConf.load(path)) if path.is_file() else {"name": fusion}
 
@@ -349,49 +347,12 @@ def config_from_checkpoint(cfg: DictConfig, path: Path, explicit: list[str]) -> 
     return cfg
 
 
-def model_epochs(schedule: DictConfig, fusion: str) -> int:
-    """Epochs this model trains: a pretrained stream its own count, anything else ``epochs``."""
-    if fusion in STREAMS and schedule.pretrain:
-        return int(schedule.lidar_pretrain_epochs if fusion == "lidar_only" else schedule.camera_pretrain_epochs)
-    return int(schedule.epochs)
-
-
-def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -> dict:
-    """The part of the config that determines a trained model (the cache key's content)."""
-    data = OmegaConf.to_container(cfg.data, resolve=True)
-    for key in NOT_TRAINING_DATA_KEYS:  # how samples are fetched or shown, not what they are
-        data.pop(key, None)
-        data.get("reader", {}).pop(key, None)
-    data.get("max_samples", {}).pop("val", None)
-    aug = build_augment(augment)
-    aug = "none" if aug.is_identity else asdict(aug)
-    schedule = OmegaConf.to_container(cfg.schedule, resolve=True)
-    if fusion in STREAMS and schedule.get("pretrain"):
-        # a pretrained stream depends on its own epoch count only, not on the other stream's,
-        # the fusion model's or the camera freezing that applies after it
-        own = model_epochs(cfg.schedule, fusion)
-        for k in ("lidar_pretrain_epochs", "camera_pretrain_epochs", "freeze_camera"):
-            schedule.pop(k, None)
-        schedule["epochs"] = own
-    return {
-        "data": data, "backbone": OmegaConf.to_container(cfg.backbone, resolve=True), "fusion": fusion,
-        "augment": aug, "schedule": schedule,
-        "seed": int(cfg.seed), "precision": str(cfg.trainer.precision),
-        "training_version": TRAINING_VERSION,
-    }
-
-
 def make_context(cfg: DictConfig, out_dir: Path) -> Context:
     reader = instantiate(cfg.data.reader)
-    keys = {}
-    for split in ("train", "val"):
-        k = list(reader.keys(split))
-        limit = cfg.data.get("max_samples", {}).get(split)
-        if limit is not None:
-            k = k[: int(limit)]
+    keys = split_keys(reader, cfg.data.get("max_samples"))
+    for split, k in keys.items():
         if not k:
             raise ValueError(f"data split {split!r} is empty (check data.splits.{split} / data.max_samples.{split})")
-        keys[split] = k
     grid = BEVGrid.from_config(cfg.data.bev_range, cfg.data.z_range, cfg.backbone.bev_cell)
     cache_root = Path(str(cfg.paths.cache_dir))
     samples = SampleCache(reader, cache_root / "data")
@@ -399,7 +360,7 @@ def make_context(cfg: DictConfig, out_dir: Path) -> Context:
     models = ModelCache(cache_root / "models")
     if not process_rank():
         models.clean_leftovers()
-    samples.prepare(needed, workers=int(cfg.data.get("num_workers", 0)), progress=_progress(cfg))
+    samples.prepare(needed, workers=int(cfg.data.get("num_workers", 0)), progress=show_progress(cfg))
     return Context(cfg=cfg, out_dir=out_dir, reader=reader, samples=samples, grid=grid,
                    classes=list(cfg.data.classes), train_keys=keys["train"], val_keys=keys["val"],
                    models=models)
@@ -458,37 +419,15 @@ def seed_from_config(cfg: DictConfig) -> None:
 # training
 
 
-def model_key(ctx: Context, fusion: str, augment) -> str:
-    return f"{fusion}-{config_hash(training_payload(ctx.cfg, fusion, augment))}"
-
-
 def obtain_model(ctx: Context, fusion: str, augment) -> Path:
     """The cache entry of the model for this training config, training it (once) if missing."""
-    key = model_key(ctx, fusion, augment)
+    key = model_key(ctx.cfg, fusion, augment)
     scratch = ctx.out_dir / f".rank{process_rank()}" / key if process_rank() else None
     return ctx.models.get_or_train(key, lambda tmp: train_model(ctx, fusion, augment, tmp, key), scratch)
 
 
-def process_rank() -> int:
-    """This process's global rank in a DDP job before Lightning sets up (0 when not distributed).
-
-    Lightning starts ranks > 0 by re-running the same command (LOCAL_RANK set); SLURM starts
-    every task itself (SLURM_PROCID); torchrun sets RANK.
-    """
-    for var in ("RANK", "SLURM_PROCID", "LOCAL_RANK"):
-        if os.environ.get(var, "").isdigit() and int(os.environ[var]) > 0:
-            if var == "SLURM_PROCID" and int(os.environ.get("SLURM_NTASKS", "1")) <= 1:
-                continue
-            return int(os.environ[var])
-    return 0
-
-
 def _no_augment() -> dict:
     return {"name": "none"}
-
-
-def new_detector(ctx: Context, fusion: str):
-    return build_detector(ctx.cfg.backbone, fusion, ctx.grid, ctx.classes)
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -520,65 +459,10 @@ def detector_state(ckpt: dict) -> dict:
 
 
 def _module(ctx: Context, detector, fusion: str, epochs: int, key: str, augment) -> DetectorModule:
-    s = ctx.cfg.schedule
-    return DetectorModule(
-        detector, ctx.classes, str(ctx.cfg.data.eval), lr=float(s.lr), betas=list(s.betas),
-        weight_decay=float(s.weight_decay), epochs=epochs, milestones=list(s.milestones),
-        gamma=float(s.gamma), warmup_epochs=float(s.warmup_epochs), warmup_ratio=float(s.warmup_ratio),
-        channels_last=bool(ctx.cfg.trainer.get("channels_last", False)),
-        evaluator=make_evaluator(str(ctx.cfg.data.eval), ctx.classes, ctx.reader),
-        hparams={"fusion": fusion, "cache_key": key, "signature": detector.signature(),
-                 "choices": choices_of(ctx.cfg), "training_config": training_config(ctx.cfg, fusion, augment)},
-    )
-
-
-def global_augmentation(cfg: DictConfig) -> GlobalAugmentation:
-    """The training samples' global BEV transform from ``schedule.global_augmentation``."""
-    node = cfg.schedule.get("global_augmentation")
-    return GlobalAugmentation.from_config(None if node is None else OmegaConf.to_container(node, resolve=True))
-
-
-def _datamodule(ctx: Context, corruption=None, train_noise=None,
-                augmentation: GlobalAugmentation | None = None) -> FusionDataModule:
-    c = ctx.cfg
-    return FusionDataModule(ctx.samples, ctx.train_keys, ctx.val_keys, c.backbone.image_size,
-                            int(c.schedule.batch_size), int(c.data.get("num_workers", 0)), int(c.seed),
-                            corruption=corruption, train_noise=train_noise, augmentation=augmentation)
-
-
-def _progress(cfg: DictConfig) -> bool:
-    p = cfg.trainer.get("progress", "auto")
-    if isinstance(p, bool):
-        return p
-    return sys.stdout.isatty() and not os.environ.get("CI") and not _in_multirun()
-
-
-def _in_multirun() -> bool:
-    try:
-        from hydra.core.hydra_config import HydraConfig
-        from hydra.types import RunMode
-
-        return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
-    except Exception:  # noqa: BLE001 - not under Hydra (tests call run() directly)
-        return False
-
-
-def make_trainer(ctx: Context, max_epochs: int, logger, callbacks: list, validate_each_epoch: bool):
-    t = ctx.cfg.trainer
-    progress = _progress(ctx.cfg)
-    if progress:
-        from lightning.pytorch.callbacks import RichProgressBar
-
-        callbacks = [*callbacks, RichProgressBar()]
-    return pl.Trainer(
-        accelerator=str(t.accelerator), devices=t.devices, num_nodes=int(t.num_nodes),
-        strategy=str(t.strategy), precision=str(t.precision), max_epochs=max_epochs,
-        gradient_clip_val=float(ctx.cfg.schedule.grad_clip), gradient_clip_algorithm="norm",
-        logger=logger, callbacks=callbacks, enable_checkpointing=False, enable_progress_bar=progress,
-        enable_model_summary=False, log_every_n_steps=int(t.log_every_n_steps),
-        check_val_every_n_epoch=1 if validate_each_epoch else max_epochs, num_sanity_val_steps=0,
-        deterministic=False, benchmark=False,
-    )
+    """The module with what its checkpoint records: the cache key, the signature, the training config."""
+    return build_module(ctx, detector, epochs, {
+        "fusion": fusion, "cache_key": key, "signature": detector.signature(), "choices": choices_of(ctx.cfg),
+        "training_config": training_config(ctx.cfg, fusion, augment)})
 
 
 def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None:
@@ -590,7 +474,7 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
     streams = None
     if fusion not in STREAMS and s.pretrain:  # may train them first, nested
         streams = [detector_state(load_checkpoint(obtain_model(ctx, name, _no_augment()) / MODEL))
-                   for name in ("lidar_only", "camera_only")]
+                   for name in STREAMS]
     seed_from_config(ctx.cfg)
     detector = new_detector(ctx, fusion)
     loaded = {}
@@ -603,20 +487,20 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
     callbacks: list = [SaveBeforeFinalEpoch(out / BEFORE_FINAL)]
     noise = build_augment(augment)
     augmentation = global_augmentation(ctx.cfg)
-    dm = _datamodule(ctx, train_noise=None if noise.is_identity else noise,
+    dm = build_datamodule(ctx, train_noise=None if noise.is_identity else noise,
                      augmentation=augmentation if augmentation.enabled else None)
     if augmentation.enabled:
         callbacks.append(AugmentationEpoch(dm))
     if not noise.is_identity:
         callbacks.append(LastEpochNoise(dm, noise.epochs))
-        clean_key = model_key(ctx, fusion, _no_augment())
+        clean_key = model_key(ctx.cfg, fusion, _no_augment())
         clean = ctx.models.entry(clean_key) / BEFORE_FINAL
         if noise.epochs == 1 and clean.is_file() and ctx.models.has(clean_key):
             resume = clean  # the authors' procedure: clean model after epoch E-1, train epoch E only
     module = _module(ctx, detector, fusion, epochs, key, augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir / "tb"), name=f"train_{key}", version="",
                                default_hp_metric=False)
-    trainer = make_trainer(ctx, epochs, logger, callbacks, validate_each_epoch=True)
+    trainer = build_trainer(ctx, epochs, logger, callbacks, validate_each_epoch=True)
     log.info("training %s for %d epochs%s", key, epochs, f" (resuming {resume})" if resume else "")
     trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None, weights_only=True)
     trainer.save_checkpoint(out / MODEL, weights_only=False)  # a collective (barrier) that writes on rank 0 only
@@ -647,10 +531,10 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int]:
     detector.check_compatible(hp["signature"])
     detector.load_state_dict(detector_state(ckpt))
     corruption = build_corruption(ctx.cfg.corruption)
-    dm = _datamodule(ctx, corruption=corruption)
+    dm = build_datamodule(ctx, corruption=corruption)
     module = _module(ctx, detector, fusion, 1, str(hp.get("cache_key", "")), ctx.cfg.augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir), name="tb", version="", default_hp_metric=False)
-    trainer = make_trainer(ctx, 1, logger, [], validate_each_epoch=True)
+    trainer = build_trainer(ctx, 1, logger, [], validate_each_epoch=True)
     trainer.validate(module, datamodule=dm, verbose=False)
     metrics = module.val_metrics
     applied = summarize_applied(module.applied)
@@ -666,31 +550,6 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int]:
 # files
 
 
-def write_json(path: Path, payload: dict) -> None:
-    """Atomic write of strict JSON (NaN and infinities as null): temp file + rename, so a reader
-    never sees half a file."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(_strict(payload), indent=2, allow_nan=False, default=_json_default))
-    os.replace(tmp, path)
-
-
-def _strict(obj):
-    """NaN and infinities -> None, through dicts, lists and tuples."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _strict(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_strict(v) for v in obj]
-    return obj
-
-
-def _json_default(obj):
-    if hasattr(obj, "tolist"):
-        return _strict(obj.tolist())
-    return str(obj)
-
-
 def _finished(out_dir: Path, record: dict) -> dict | None:
     """The previous result of this very job (same resolved config), so a rerun sweep skips it."""
     path = out_dir / "metrics.json"
@@ -703,19 +562,6 @@ def _finished(out_dir: Path, record: dict) -> dict | None:
     def job(config) -> dict:  # sweep.* says how the sweep ends, not what the job computes
         return {k: v for k, v in (config or {}).items() if k != "sweep"}
 
-    same = job(previous.get("config")) == job(json.loads(json.dumps(_strict(record["config"]),
-                                                                    default=_json_default)))
+    same = job(previous.get("config")) == job(json.loads(json.dumps(strict_json(record["config"]),
+                                                                    default=json_default)))
     return previous if previous.get("status") == "ok" and same else None
-
-
-def git_commit() -> str:
-    """The code's git commit (with '-dirty' when the tree has changes), or 'unknown'."""
-    here = Path(__file__).resolve().parent
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
-                             timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, timeout=5).stdout.strip()
-        return sha + ("-dirty" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"

@@ -15,10 +15,11 @@ from fusionlab.data.sample import Boxes, Sample
 from fusionlab.data.synthetic import SyntheticReader
 from fusionlab.data.transforms import GlobalAugmentation, transform_frame
 from fusionlab.eval.errors import error_breakdown
+from fusionlab.eval.geometry import box_corners
 from fusionlab.grid import BEVGrid
 from fusionlab.model.head import CenterHead
 from fusionlab.model.lidar import PillarFeatureNet
-from fusionlab.train.evaluation import NuScenesStyleEvaluator, box_corners_lidar, gt_boxes_of
+from fusionlab.train.evaluation import NuScenesStyleEvaluator, gt_boxes_of
 from fusionlab.viz import project_points
 
 CLASSES = ["car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier"]
@@ -123,8 +124,8 @@ def test_augmentation_keeps_every_projection_exact(world_sample):
     m = flip_scale_rotate()
     t = transform_frame(s, m)
     b, bt = s.boxes, t.boxes
-    corners = box_corners_lidar(b.center, b.size, b.yaw).reshape(-1, 3)
-    corners_t = box_corners_lidar(bt.center, bt.size, bt.yaw).reshape(-1, 3)
+    corners = box_corners(b.center, b.size, b.yaw).reshape(-1, 3)
+    corners_t = box_corners(bt.center, bt.size, bt.yaw).reshape(-1, 3)
     # the augmented boxes are the original boxes moved by m (corners as sets per box)
     moved = (corners @ m[:3, :3].T + m[:3, 3]).reshape(len(b), 8, 3)
     for i in range(len(b)):
@@ -177,13 +178,14 @@ def test_augmentation_draws_per_sample_and_epoch_and_only_for_training(compose_c
     assert GlobalAugmentation(enabled=False)(s, 0) is s
 
     from fusionlab import experiment
+    from fusionlab.train.builders import global_augmentation
 
     cfg = compose_cfg("experiment=smoke")
     assert cfg.schedule.global_augmentation.enabled  # on by default
     assert compose_cfg("experiment=smoke", "schedule=scratch").schedule.global_augmentation.enabled
     ctx = experiment.make_context(cfg, tmp_path)
     dm = FusionDataModule(ctx.samples, ctx.train_keys, ctx.val_keys, cfg.backbone.image_size, 2,
-                          augmentation=experiment.global_augmentation(cfg))
+                          augmentation=global_augmentation(cfg))
     key = ctx.train_keys[0]
     clean = ctx.samples.get(key)
     first = dm.train_set[0]
