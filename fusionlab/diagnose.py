@@ -16,6 +16,7 @@ Prints one table per set and writes ``diagnose.json`` into the Hydra run directo
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -104,9 +105,14 @@ def diagnose(cfg: DictConfig, out_dir: Path) -> dict:
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
 def main(cfg: DictConfig) -> None:
+    """A missing model or a bad value ends in one line naming it (exit 2), not a traceback."""
     from hydra.core.hydra_config import HydraConfig
 
-    diagnose(cfg, Path(HydraConfig.get().runtime.output_dir))
+    try:
+        diagnose(cfg, Path(HydraConfig.get().runtime.output_dir))
+    except (FileNotFoundError, ValueError) as err:
+        print(f"fusionlab.diagnose: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":
