@@ -33,11 +33,13 @@ from .corrupt import (
 from .data.cache import SampleCache
 from .data.realdata import register_resolver
 from .grid import BEVGrid
+from .model import step_class
 from .train.builders import (
     Context,
     build_datamodule,
     build_module,
     build_trainer,
+    fusion_node,
     global_augmentation,
     new_detector,
     show_progress,
@@ -55,7 +57,6 @@ from .train.cache import (
 from .train.callbacks import AugmentationEpoch, LastEpochNoise, SaveBeforeFinalEpoch
 from .train.module import DetectorModule
 from .utils import (
-    CONFIG_DIR,
     git_commit,
     json_default,
     process_rank,
@@ -272,6 +273,7 @@ def validate_config(cfg: DictConfig) -> None:
     validate_top_level(cfg)
     corruption = validate_corruption(cfg.corruption)
     validate_augment(cfg.augment)
+    step_class(cfg.fusion)
     sensor = cfg.data.get("lidar_sensor")
     if sensor and corruption.beams is not None and corruption.sensor != sensor:
         raise ValueError(f"corruption.beams.sensor is {corruption.sensor!r} but data.lidar_sensor is {sensor!r} "
@@ -299,14 +301,6 @@ def _explicit_overrides() -> list[str]:
     except Exception:  # noqa: BLE001 - not under Hydra (tests call run() directly)
         return []
     return [str(o).split("=", 1)[0].lstrip("+~") for o in task]
-
-
-def fusion_node(cfg: DictConfig, fusion: str) -> dict:
-    """The config node of fusion step ``fusion``: the job's own, else conf/fusion/<name>.yaml."""
-    if str(cfg.fusion.get("name")) == fusion:
-        return OmegaConf.to_container(cfg.fusion, resolve=True)
-    path = Path(CONFIG_DIR) / "fusion" / f"{fusion}.yaml"
-    return OmegaConf.to_container(OmegaConf.load(path)) if path.is_file() else {"name": fusion}
 
 
 def training_config(cfg: DictConfig, fusion: str, augment) -> dict:

@@ -11,7 +11,7 @@ import torch
 import yaml
 
 from fusionlab.grid import BEVGrid
-from fusionlab.model import build_detector
+from fusionlab.model import build_detector, step_class
 from fusionlab.model import fusion as fusion_mod
 from fusionlab.model.fusion import FUSION_STEPS, SE, build_fusion
 
@@ -51,14 +51,23 @@ def n_params(m: torch.nn.Module) -> int:
     return sum(p.numel() for p in m.parameters())
 
 
-def test_registry_matches_config_files():
+def test_each_config_file_names_its_class_and_labels():
+    """conf/fusion/<name>.yaml alone defines a step: its class by ``_target_``, and its labels."""
     files = {
         p.stem: yaml.safe_load(p.read_text()) for p in (ROOT / "conf" / "fusion").glob("*.yaml")
     }
-    assert set(files) == set(FUSION_STEPS) == set(PAPER_PARAMS)
+    assert set(files) == set(PAPER_PARAMS)
     for stem, cfg in files.items():
         assert cfg["name"] == stem
-        assert FUSION_STEPS[stem].name == stem
+        assert step_class(cfg) is FUSION_STEPS[stem] and FUSION_STEPS[stem].name == stem
+        assert cfg["label"] and cfg["description"] and isinstance(cfg["order"], int)
+
+
+def test_a_bad_target_is_one_line_naming_the_key():
+    for target in ("no_such_module.Step", "fusionlab.model.fusion.Nope", "fusionlab.model.fusion.SE"):
+        with pytest.raises(ValueError, match=r"^fusion\._target_=") as info:
+            step_class({"_target_": target, "name": "x"})
+        assert "\n" not in str(info.value)
 
 
 @pytest.mark.parametrize("name", sorted(PAPER_PARAMS))

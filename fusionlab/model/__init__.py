@@ -1,12 +1,13 @@
 """The detector and its parts; ``build_detector`` composes one from the config nodes.
 
 ``backbone_cfg`` is a node of ``conf/backbone/<size>.yaml`` (sections ``lidar``, ``camera``,
-``head``, plus ``bev_cell``, ``image_size``, ``channels_last``); the fusion step is a name of
-``FUSION_STEPS`` or a ``conf/fusion/<name>.yaml`` node with a ``name``.
+``head``, plus ``bev_cell``, ``image_size``, ``channels_last``); the fusion step is a
+``conf/fusion/<name>.yaml`` node (its class in ``_target_``) or a built-in name of ``FUSION_STEPS``.
 """
 
 from __future__ import annotations
 
+import importlib
 import inspect
 from collections.abc import Mapping, Sequence
 
@@ -28,7 +29,34 @@ __all__ = [
     "LidarStream",
     "build_detector",
     "build_fusion",
+    "step_class",
 ]
+
+REPORT_KEYS = ("label", "description", "order")
+"""Keys of a fusion node that only the reports read (the model ignores them)."""
+
+
+def step_class(fusion: str | Mapping) -> type[FusionStep]:
+    """The class of a fusion step: a config node's ``_target_`` (dotted path), else a built-in name.
+
+    A path that does not import, or names something that is not a ``FusionStep``, raises one line
+    naming ``fusion._target_``.
+    """
+    node = {"name": fusion} if isinstance(fusion, str) else fusion
+    target = node.get("_target_")
+    if target is None:
+        name = node.get("name")
+        if name not in FUSION_STEPS:
+            raise ValueError(f"fusion.name={name!r} is not one of {sorted(FUSION_STEPS)}")
+        return FUSION_STEPS[name]
+    module, _, attr = str(target).rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError, ValueError) as exc:
+        raise ValueError(f"fusion._target_={target!r} cannot be imported: {exc}") from None
+    if not (isinstance(cls, type) and issubclass(cls, FusionStep)):
+        raise ValueError(f"fusion._target_={target!r} is not a subclass of fusionlab.model.fusion.FusionStep")
+    return cls
 
 
 def _plain(node):
@@ -65,9 +93,10 @@ def build_detector(
     """
     cfg = _plain(backbone_cfg)
     fcfg = {"name": fusion} if isinstance(fusion, str) else _plain(fusion)
+    step = step_class(fcfg)
     name = fcfg.pop("name", None)
-    if name not in FUSION_STEPS:
-        raise ValueError(f"fusion.name={name!r} is not one of {sorted(FUSION_STEPS)}")
+    for key in ("_target_", *REPORT_KEYS):
+        fcfg.pop(key, None)
     if fcfg:
         raise ValueError(f"unknown key(s) {[f'fusion.{k}' for k in fcfg]} for fusion {name!r}")
     cell = cfg.get("bev_cell")
@@ -76,7 +105,6 @@ def build_detector(
             f"backbone.bev_cell={cell} but the BEV grid was built with cell {grid.cell}"
         )
     cl = bool(cfg.get("channels_last", False))
-    step = FUSION_STEPS[name]
 
     lidar = camera = None
     lidar_ch = cam_ch = 0
@@ -88,7 +116,9 @@ def build_detector(
         kw = _kwargs(CameraStream, cfg.get("camera"), "backbone.camera", ("grid", "channels_last"))
         camera = CameraStream(grid, channels_last=cl, **kw)
         cam_ch = camera.out_channels
-    fusion_step = build_fusion(name, cam_ch, lidar_ch)
+    fusion_step = step(cam_ch, lidar_ch)
+    if name and fusion_step.name != name:  # the config's name is the step's identity (cache, checkpoints)
+        fusion_step.name = name
     kw = _kwargs(CenterHead, cfg.get("head"), "backbone.head", ("in_channels", "grid", "classes"))
     head = CenterHead(fusion_step.out_channels, grid, list(classes), **kw)
     model = Detector(lidar, camera, fusion_step, head)

@@ -4,7 +4,9 @@ Every step is built from the two input widths, ``cam_channels`` (Cc) and ``lidar
 exposes ``out_channels`` and is called as ``step(cam_bev, lidar_bev)``, camera first. Every
 concatenation is ``[camera, lidar]`` along channels. At Cc=256, Cl=384 the layers (and parameter
 counts) are exactly those of the authors' code (ViktorKare/bevf). Another codebase can import this
-module alone and use a step as a drop-in layer; ``FUSION_STEPS`` is the one lookup table.
+module alone and use a step as a drop-in layer. A config names its step's class with ``_target_``
+(this module's or the user's own; ``fusionlab.model.step_class`` imports it). ``FUSION_STEPS``
+maps the built-in names to classes for callers that pass a bare name (tests, old checkpoints).
 """
 
 from __future__ import annotations
@@ -307,7 +309,7 @@ FUSION_STEPS: dict[str, type[FusionStep]] = {
 
 
 def build_fusion(name: str, cam_channels: int, lidar_channels: int) -> FusionStep:
-    """The fusion step called ``name`` (a key of ``FUSION_STEPS``) for the given input widths."""
+    """The built-in fusion step called ``name`` (a key of ``FUSION_STEPS``) for the given input widths."""
     if name not in FUSION_STEPS:
         raise ValueError(f"fusion.name={name!r} is not one of {sorted(FUSION_STEPS)}")
     return FUSION_STEPS[name](cam_channels, lidar_channels)

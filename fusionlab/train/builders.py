@@ -16,6 +16,7 @@ from ..data.datamodule import FusionDataModule
 from ..data.transforms import GlobalAugmentation
 from ..grid import BEVGrid
 from ..model import build_detector
+from ..utils import CONFIG_DIR
 from .cache import ModelCache
 from .evaluation import make_evaluator
 from .module import DetectorModule
@@ -38,9 +39,18 @@ class Context:
     train_s: float = 0.0
 
 
+def fusion_node(cfg: DictConfig, fusion: str) -> dict:
+    """The config node of fusion step ``fusion``: the job's own, else conf/fusion/<name>.yaml."""
+    if str(cfg.fusion.get("name")) == fusion:
+        return OmegaConf.to_container(cfg.fusion, resolve=True)
+    path = Path(CONFIG_DIR) / "fusion" / f"{fusion}.yaml"
+    return OmegaConf.to_container(OmegaConf.load(path)) if path.is_file() else {"name": fusion}
+
+
 def new_detector(ctx: Context, fusion: str):
-    """A fresh detector with fusion step ``fusion`` on the job's backbone, grid and classes."""
-    return build_detector(ctx.cfg.backbone, fusion, ctx.grid, ctx.classes)
+    """A fresh detector with fusion step ``fusion`` (its config node, so ``_target_`` picks the
+    class) on the job's backbone, grid and classes."""
+    return build_detector(ctx.cfg.backbone, fusion_node(ctx.cfg, fusion), ctx.grid, ctx.classes)
 
 
 def build_module(ctx: Context, detector, epochs: int, hparams: dict) -> DetectorModule:
