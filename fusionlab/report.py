@@ -19,12 +19,15 @@ import json
 import math
 import re
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from typing import Any
 
 import yaml
+
+from .utils import CONFIG_DIR
 
 CHOICE_KEYS = ("data", "backbone", "fusion", "corruption", "augment", "seed")
 """Keys of ``metrics.json["choices"]``; every other varying override splits methods too."""
@@ -70,21 +73,9 @@ _TEX_GROUPS = {
     "points": "LiDAR points", "other": "Other",
 }
 
-# Method rows in the paper's order (Tables I, III, IV), unknown fusion steps after.
-FUSION_ORDER = (
-    "lidar_only", "camera_only", "add", "concat", "fc", "conv", "conv_encdec", "conv_se", "ours",
-)
-FUSION_DESCRIPTIONS = {
-    "lidar_only": "LiDAR only (PointPillars)",
-    "camera_only": "camera only",
-    "add": "element-wise add, as in MVXNet",
-    "concat": "concatenation, as in PointPainting",
-    "fc": "fully connected, as in PointFusion",
-    "conv": "convolution",
-    "conv_encdec": "conv + encoder-decoder, as in BEVFusion-MIT",
-    "conv_se": "conv + SE-block (baseline), as in BEVFusion-Liang",
-    "ours": "conv + encoder-decoder + SE-block (ours)",
-}
+UNORDERED = 10**6
+"""Table rank of a fusion step whose config gives no ``order``: after every step that does."""
+
 AUGMENT_SHORT = {"last_epoch_noise": "aug"}
 """Short names in method labels: ``ours`` trained with ``last_epoch_noise`` reads ``ours + aug``."""
 
@@ -140,6 +131,34 @@ def _parse_override(text: str) -> tuple[str, str] | None:
 def _read_yaml(path: Path) -> Any:
     with path.open() as f:
         return yaml.safe_load(f)
+
+
+@cache
+def _conf_node(group: str, name: str) -> dict:
+    """``conf/<group>/<name>.yaml`` as a dict, {} when there is none (or it is unreadable)."""
+    path = Path(CONFIG_DIR) / group / f"{name}.yaml"
+    try:
+        node = _read_yaml(path) if path.is_file() else {}
+    except (OSError, yaml.YAMLError):
+        node = {}
+    return node if isinstance(node, dict) else {}
+
+
+def fusion_info(name: Any, node: Mapping | None = None) -> dict[str, Any]:
+    """A fusion step's ``label``, ``description`` and ``order`` for the reports.
+
+    From the job record's config node when it carries them, else from ``conf/fusion/<name>.yaml``
+    (records written before the labels lived in the configs), else the bare name, unordered.
+    """
+    name = str(name if name is not None else "?")
+    own = dict(node) if isinstance(node, Mapping) and node.get("name") == name else {}
+    conf = _conf_node("fusion", name)
+    pick = {k: own.get(k, conf.get(k)) for k in ("label", "description", "order")}
+    return {
+        "label": str(pick["label"]) if pick["label"] is not None else name,
+        "description": str(pick["description"] or ""),
+        "order": int(pick["order"]) if isinstance(pick["order"], int) else UNORDERED,
+    }
 
 
 def _overrides_of(job_dir: Path) -> dict[str, str]:
@@ -268,6 +287,7 @@ def _read_job(root: Path, job_dir: Path) -> dict[str, Any]:
     for key in TIMING_KEYS:
         row[key] = timing.get(key)
     row["git_commit"] = doc.get("git_commit", "")
+    row["_config"] = doc.get("config") if isinstance(doc.get("config"), dict) else {}
     _flatten("applied", doc.get("applied") or {}, row)
     return row
 
@@ -330,8 +350,10 @@ def _method_extras(rows: list[dict[str, Any]]) -> list[str]:
 
 
 def method_label(row: dict[str, Any], extras: Sequence[str] = (), data_backbone: bool = False) -> str:
-    """``ours``, ``ours + aug``; with varying data/backbone or overrides appended in brackets."""
-    label = str(row.get("fusion") if row.get("fusion") is not None else "?")
+    """``ours``, ``ours + aug``; with varying data/backbone or overrides appended in brackets.
+
+    The fusion step's part is its ``label`` (``fusion_info``)."""
+    label = fusion_info(row.get("fusion"), (row.get("_config") or {}).get("fusion"))["label"]
     augment = row.get("augment")
     if augment not in (None, "none", "null"):
         label += f" + {AUGMENT_SHORT.get(str(augment), str(augment))}"
@@ -473,6 +495,8 @@ class Table:
     """(method, corruption, metric) -> "best" | "second"."""
     issues: list[str]
     fusion_of: dict[str, str]
+    descriptions: dict[str, str] = field(default_factory=dict)
+    """method -> its fusion step's one-line description (from the job records)."""
 
     def cell(self, method: str, corruption: str) -> Cell:
         return self.cells.get((method, corruption), Cell())
@@ -518,7 +542,7 @@ def _family(corruption: str) -> str:
 
 def _method_sort_key(row: dict[str, Any]) -> tuple:
     fusion = str(row.get("fusion"))
-    rank = FUSION_ORDER.index(fusion) if fusion in FUSION_ORDER else len(FUSION_ORDER)
+    rank = fusion_info(fusion, (row.get("_config") or {}).get("fusion"))["order"]
     augment = str(row.get("augment"))
     return (rank, fusion, augment not in ("none", "None", "null"), augment, row["method"])
 
@@ -546,10 +570,14 @@ def build_table(
     seen: dict[tuple[str, str, Any], str] = {}
     order: dict[str, tuple] = {}
     fusion_of: dict[str, str] = {}
+    descriptions: dict[str, str] = {}
     for row in rows:
         method, corruption = row["method"], str(row.get("corruption"))
         order.setdefault(method, _method_sort_key(row))
         fusion_of.setdefault(method, str(row.get("fusion")))
+        if method not in descriptions:
+            info = fusion_info(row.get("fusion"), (row.get("_config") or {}).get("fusion"))
+            descriptions[method] = info["description"]
         cell = cells.setdefault((method, corruption), Cell())
         if row["status"] != "ok":
             (cell.missing if row["status"] == "missing" else cell.failed).append(row)
@@ -577,7 +605,7 @@ def build_table(
     for method, corruption in expected:
         if (method, corruption) not in cells:
             cells[(method, corruption)] = Cell()
-            order.setdefault(method, (len(FUSION_ORDER) + 1, method))
+            order.setdefault(method, (UNORDERED + 1, method))
     methods = sorted(order, key=lambda m: order[m])
     corruptions = corruption_order(c for _, c in cells)
     for method in methods:
@@ -603,7 +631,7 @@ def build_table(
                     marks[(m, corruption, metric)] = "best"
                 elif len(distinct) > 1 and v == distinct[1]:
                     marks[(m, corruption, metric)] = "second"
-    return Table(methods, corruptions, metrics, cells, marks, issues, fusion_of)
+    return Table(methods, corruptions, metrics, cells, marks, issues, fusion_of, descriptions)
 
 
 # --------------------------------------------------------------------------------------------
@@ -708,7 +736,9 @@ def format_latex(table: Table, delta: bool = False, caption: str | None = None) 
     for i, method in enumerate(table.methods):
         if i:
             lines.append(r"\midrule")
-        desc = FUSION_DESCRIPTIONS.get(table.fusion_of.get(method, ""), "")
+        desc = table.descriptions.get(method)
+        if desc is None:
+            desc = fusion_info(table.fusion_of.get(method, ""))["description"]
         for j, metric in enumerate(table.metrics):
             cells = []
             for corruption in table.corruptions:
