@@ -35,39 +35,17 @@ CHOICE_KEYS = ("data", "backbone", "fusion", "corruption", "augment", "seed")
 TIMING_KEYS = ("train_s", "eval_s", "total_s", "started_at", "finished_at")
 """Seconds, then UNIX times of the job's start and end (they survive a git checkout; mtimes do not)."""
 
-# Corruption families in the paper's order (SPEC section 6); the clean column comes first.
+# Corruption families in the paper's order (SPEC section 6); the clean column comes first. What a
+# single corruption shows (its labels, family and place) lives in its conf/corruption YAML.
 CLEAN = "none"
-FAMILIES: dict[str, tuple[str, ...]] = {
-    "misalignment": ("trans10", "trans100", "rot1", "rot3", "trans10_rot1"),
-    "beams": ("layers16", "layers4", "layers1"),
-    "points": ("points90", "points80", "points50"),
-}
-KNOWN_CORRUPTIONS = (CLEAN,) + tuple(c for cs in FAMILIES.values() for c in cs)
+FAMILY_ORDER = ("clean", "misalignment", "beams", "points")
+"""Column groups in this order; other families follow alphabetically, ``other`` last."""
 FAMILY_TITLES = {
     "misalignment": "Camera-LiDAR misalignment",
     "beams": "LiDAR layer removal",
     "points": "LiDAR point reduction",
     "other": "Other corruptions",
 }
-
-# Column labels as in the paper's tables (Markdown / LaTeX) and figure ticks.
-_LABELS_MD = {
-    "none": "None", "trans10": "10 cm", "trans100": "100 cm", "rot1": "1°", "rot3": "3°",
-    "trans10_rot1": "10 cm + 1°", "layers16": "16 layers", "layers4": "4 layers",
-    "layers1": "1 layer", "points90": "90 %", "points80": "80 %", "points50": "50 %",
-}
-_LABELS_TEX = {
-    "none": r"None", "trans10": r"10\,cm", "trans100": r"100\,cm", "rot1": r"$1^{\circ}$",
-    "rot3": r"$3^{\circ}$", "trans10_rot1": r"10\,cm $\cup$ $1^{\circ}$",
-    "layers16": r"16", "layers4": r"4", "layers1": r"1",
-    "points90": r"90\%", "points80": r"80\%", "points50": r"50\%",
-}
-_TICKS = {
-    "trans10": "10cm", "trans100": "100cm", "rot1": "1°", "rot3": "3°",
-    "trans10_rot1": "10cm+1°", "layers16": "16", "layers4": "4", "layers1": "1",
-    "points90": "90%", "points80": "80%", "points50": "50%",
-}
-_CLEAN_TICK = {"misalignment": "None", "beams": "32", "points": "100%", "other": "none"}
 _TEX_GROUPS = {
     "clean": "Clean", "misalignment": "Misalignment", "beams": "LiDAR layers",
     "points": "LiDAR points", "other": "Other",
@@ -158,6 +136,28 @@ def fusion_info(name: Any, node: Mapping | None = None) -> dict[str, Any]:
         "label": str(pick["label"]) if pick["label"] is not None else name,
         "description": str(pick["description"] or ""),
         "order": int(pick["order"]) if isinstance(pick["order"], int) else UNORDERED,
+    }
+
+
+def corruption_info(name: Any, node: Mapping | None = None) -> dict[str, Any]:
+    """A corruption's ``label`` (Markdown), ``tex``, ``tick``, ``family``, ``severity``, ``clean_tick``.
+
+    From the job record's config node when it carries them, else ``conf/corruption/<name>.yaml``
+    (records written before the labels lived in the configs), else the bare name in family
+    ``other``.
+    """
+    name = str(name)
+    own = dict(node) if isinstance(node, Mapping) and node.get("name") == name else {}
+    conf = _conf_node("corruption", name)
+    keys = ("label", "tex", "tick", "family", "severity", "clean_tick")
+    pick = {k: own.get(k, conf.get(k)) for k in keys}
+    return {
+        "label": None if pick["label"] is None else str(pick["label"]),
+        "tex": tex_escape(name) if pick["tex"] is None else str(pick["tex"]),
+        "tick": name if pick["tick"] is None else str(pick["tick"]),
+        "family": str(pick["family"] or ("clean" if name == CLEAN else "other")),
+        "severity": pick["severity"] if isinstance(pick["severity"], int) else None,
+        "clean_tick": "none" if pick["clean_tick"] is None else str(pick["clean_tick"]),
     }
 
 
@@ -497,6 +497,12 @@ class Table:
     fusion_of: dict[str, str]
     descriptions: dict[str, str] = field(default_factory=dict)
     """method -> its fusion step's one-line description (from the job records)."""
+    corruption_infos: dict[str, dict] = field(default_factory=dict)
+    """corruption -> its ``corruption_info`` (from the job records)."""
+
+    def corruption(self, name: str) -> dict[str, Any]:
+        """The labels, family and severity of column ``name``."""
+        return self.corruption_infos.get(name) or corruption_info(name)
 
     def cell(self, method: str, corruption: str) -> Cell:
         return self.cells.get((method, corruption), Cell())
@@ -524,20 +530,26 @@ def _fmt_value(cell: Cell, metric: str, pm: str) -> str:
     return text
 
 
-def corruption_order(names: Iterable[str]) -> list[str]:
-    """SPEC 6 order (clean, misalignment, beams, points), unknown corruptions alphabetically."""
-    names = set(names)
-    known = [c for c in KNOWN_CORRUPTIONS if c in names]
-    return known + sorted(n for n in names if n not in KNOWN_CORRUPTIONS)
+def corruption_order(names: Iterable[str], info: Mapping[str, dict] | None = None) -> list[str]:
+    """Clean first, then by family (``FAMILY_ORDER``) and severity; the rest alphabetically.
+
+    ``info`` maps a name to its ``corruption_info`` (from the job records); others are looked up.
+    """
+    infos = {n: (info or {}).get(n) or corruption_info(n) for n in set(names)}
+
+    def key(name: str) -> tuple:
+        fam = infos[name]["family"]
+        rank = FAMILY_ORDER.index(fam) if fam in FAMILY_ORDER else len(FAMILY_ORDER) + (fam == "other")
+        severity = infos[name]["severity"]
+        return (rank, fam, UNORDERED if severity is None else severity, name)
+
+    return sorted(infos, key=key)
 
 
-def _family(corruption: str) -> str:
-    if corruption == CLEAN:
-        return "clean"
-    for fam, members in FAMILIES.items():
-        if corruption in members:
-            return fam
-    return "other"
+def family_members(family: str) -> list[str]:
+    """The corruptions of ``family`` that conf/corruption/ defines, in column order."""
+    names = [p.stem for p in (Path(CONFIG_DIR) / "corruption").glob("*.yaml")]
+    return [n for n in corruption_order(names) if corruption_info(n)["family"] == family]
 
 
 def _method_sort_key(row: dict[str, Any]) -> tuple:
@@ -571,10 +583,13 @@ def build_table(
     order: dict[str, tuple] = {}
     fusion_of: dict[str, str] = {}
     descriptions: dict[str, str] = {}
+    infos: dict[str, dict] = {}
     for row in rows:
         method, corruption = row["method"], str(row.get("corruption"))
         order.setdefault(method, _method_sort_key(row))
         fusion_of.setdefault(method, str(row.get("fusion")))
+        if corruption not in infos:
+            infos[corruption] = corruption_info(corruption, (row.get("_config") or {}).get("corruption"))
         if method not in descriptions:
             info = fusion_info(row.get("fusion"), (row.get("_config") or {}).get("fusion"))
             descriptions[method] = info["description"]
@@ -607,7 +622,7 @@ def build_table(
             cells[(method, corruption)] = Cell()
             order.setdefault(method, (UNORDERED + 1, method))
     methods = sorted(order, key=lambda m: order[m])
-    corruptions = corruption_order(c for _, c in cells)
+    corruptions = corruption_order((c for _, c in cells), infos)
     for method in methods:
         holes = [
             c for c in corruptions
@@ -631,7 +646,7 @@ def build_table(
                     marks[(m, corruption, metric)] = "best"
                 elif len(distinct) > 1 and v == distinct[1]:
                     marks[(m, corruption, metric)] = "second"
-    return Table(methods, corruptions, metrics, cells, marks, issues, fusion_of, descriptions)
+    return Table(methods, corruptions, metrics, cells, marks, issues, fusion_of, descriptions, infos)
 
 
 # --------------------------------------------------------------------------------------------
@@ -646,7 +661,7 @@ def _fmt_delta(value: float) -> str:
 def format_markdown(table: Table, delta: bool = False) -> str:
     """GitHub Markdown: **best**, <u>second</u>, one mAP/NDS (and ΔmAP) row group per method."""
     head = ["Method", "Metric"] + [
-        f"{c} ({_LABELS_MD[c]})" if c in _LABELS_MD and c != CLEAN else c
+        f"{c} ({label})" if (label := table.corruption(c)["label"]) is not None and c != CLEAN else c
         for c in table.corruptions
     ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * 2 + "---:|" * len(table.corruptions)]
@@ -714,7 +729,7 @@ def format_latex(table: Table, delta: bool = False, caption: str | None = None) 
     # Family header row, with a cmidrule under each family.
     groups: list[tuple[str, int]] = []
     for c in table.corruptions:
-        fam = _family(c)
+        fam = table.corruption(c)["family"]
         if groups and groups[-1][0] == fam:
             groups[-1] = (fam, groups[-1][1] + 1)
         else:
@@ -722,12 +737,12 @@ def format_latex(table: Table, delta: bool = False, caption: str | None = None) 
     if len(groups) > 1 or groups and groups[0][0] != "clean":
         heads, rules, col = [], [], 3
         for fam, span in groups:
-            heads.append(rf"\multicolumn{{{span}}}{{c}}{{\textbf{{{_TEX_GROUPS[fam]}}}}}")
+            heads.append(rf"\multicolumn{{{span}}}{{c}}{{\textbf{{{_TEX_GROUPS.get(fam, tex_escape(fam))}}}}}")
             rules.append(rf"\cmidrule(lr){{{col}-{col + span - 1}}}")
             col += span
         lines.append(" & & " + " & ".join(heads) + r" \\")
         lines.append(" ".join(rules))
-    labels = [_LABELS_TEX.get(c, tex_escape(c)) for c in table.corruptions]
+    labels = [table.corruption(c)["tex"] for c in table.corruptions]
     lines.append(
         r"\textbf{Fusion step} & \textbf{Metric} & "
         + " & ".join(rf"\multicolumn{{1}}{{c}}{{{lab}}}" for lab in labels) + r" \\"
@@ -786,11 +801,15 @@ def plot_grid(table: Table, path: str | Path, data_name: str | None = None) -> P
     from matplotlib.figure import Figure
 
     path = Path(path)
-    families: list[tuple[str, list[str]]] = []
-    for fam in ("misalignment", "beams", "points", "other"):
-        members = [c for c in table.corruptions if _family(c) == fam]
-        if members:
-            families.append((fam, members))
+    families: list[tuple[str, list[str]]] = []  # table.corruptions come grouped by family
+    for c in table.corruptions:
+        fam = table.corruption(c)["family"]
+        if fam == "clean":
+            continue
+        if families and families[-1][0] == fam:
+            families[-1][1].append(c)
+        else:
+            families.append((fam, [c]))
     if not families:  # clean only: one panel with the single clean point
         families = [("other", [])]
     metrics = table.metrics
@@ -811,7 +830,8 @@ def plot_grid(table: Table, path: str | Path, data_name: str | None = None) -> P
         axes = fig.subplots(len(metrics), len(families), squeeze=False)
         for col, (fam, members) in enumerate(families):
             xs = [CLEAN] + members
-            ticks = [_CLEAN_TICK[fam]] + [_TICKS.get(c, c) for c in members]
+            infos = [table.corruption(c) for c in members]
+            ticks = [infos[0]["clean_tick"] if infos else "none"] + [i["tick"] for i in infos]
             if fam == "beams" and data_name and "kitti" in data_name.lower():
                 ticks[0] = "64"
             for row, metric in enumerate(metrics):
@@ -836,7 +856,7 @@ def plot_grid(table: Table, path: str | Path, data_name: str | None = None) -> P
                 ax.set_xlim(-0.3, len(xs) - 0.7)
                 ax.set_ylabel(f"{metric} (%)")
                 if row == 0:
-                    ax.set_title(FAMILY_TITLES[fam])
+                    ax.set_title(FAMILY_TITLES.get(fam, fam))
         labels = [m for m in table.methods if m in handles]
         ncol = max(1, min(len(labels), int(fig.get_figwidth() / 1.1)))
         if labels:

@@ -529,7 +529,7 @@ def claim_ours_most_robust(mis: Grid | None) -> Verdict:
     if mis is None or mis.table is None:
         return Verdict("robust", title, UNCLEAR, "no misalignment sweep was given" if mis is None
                        else "the misalignment sweep holds no jobs")
-    corrs = report.FAMILIES["misalignment"]
+    corrs = report.family_members("misalignment")
     drops: dict[str, float] = {}
     spread: dict[str, tuple[float, int]] = {}
     lines, skipped = [], []

@@ -29,6 +29,7 @@ from fusionlab.corrupt import (
     validate_augment,
     validate_corruption,
 )
+from fusionlab.corrupt.config import LABEL_KEYS
 from fusionlab.data.sample import RING, Boxes, Sample, Sweep
 from fusionlab.seeding import rng_for
 
@@ -505,7 +506,8 @@ def test_every_preset_exists_with_one_schema():
     }
     for name in PRESETS:
         raw = OmegaConf.to_container(OmegaConf.load(CONF / "corruption" / f"{name}.yaml"), resolve=True)
-        assert set(raw) == {"name", "misalign", "beams", "points"} and raw["name"] == name
+        assert set(raw) - LABEL_KEYS == {"name", "misalign", "beams", "points"} and raw["name"] == name
+        assert {"label", "tex", "family"} <= set(raw)  # what the reports show lives here
         assert set(raw["misalign"]) == {"trans", "rot", "space"}
         assert set(raw["beams"]) == {"keep", "sensor"} and set(raw["points"]) == {"keep"}
         c = build_corruption(raw)

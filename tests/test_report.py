@@ -185,6 +185,26 @@ def test_corruption_order_known_then_unknown():
         "none", "trans10", "rot3", "layers16", "layers1", "points50", "alpha", "zebra"]
 
 
+def test_labels_come_from_the_job_records(tmp_path):
+    """A step and a corruption known to no file in conf/: the records' config nodes name them."""
+    fog = {"name": "fog2", "label": "fog 2", "tex": r"fog$_2$", "tick": "f2", "family": "weather",
+           "severity": 2, "clean_tick": "clear"}
+    step = {"name": "gated", "label": "gated sum", "description": "a gated sum", "order": 3}
+    for num, (fusion, corruption) in enumerate([("gated", "none"), ("gated", "fog2"),
+                                                ("conv_se", "none"), ("conv_se", "fog2")]):
+        config = {"fusion": step if fusion == "gated" else {"name": fusion},
+                  "corruption": fog if corruption == "fog2" else {"name": "none"}}
+        make_job(tmp_path, num, fusion, corruption, extra={"config": config})
+    table = report.build_table(report.collect(tmp_path))
+    assert table.methods == ["gated sum", "conv_se"]  # order 3 before conv_se's 7
+    assert table.corruptions == ["none", "fog2"] and table.corruption("fog2")["family"] == "weather"
+    assert "fog2 (fog 2)" in report.format_markdown(table).splitlines()[0]
+    tex = report.format_latex(table)
+    assert "a gated sum" in tex and r"fog$_2$" in tex and r"\textbf{weather}" in tex
+    report.plot_grid(table, tmp_path / "grid.png")
+    assert report.family_members("misalignment") == ["trans10", "trans100", "rot1", "rot3", "trans10_rot1"]
+
+
 def test_mean_std_over_three_seeds(tmp_path):
     for seed, (m, n) in enumerate([(0.50, 0.60), (0.52, 0.61), (0.54, 0.62)]):
         make_job(tmp_path, seed, "ours", "none", seed=seed, mAP=m, NDS=n)

@@ -3,3 +3,10 @@ name: layers1
 misalign: {trans: 0.0, rot: 0.0, space: metric}   # trans: metres (U(-a,a)^3), rot: degrees (U(-b,b)^3)
 beams: {keep: 1, sensor: "${oc.select:data.lidar_sensor,hdl32e_elevation}"}    # keep: 16 | 4 | 1 (null = all beams)
 points: {keep: null}                             # fraction of points kept per sweep, in (0, 1]
+# what the reports show (Markdown column, LaTeX column, figure tick) and where the column goes
+label: '1 layer'
+tex: '1'
+tick: '1'
+family: beams
+severity: 3  # position on the family's axis
+clean_tick: '32'  # the clean column's tick on that axis

@@ -3,3 +3,10 @@ name: rot3
 misalign: {trans: 0.0, rot: 3.0, space: metric}   # trans: metres (U(-a,a)^3), rot: degrees (U(-b,b)^3)
 beams: {keep: null, sensor: "${oc.select:data.lidar_sensor,hdl32e_elevation}"}    # keep: 16 | 4 | 1 (null = all beams)
 points: {keep: null}                             # fraction of points kept per sweep, in (0, 1]
+# what the reports show (Markdown column, LaTeX column, figure tick) and where the column goes
+label: '3°'
+tex: '$3^{\circ}$'
+tick: '3°'
+family: misalignment
+severity: 4  # position on the family's axis
+clean_tick: 'None'  # the clean column's tick on that axis

@@ -3,3 +3,10 @@ name: trans10_rot1
 misalign: {trans: 0.1, rot: 1.0, space: metric}   # trans: metres (U(-a,a)^3), rot: degrees (U(-b,b)^3)
 beams: {keep: null, sensor: "${oc.select:data.lidar_sensor,hdl32e_elevation}"}    # keep: 16 | 4 | 1 (null = all beams)
 points: {keep: null}                             # fraction of points kept per sweep, in (0, 1]
+# what the reports show (Markdown column, LaTeX column, figure tick) and where the column goes
+label: '10 cm + 1°'
+tex: '10\,cm $\cup$ $1^{\circ}$'
+tick: '10cm+1°'
+family: misalignment
+severity: 5  # position on the family's axis
+clean_tick: 'None'  # the clean column's tick on that axis

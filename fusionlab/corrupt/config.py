@@ -28,6 +28,8 @@ from .lidar import BEAM_TABLES, reduce_points, remove_beams
 from .misalignment import SPACES, misalign
 
 CORRUPTION_KEYS = {"name", "misalign", "beams", "points"}
+LABEL_KEYS = {"label", "tex", "tick", "family", "severity", "clean_tick"}
+"""Keys of a corruption node that only the reports read (how its column is named and placed)."""
 MISALIGN_KEYS = {"trans", "rot", "space"}
 BEAMS_KEYS = {"keep", "sensor"}
 POINTS_KEYS = {"keep"}
@@ -153,7 +155,7 @@ def validate_corruption(cfg: Any, where: str = "corruption") -> Corruption:
     beam tables, beam counts the table has no setting for, and fractions outside (0, 1].
     """
     cfg = _plain(cfg, where)
-    _check_keys(cfg, CORRUPTION_KEYS, where)
+    _check_keys(cfg, CORRUPTION_KEYS | LABEL_KEYS, where)
     name = cfg.get("name", "custom")
     if not isinstance(name, str) or not name:
         raise ValueError(f"{where}.name: expected a non-empty string, got {name!r}")
