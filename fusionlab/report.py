@@ -436,8 +436,14 @@ def _expected_cells(root: Path, rows: list[dict[str, Any]]) -> set[tuple[str, st
         pairs = [(f, a) for f in fusions for a in augments]
     if corruptions is None:
         return set()
+    nodes = {}  # a step's config node from a job record, so the label is the recorded one
+    for r in rows:
+        node = (r.get("_config") or {}).get("fusion")
+        if isinstance(node, Mapping):
+            nodes.setdefault(str(node.get("name")), node)
     return {
-        (method_label({"fusion": f, "augment": a}), c) for f, a in pairs for c in corruptions
+        (method_label({"fusion": f, "augment": a, "_config": {"fusion": nodes.get(f)}}), c)
+        for f, a in pairs for c in corruptions
     }
 
 

@@ -36,9 +36,10 @@ def compose_cfg(session_outputs, monkeypatch):
 
 
 def run_cli(args: list[str], outputs: Path, module: str = "fusionlab", timeout: int = 600,
-            check: bool = True) -> subprocess.CompletedProcess:
-    """Run ``python -m <module> args`` in a subprocess with outputs under ``outputs``."""
-    env = {**os.environ, "FUSIONLAB_OUTPUT": str(outputs), "OMP_NUM_THREADS": "1"}
+            check: bool = True, env: dict | None = None) -> subprocess.CompletedProcess:
+    """Run ``python -m <module> args`` in a subprocess with outputs under ``outputs`` (``env`` adds
+    variables, such as a PYTHONPATH)."""
+    env = {**os.environ, "FUSIONLAB_OUTPUT": str(outputs), "OMP_NUM_THREADS": "1", **(env or {})}
     proc = subprocess.run([sys.executable, "-m", module, *args], cwd=REPO, env=env, capture_output=True,
                           text=True, timeout=timeout)
     if check and proc.returncode != 0:
