@@ -3,14 +3,30 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import hydra
+from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 from .data.realdata import register_resolver
 from .utils import CONFIG_DIR
 
+
+def register_plain_methods(config_dir: str = CONFIG_DIR) -> None:
+    """``method=<step>`` for each conf/fusion step without a conf/method file: that step, no
+    augmentation. conf/method then holds only combined rows (``ours_aug``), and a grid still
+    sweeps plain steps and combined rows on one axis (``method=conv_se,ours,ours_aug``)."""
+    root = Path(config_dir)
+    for path in sorted((root / "fusion").glob("*.yaml")):
+        if not (root / "method" / path.name).is_file():
+            ConfigStore.instance().store(
+                group="method", name=path.stem, package="_global_",
+                node={"defaults": [{"override /fusion": path.stem}, {"override /augment": "none"}]})
+
+
 register_resolver()  # ${from_export:...} in conf/data
+register_plain_methods()
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")

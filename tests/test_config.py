@@ -48,6 +48,14 @@ def test_method_sets_fusion_and_augment(compose_cfg):
     assert cfg.fusion.name == "ours" and cfg.augment.name == "last_epoch_noise"
 
 
+def test_a_plain_step_needs_no_method_file(compose_cfg):
+    """conf/method holds only combined rows; ``method=<step>`` is that step without augmentation."""
+    assert options("method") == ["ours_aug"]
+    for step in options("fusion"):
+        cfg = compose_cfg(f"method={step}")
+        assert cfg.fusion.name == step and cfg.augment.name == "none"
+
+
 def test_smoke_shrinks_sizes(compose_cfg):
     cfg = compose_cfg("experiment=smoke")
     assert cfg.data.max_samples.train <= 16 and cfg.backbone.name == "tiny"
