@@ -3,7 +3,7 @@ the global training-data augmentation (calibration stays exact in both)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 import torch
@@ -65,7 +65,7 @@ class GlobalAugmentation:
         if node is None:
             return cls(enabled=False)
         node = dict(node)
-        unknown = sorted(set(node) - {"enabled", "rotation_deg", "scale", "flip_prob"})
+        unknown = sorted(set(node) - {f.name for f in fields(cls)})
         if unknown:
             raise ValueError(f"unknown key(s) {[f'schedule.global_augmentation.{k}' for k in unknown]}")
         if "scale" in node:

@@ -20,7 +20,6 @@ Inputs are the evaluator's per-sample dicts (``center``, ``yaw``, ``velocity``, 
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
@@ -28,29 +27,29 @@ MOVING = 1.0  # m/s: a labelled speed above this counts as moving for ``moving_o
 
 
 def _matches(gt: dict, pred: dict, cls: str, dist: float) -> list[tuple[dict, int, dict, int]]:
-    """(gt sample, gt index, pred sample, pred index) pairs, the devkit's greedy centre matching."""
-    cand = []
-    for key, p in pred.items():
-        for j in np.flatnonzero(np.asarray(p["name"]) == cls):
-            cand.append((-float(p["score"][j]), key, int(j)))
-    cand.sort()
-    taken: set[tuple[str, int]] = set()
+    """(gt sample, gt index, pred sample, pred index) pairs, the devkit's greedy centre matching.
+
+    Matching never crosses samples, so each sample is matched on its own (in descending score
+    order, ties by index, as the devkit's global order has them), from one distance matrix.
+    """
     pairs = []
-    for _, key, j in cand:
+    for key, p in pred.items():
         g = gt.get(key)
         if g is None:
             continue
-        idx = np.flatnonzero(np.asarray(g["name"]) == cls)
-        if not len(idx):
+        pj = np.flatnonzero(np.asarray(p["name"]) == cls)
+        gi = np.flatnonzero(np.asarray(g["name"]) == cls)
+        if not len(pj) or not len(gi):
             continue
-        d = np.linalg.norm(g["center"][idx, :2] - pred[key]["center"][j, :2], axis=1)
-        best, best_d = None, math.inf
-        for i, di in zip(idx, d):
-            if (key, int(i)) not in taken and di < best_d:
-                best, best_d = int(i), float(di)
-        if best is not None and best_d <= dist:
-            taken.add((key, best))
-            pairs.append((g, best, pred[key], j))
+        pj = pj[np.argsort(-np.asarray(p["score"])[pj], kind="stable")]
+        d = np.linalg.norm(p["center"][pj, None, :2] - g["center"][None, gi, :2], axis=2)
+        free = np.ones(len(gi), bool)
+        for row, j in zip(d, pj):
+            row = np.where(free, row, np.inf)
+            best = int(np.argmin(row))
+            if row[best] <= dist:
+                free[best] = False
+                pairs.append((g, int(gi[best]), p, int(j)))
     return pairs
 
 

@@ -131,7 +131,10 @@ class CenterHead(nn.Module):
         # Classes that look the same turned by pi (the devkit scores barrier yaw modulo pi): their
         # yaw target is folded into [-pi/2, pi/2), else a flipped copy of the same barrier asks
         # for the opposite (sin, cos) and the regression learns their average (issue 13).
-        self.half_turn = torch.tensor([c in set(half_turn_classes) for c in self.classes])
+        self.register_buffer(
+            "half_turn", torch.tensor([c in set(half_turn_classes) for c in self.classes]),
+            persistent=False,
+        )
         k = len(self.classes)
         self.shared = cbr(in_channels, channels, 3)
         self.heatmap = nn.Sequential(cbr(channels, channels, 3), nn.Conv2d(channels, k, 1))
@@ -228,7 +231,7 @@ class CenterHead(nn.Module):
         heat = heat.view(bsz, k, g.H, g.W)
 
         yaw = boxes[:, 6]
-        half = self.half_turn.to(dev)[labels]
+        half = self.half_turn[labels]
         yaw = torch.where(half, torch.remainder(yaw + math.pi / 2, math.pi) - math.pi / 2, yaw)
         reg = (
             torch.stack(
