@@ -20,7 +20,6 @@ Inputs are the evaluator's per-sample dicts (``center``, ``yaw``, ``velocity``, 
 
 from __future__ import annotations
 
-
 import numpy as np
 
 MOVING = 1.0  # m/s: a labelled speed above this counts as moving for ``moving_opposite``
