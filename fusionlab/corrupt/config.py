@@ -7,6 +7,8 @@ overridden on the command line)::
     misalign: {trans: 0.0, rot: 3.0, space: metric}   # trans in m, rot in degrees
     beams: {keep: null, sensor: hdl32e_elevation}       # keep: beam count or null
     points: {keep: null}                                # fraction in (0, 1] or null
+    severity: 2                                         # 1 | 2 | 3: picks each effect's ladder step
+    effects: {fog: {fn: fusionlab.corrupt.weather.fog, ladder: {alpha: [...]}, params: {...}}}
 
 Schema of an ``augment`` node::
 
@@ -18,16 +20,18 @@ Schema of an ``augment`` node::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 from dataclasses import dataclass
 from typing import Any
 
 from ..data.sample import Sample
+from .family import Effect, build_effect, check_severity
 from .lidar import BEAM_TABLES, reduce_points, remove_beams
 from .misalignment import SPACES, misalign
 
-CORRUPTION_KEYS = {"name", "misalign", "beams", "points"}
+CORRUPTION_KEYS = {"name", "misalign", "beams", "points", "effects"}
 LABEL_KEYS = {"label", "tex", "tick", "family", "severity", "clean_tick"}
 """Keys of a corruption node that only the reports read (how its column is named and placed)."""
 MISALIGN_KEYS = {"trans", "rot", "space"}
@@ -103,10 +107,13 @@ def _misalign_spec(cfg: dict, where: str, purpose: str) -> MisalignSpec:
 
 @dataclass(frozen=True)
 class Corruption:
-    """A composed corruption ``Sample -> Sample``: beams, then points, then misalignment.
+    """A composed corruption ``Sample -> Sample``: families that replace whole frames (temporal
+    misalignment), then beams, points, the other families in config order, then misalignment.
 
     Draws depend only on the sample key and the purpose tags, so the same object gives the same
-    result in any process, worker or order, for every fusion step.
+    result in any process, worker or order, for every fusion step. ``frames`` (an object with
+    ``previous(key) -> Sample | None``, e.g. the job's ``SampleCache``) serves the families that
+    need the previous keyframe; see :meth:`with_frames`.
     """
 
     name: str = "none"
@@ -114,24 +121,52 @@ class Corruption:
     beams: int | None = None
     sensor: str = "hdl32e_elevation"
     points: float | None = None
+    effects: tuple[Effect, ...] = ()
+    severity: int | None = None
+    frames: Any = None
 
     @property
     def is_identity(self) -> bool:
-        return self.beams is None and self.points is None and self.misalign.is_identity
+        return (self.beams is None and self.points is None and self.misalign.is_identity
+                and not self.effects)
+
+    def _touches(self, sensor: str) -> bool:
+        return any(sensor in e.info.sensors for e in self.effects)
 
     @property
     def touches_lidar(self) -> bool:
-        return self.beams is not None or self.points is not None
+        return self.beams is not None or self.points is not None or self._touches("lidar")
+
+    @property
+    def touches_camera(self) -> bool:
+        return self._touches("camera")
 
     @property
     def touches_calibration(self) -> bool:
-        return not self.misalign.is_identity
+        return not self.misalign.is_identity or self._touches("calibration")
+
+    @property
+    def needs_previous(self) -> bool:
+        return any(e.info.needs_previous for e in self.effects)
+
+    def with_frames(self, frames) -> Corruption:
+        """This corruption with a source of previous keyframes (``frames.previous(key)``)."""
+        return dataclasses.replace(self, frames=frames)
 
     def __call__(self, sample: Sample) -> Sample:
+        for effect in self.effects:
+            if effect.info.needs_previous:
+                if self.frames is None:
+                    raise ValueError(f"corruption.effects.{effect.name} needs the previous keyframe: "
+                                     f"build the corruption with_frames(sample cache)")
+                sample = effect(sample, self.frames.previous(sample.key))
         if self.beams is not None:
             sample = remove_beams(sample, self.beams, self.sensor)
         if self.points is not None:
             sample = reduce_points(sample, self.points)
+        for effect in self.effects:
+            if not effect.info.needs_previous:
+                sample = effect(sample)
         m = self.misalign
         if not m.is_identity:
             sample = misalign(sample, m.trans, m.rot, m.space, m.purpose)
@@ -145,6 +180,8 @@ class Corruption:
                          "space": self.misalign.space, "purpose": self.misalign.purpose},
             "beams": {"keep": self.beams, "sensor": self.sensor},
             "points": {"keep": self.points},
+            "severity": self.severity,
+            "effects": {e.name: e.describe() for e in self.effects},
         }
 
 
@@ -188,8 +225,15 @@ def validate_corruption(cfg: Any, where: str = "corruption") -> Corruption:
         if not 0 < frac <= 1:
             raise ValueError(f"{where}.points.keep: fraction must be in (0, 1], got {frac!r}")
         frac = float(frac)
+    effects_node = _plain(cfg.get("effects"), f"{where}.effects")
+    severity = None
+    if effects_node:
+        severity = check_severity(cfg.get("severity", 2), f"{where}.severity")
+    effects = tuple(build_effect(str(n), _plain(node, f"{where}.effects.{n}"), severity,
+                                 f"{where}.effects.{n}") for n, node in effects_node.items())
     return Corruption(name=name, misalign=spec, beams=None if keep is None else int(keep),
-                      sensor=sensor or "hdl32e_elevation", points=frac)
+                      sensor=sensor or "hdl32e_elevation", points=frac, effects=effects,
+                      severity=severity)
 
 
 def build_corruption(cfg: Any) -> Corruption:

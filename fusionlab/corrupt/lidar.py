@@ -16,6 +16,8 @@ import numpy as np
 from ..data.sample import RING, Sample, Sweep
 from ..data.sensors import HDL32E_ELEVATIONS, HDL32E_MARGIN
 from ..seeding import rng_for
+from .common import at_range, map_sweeps, ranges, sweep_rng
+from .family import degrees_half_fov, family, positive, probability
 
 # --- HDL-32E elevation bins (MIT BEVFusion / bevf `reduce_LiDAR_beams`) -----------------------
 # 32 nominal beams counted from the top: b[0] = 0.1862 rad, b[k] = b[k-1] - 0.023275, b[31] set
@@ -79,16 +81,17 @@ BEAM_TABLES: dict[str, BeamTable] = {
     # nuScenes HDL-32E by elevation, exactly the authors' (= MIT BEVFusion's) table.
     "hdl32e_elevation": BeamTable(
         "hdl32e_elevation", "elevation", 32,
-        {16: tuple(range(1, 32, 2)), 4: (7, 9, 11, 13), 1: (9,)},
+        {16: tuple(range(1, 32, 2)), 8: tuple(range(1, 32, 4)), 4: (7, 9, 11, 13), 1: (9,)},
     ),
     # 64-ring sensor (KITTI HDL-64E) by ring index, ring 0 = top laser (an assumption the
     # reader must meet). Upper block lasers are ~1/3 deg apart from +2 deg, so rings 1, 9, 17, 25
     # sit near +1.7, -1.0, -3.7, -6.3 deg: the same band as the 32-beam {7, 9, 11, 13}
     # (+1.3, -1.3, -4.0, -6.7 deg), and ring 9 (-1.0 deg) stands in for the single -1.3 deg beam.
     # 16 keeps every fourth ring with the same offset 1, as 32 -> 16 keeps every second.
+    # 8 (the beams_reducing family's middle step) keeps every 8th (every 4th of 32), offset 1.
     "ring64": BeamTable(
         "ring64", "ring", 64,
-        {16: tuple(range(1, 64, 4)), 4: (1, 9, 17, 25), 1: (9,)},
+        {16: tuple(range(1, 64, 4)), 8: tuple(range(1, 64, 8)), 4: (1, 9, 17, 25), 1: (9,)},
     ),
 }
 
@@ -151,3 +154,99 @@ def reduce_points(sample: Sample, fraction: float, purpose: str = "points") -> S
               "fraction_kept": n_out / n_in if n_in else 1.0}
     return dataclasses.replace(sample, sweeps=new_sweeps,
                                applied={**sample.applied, "points": record})
+
+
+# --- families (MultiCorrupt, Dong et al., Yu et al.; docs/corruptions.md) -----------------------
+
+
+def _check_beams(values: dict) -> str | None:
+    table, keep = values.get("table", "hdl32e_elevation"), values["keep"]
+    if table not in BEAM_TABLES:
+        return f"unknown beam table {table!r} (known: {sorted(BEAM_TABLES)})"
+    if isinstance(keep, bool) or keep not in BEAM_TABLES[table].counts():
+        return f"table {table!r} has no {keep!r}-beam setting (allowed: {BEAM_TABLES[table].counts()})"
+    return None
+
+
+@family(("lidar",), check_all=_check_beams)
+def beams_reducing(sample: Sample, keep: int, table: str = "hdl32e_elevation") -> Sample:
+    """Keep ``keep`` beams of the table in every sweep (``remove_beams``), recorded as a family."""
+    out = remove_beams(sample, int(keep), table)
+    rec = out.applied["beams"]
+    record = {**rec, "n_removed": rec["n_in"] - rec["n_out"], "n_added": 0}
+    return dataclasses.replace(out, applied={**sample.applied, "beams_reducing": record})
+
+
+@family(("lidar",), drop=lambda v: probability(v) or (None if v < 1 else "must be < 1, got 1"))
+def points_reducing(sample: Sample, drop: float) -> Sample:
+    """Drop the fraction ``drop`` of every sweep's points, uniformly (``reduce_points``)."""
+    out = reduce_points(sample, round(1.0 - float(drop), 12), purpose="points_reducing")
+    rec = out.applied["points"]
+    record = {"drop": float(drop), **rec, "n_removed": rec["n_in"] - rec["n_out"], "n_added": 0}
+    return dataclasses.replace(out, applied={**sample.applied, "points_reducing": record})
+
+
+@family(("lidar",), fraction=probability, sigma=positive)
+def crosstalk(sample: Sample, fraction: float, sigma: float = 3.0) -> Sample:
+    """Crosstalk from another LiDAR: ``fraction`` of each sweep's points get a wrong time of
+    flight, their range moved by N(0, sigma^2) metres along the ray (kept >= 0.1 m)."""
+    def sweep(j, sw):
+        rng = sweep_rng(sample.key, "crosstalk", j)
+        n = len(sw.points)
+        idx = rng.permutation(n)[:keep_count(n, fraction)]
+        r = ranges(sw.points[idx])
+        r_new = np.maximum(r + rng.normal(0.0, sigma, len(idx)), 0.1)
+        pts = sw.points.copy()
+        pts[idx] = at_range(sw.points[idx], r, r_new)
+        return pts, {"n_moved": len(idx), "range_shift_abs_sum_m": float(np.abs(r_new - r).sum())}
+
+    out = map_sweeps(sample, "crosstalk", sweep, {"fraction": float(fraction), "sigma": float(sigma)})
+    rec = out.applied["crosstalk"]
+    rec["range_shift_abs_mean_m"] = rec.pop("range_shift_abs_sum_m") / max(rec["n_moved"], 1)
+    return out
+
+
+def _azimuth_key(sweep: Sweep) -> np.ndarray:
+    """Azimuth (rad, from +x towards +y) of each point in the keyframe LiDAR frame."""
+    xy = sweep.points[:, :3].astype(np.float64) @ sweep.sensor2key[:2, :3].T + sweep.sensor2key[:2, 3]
+    return np.arctan2(xy[:, 1], xy[:, 0])
+
+
+@family(("lidar",), half_angle=degrees_half_fov)
+def fov_loss(sample: Sample, half_angle: float) -> Sample:
+    """Keep the points within +-``half_angle`` degrees of azimuth about the forward (+x) axis of
+    the keyframe frame, in every sweep (a LiDAR whose view is partly blocked)."""
+    lim = np.deg2rad(float(half_angle))
+
+    def sweep(j, sw):
+        return sw.points[np.abs(_azimuth_key(sw)) <= lim], {}
+
+    return map_sweeps(sample, "fov_loss", sweep, {"half_angle_deg": float(half_angle)})
+
+
+def _in_box(xyz: np.ndarray, center, size, yaw) -> np.ndarray:
+    d = xyz - center
+    c, s = np.cos(yaw), np.sin(yaw)
+    lx, ly = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+    return (np.abs(lx) <= size[0] / 2) & (np.abs(ly) <= size[1] / 2) & (np.abs(d[:, 2]) <= size[2] / 2)
+
+
+@family(("lidar",), p=probability)
+def object_failure(sample: Sample, p: float) -> Sample:
+    """Each labelled object fails with probability ``p``: every point inside its box is removed
+    from every sweep (the box moved back by velocity x dt for older sweeps). ``num_pts`` keeps the
+    clean count, as the devkit does."""
+    b = sample.boxes
+    failed = np.nonzero(rng_for(sample.key, "object_failure").random(len(b)) < p)[0]
+
+    def sweep(j, sw):
+        xyz = sw.points[:, :3].astype(np.float64) @ sw.sensor2key[:3, :3].T + sw.sensor2key[:3, 3]
+        gone = np.zeros(len(xyz), bool)
+        for i in failed:
+            centre = b.center[i].astype(np.float64).copy()
+            centre[:2] -= np.nan_to_num(b.velocity[i]) * sw.dt
+            gone |= _in_box(xyz, centre, b.size[i], b.yaw[i])
+        return sw.points[~gone], {}
+
+    return map_sweeps(sample, "object_failure", sweep,
+                      {"p": float(p), "objects_failed": len(failed), "num_objects": len(b)})

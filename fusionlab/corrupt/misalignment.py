@@ -21,6 +21,7 @@ import numpy as np
 from ..data.sample import Sample
 from ..eval.geometry import rot_x_deg, rot_y_deg, rot_z_deg
 from ..seeding import rng_for
+from .family import family, nonnegative, probability
 
 SPACES = ("metric", "lidar2img")
 
@@ -112,3 +113,25 @@ def apply_misalignment(sample: Sample, offsets: np.ndarray | None, angles: np.nd
     }
     return dataclasses.replace(sample, lidar2cam=lidar2cam,
                                applied={**sample.applied, "misalign": record})
+
+
+@family(("calibration",), rot=nonnegative, p=probability, trans=nonnegative,
+        space=lambda v: None if v in SPACES else f"must be one of {SPACES}, got {v!r}")
+def spatial_misalignment(sample: Sample, rot: float, p: float, trans: float = 0.0,
+                         space: str = "metric") -> Sample:
+    """MultiCorrupt's spatial misalignment: each camera, with probability ``p``, gets the
+    draws of ``misalign`` (angles U(-rot, rot)^3 degrees, translation U(-trans, trans)^3); the
+    others keep their calibration. Records the cameras hit."""
+    offsets, angles = draw_misalignment(sample.key, sample.num_cameras, trans, rot,
+                                        "spatial_misalignment")
+    hit = rng_for(sample.key, "spatial_misalignment.cameras").random(sample.num_cameras) < p
+    offsets[~hit], angles[~hit] = 0.0, 0.0
+    out = apply_misalignment(sample, offsets if trans > 0 else None, angles if rot > 0 else None, space)
+    record = {"rot": float(rot), "trans": float(trans), "p": float(p),
+              "cameras_misaligned": np.nonzero(hit)[0].tolist(), "n_cameras_misaligned": int(hit.sum()),
+              "rot_deg_mean": float(np.mean(out.applied["misalign"]["rot_deg"])),
+              "trans_norm_mean_m": float(np.mean(out.applied["misalign"]["trans_norm_m"]))}
+    applied = {k: v for k, v in out.applied.items() if k != "misalign"}
+    if "misalign" in sample.applied:
+        applied["misalign"] = sample.applied["misalign"]
+    return dataclasses.replace(out, applied={**applied, "spatial_misalignment": record})
