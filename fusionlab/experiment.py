@@ -30,7 +30,7 @@ from .corrupt import (
     validate_augment,
     validate_corruption,
 )
-from .data.cache import SampleCache
+from .data.cache import SampleCache, has_sequences
 from .data.realdata import register_resolver
 from .grid import BEVGrid
 from .model import step_class
@@ -272,6 +272,8 @@ def validate_config(cfg: DictConfig) -> None:
     """Refuse nonsense before any work, naming the key."""
     validate_top_level(cfg)
     corruption = validate_corruption(cfg.corruption)
+    if corruption.needs_previous:
+        check_sequences(cfg)
     validate_augment(cfg.augment)
     step_class(cfg.fusion)
     sensor = cfg.data.get("lidar_sensor")
@@ -288,6 +290,22 @@ def validate_config(cfg: DictConfig) -> None:
     if any(not 0 < float(m) <= 1 for m in s.milestones):
         raise ValueError(f"schedule.milestones are fractions of the epochs in (0, 1], got {list(s.milestones)}")
     global_augmentation(cfg)
+
+
+def check_sequences(cfg: DictConfig) -> None:
+    """A corruption that needs the previous keyframe, on a reader without sequences (KITTI), is
+    refused before any data is read."""
+    from hydra.utils import get_class
+
+    target = str(cfg.data.reader.get("_target_", ""))
+    try:
+        reader_cls = get_class(target)
+    except Exception:  # noqa: BLE001 - an unimportable reader fails later with its own error
+        return
+    if not has_sequences(reader_cls):
+        raise ValueError(f"corruption={cfg.corruption.get('name')} needs the previous keyframe of every "
+                         f"sample, but data={cfg.data.get('name')} ({reader_cls.__name__}) has no sequences "
+                         f"(no previous_key); choose another corruption or a reader with sequences")
 
 
 def _explicit_overrides() -> list[str]:
@@ -524,7 +542,7 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int]:
     detector = new_detector(ctx, fusion)
     detector.check_compatible(hp["signature"])
     detector.load_state_dict(detector_state(ckpt))
-    corruption = build_corruption(ctx.cfg.corruption)
+    corruption = build_corruption(ctx.cfg.corruption).with_frames(ctx.samples)
     dm = build_datamodule(ctx, corruption=corruption)
     module = _module(ctx, detector, fusion, 1, str(hp.get("cache_key", "")), ctx.cfg.augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir), name="tb", version="", default_hp_metric=False)

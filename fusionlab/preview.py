@@ -96,7 +96,7 @@ def sample_pictures(
     )
     if corrupted is not None:
         for c in range(sample.num_cameras):
-            clean = camera_picture(sample, c, caption=f"{names[c]} clean calibration")
+            clean = camera_picture(sample, c, caption=f"{names[c]} clean")
             bad = camera_picture(corrupted, c, caption=f"{names[c]} {corruption_name}")
             out[f"{names[c]}_{corruption_name}"] = np.concatenate([clean, bad], 0)
         out[f"bev_{corruption_name}"] = _caption(
@@ -107,7 +107,7 @@ def sample_pictures(
                 size=640,
                 point_size=2,
             ),
-            f"{sample.key} BEV: points kept by {corruption_name}",
+            f"{sample.key} BEV: points under {corruption_name}",
         )
     return out
 
@@ -142,7 +142,7 @@ def write_previews(cfg: DictConfig, out_dir: str | Path) -> list[Path]:
             "preview: the val split is empty (check data.splits.val / data.max_samples.val)"
         )
     cache = SampleCache(reader, Path(str(cfg.paths.cache_dir)) / "data")
-    corruption = build_corruption(cfg.corruption)
+    corruption = build_corruption(cfg.corruption).with_frames(cache)
     name = str(cfg.corruption.get("name", "corrupted"))
     paths = []
     for key in keys[:n]:

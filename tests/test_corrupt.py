@@ -384,12 +384,13 @@ def test_beam_removal_uses_elevation_not_ring_column():
 def test_ring64_table():
     pts = ring_points(np.linspace(0.035, -0.43, 64), 20, seed=3)
     s = dataclasses.replace(make_sample(), sweeps=(Sweep(pts, np.eye(4), 0.0),))
-    for count, rings in [(16, list(range(1, 64, 4))), (4, [1, 9, 17, 25]), (1, [9])]:
+    for count, rings in [(16, list(range(1, 64, 4))), (8, list(range(1, 64, 8))), (4, [1, 9, 17, 25]),
+                         (1, [9])]:
         out = remove_beams(s, count, table="ring64")
         assert np.unique(out.sweeps[0].points[:, RING]).astype(int).tolist() == rings
         assert out.applied["beams"]["rings_kept"] == rings
-    with pytest.raises(ValueError, match="no 8-beam"):
-        remove_beams(s, 8, table="ring64")
+    with pytest.raises(ValueError, match="no 2-beam"):
+        remove_beams(s, 2, table="ring64")
     assert set(BEAM_TABLES) == {"hdl32e_elevation", "ring64"}
 
 
@@ -491,11 +492,14 @@ def test_summary_clean_is_zeros_and_ones_and_reports_draws():
 
 PRESETS = ["none", "trans10", "trans100", "rot1", "rot3", "trans10_rot1", "layers16", "layers4",
            "layers1", "points90", "points80", "points50"]
+FAMILIES = ["beams_reducing", "points_reducing", "fog", "snow", "motion_blur", "brightness", "dark",
+            "missing_camera", "temporal_misalignment", "spatial_misalignment", "crosstalk", "fov_loss",
+            "object_failure"]
 
 
 def test_every_preset_exists_with_one_schema():
     files = sorted(p.stem for p in (CONF / "corruption").glob("*.yaml"))
-    assert files == sorted(PRESETS)
+    assert files == sorted(PRESETS + FAMILIES)  # the families: tests/test_families.py
     want = {
         "none": (0, 0, None, None), "trans10": (0.1, 0, None, None),
         "trans100": (1.0, 0, None, None), "rot1": (0, 1.0, None, None),
@@ -541,7 +545,7 @@ def test_augment_configs():
     ({"name": "x", "misalign": {"rot": "three"}}, "corruption.misalign.rot"),
     ({"name": "x", "misalign": {"trans": float("nan")}}, "corruption.misalign.trans"),
     ({"name": "x", "misalign": {"trans": 0.1, "space": "pixels"}}, "corruption.misalign.space"),
-    ({"name": "x", "beams": {"keep": 8}}, "corruption.beams.keep"),
+    ({"name": "x", "beams": {"keep": 2}}, "corruption.beams.keep"),
     ({"name": "x", "beams": {"keep": 4, "sensor": None}}, "corruption.beams.keep"),
     ({"name": "x", "beams": {"keep": 4, "sensor": "vlp16"}}, "corruption.beams.sensor"),
     ({"name": "x", "beams": {"keep": -1}}, "corruption.beams.keep"),
@@ -595,7 +599,7 @@ def test_function_level_errors():
         misalign(s, -0.1, 0.0)
     with pytest.raises(ValueError, match=r"\(0, 1\]"):
         reduce_points(s, 0.0)
-    with pytest.raises(ValueError, match="no 8-beam"):
-        remove_beams(s, 8)
+    with pytest.raises(ValueError, match="no 2-beam"):
+        remove_beams(s, 2)
     with pytest.raises(ValueError, match="unknown beam table"):
         remove_beams(s, 4, table="vlp16")

@@ -8,14 +8,35 @@ from __future__ import annotations
 
 import numpy as np
 
+PRESET_PARTS = ("misalign", "beams", "points")
+
 
 def _fraction(applied: dict) -> float:
-    """Fraction of this sample's points that survived all LiDAR corruptions."""
-    first = applied.get("beams") or applied.get("points")
-    last = applied.get("points") or applied.get("beams")
-    if first is None:
+    """Fraction of this sample's points that survived all LiDAR corruptions (records with point
+    counts, in the order they were applied)."""
+    counted = [r for r in applied.values() if isinstance(r, dict) and "n_in" in r and "n_out" in r]
+    if not counted:
         return 1.0
-    return last["n_out"] / first["n_in"] if first["n_in"] else 1.0
+    return counted[-1]["n_out"] / counted[0]["n_in"] if counted[0]["n_in"] else 1.0
+
+
+def _effects(applied_dicts: list[dict]) -> dict:
+    """Per family: the mean over samples of every number it recorded (a list counts by its
+    length, as ``<name>_count``), so a family that did nothing shows zeros."""
+    values: dict[str, dict[str, list[float]]] = {}
+    for applied in applied_dicts:
+        for name, rec in applied.items():
+            if name in PRESET_PARTS or not isinstance(rec, dict):
+                continue
+            fam = values.setdefault(name, {})
+            for k, v in rec.items():
+                if isinstance(v, bool) or not isinstance(v, (int, float, list)):
+                    continue
+                k, v = (f"{k}_count", len(v)) if isinstance(v, list) else (k, v)
+                fam.setdefault(k, []).append(float(v))
+    return {name: {"samples": max((len(v) for v in fam.values()), default=0),
+                   **{f"{k}_mean": float(np.mean(v)) for k, v in fam.items()}}
+            for name, fam in values.items()}
 
 
 def summarize_applied(applied_dicts: list[dict]) -> dict:
@@ -24,6 +45,9 @@ def summarize_applied(applied_dicts: list[dict]) -> dict:
     Means are over every drawn camera (translation norm in metres in the camera frame, rotation
     angle in degrees) and over samples (fraction of points kept, beams then points). ``rings_kept``
     is the union of distinct ring-column values left by beam removal (None when none ran).
+    ``effects`` holds, per corruption family, the mean of each number its records hold (points
+    removed and added, false returns, cameras dropped, frames replaced, intensity or brightness
+    change); see :func:`_effects`.
     """
     norms: list[float] = []
     rots: list[float] = []
@@ -55,4 +79,5 @@ def summarize_applied(applied_dicts: list[dict]) -> dict:
         "points_fraction_kept_mean": mean(fractions) if fractions else 1.0,
         "rings_kept": sorted(rings) if ran_beams else None,
         "num_rings_kept": len(rings) if ran_beams else None,
+        "effects": _effects(applied_dicts),
     }

@@ -72,6 +72,11 @@ def sample_from_arrays(a) -> Sample:
     )
 
 
+def has_sequences(reader) -> bool:
+    """Whether a reader (or reader class) knows each keyframe's previous one (``previous_key``)."""
+    return callable(getattr(reader, "previous_key", None))
+
+
 class SampleCache:
     """``get(key)`` loads a reader's sample from disk, building and writing it on a miss.
 
@@ -110,6 +115,15 @@ class SampleCache:
         sample = self.reader.load(key)
         self._write(path, sample)
         return sample
+
+    def previous(self, key: str) -> Sample | None:
+        """The previous keyframe of ``key`` (cached like any sample), None where the reader has
+        none (a scene's first sample); ValueError for a reader without sequences."""
+        if not has_sequences(self.reader):
+            raise ValueError(f"{type(self.reader).__name__} has no sequences: it cannot give the "
+                             f"previous keyframe of {key!r}")
+        prev = self.reader.previous_key(key)
+        return None if prev is None else self.get(prev)
 
     def _write(self, path: Path, sample: Sample) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -68,6 +68,7 @@ SPLITS = {"v1.0-mini": {"train": "mini_train", "val": "mini_val"},
 # (m/s, x y z), because single-keyframe instances give the devkit nothing to difference.
 VELOCITY_FIELD = "fusionlab_velocity"
 LIDAR = "LIDAR_TOP"
+INDEX_VERSION = 2  # 2: each sample's previous sample token (temporal misalignment)
 
 
 class NuScenesReader:
@@ -157,6 +158,16 @@ class NuScenesReader:
         return Sample(key=key, sweeps=sweeps, images=np.stack(images), K=np.stack(Ks),
                       lidar2cam=np.stack([c["lidar2cam"] for c in rec["cams"]]), boxes=boxes)
 
+    def previous_key(self, key: str) -> str | None:
+        """The scene's previous sample (0.5 s earlier), None at a scene's first sample or when the
+        previous one is a bad sample (its LiDAR files cannot be read)."""
+        index = self._get_index()
+        rec = index["samples"].get(key)
+        if rec is None:
+            raise KeyError(f"nuScenes sample token {key!r} is not in {self.version} at {self.root}")
+        prev = rec.get("prev") or None
+        return None if prev is None or prev in index["bad"] or prev not in index["samples"] else prev
+
     def fingerprint(self) -> str:
         if self._fingerprint is None:
             vdir = self.root / self.version
@@ -199,7 +210,7 @@ class NuScenesReader:
     def _index_path(self) -> Path | None:
         if self.index_dir is None:
             return None
-        return self.index_dir / f"nuscenes-{self.version}-{self.fingerprint()}.npz"
+        return self.index_dir / f"nuscenes-{self.version}-{self.fingerprint()}-i{INDEX_VERSION}.npz"
 
     def _get_index(self) -> dict:
         if self._index is not None:
@@ -320,7 +331,7 @@ class NuScenesReader:
                                                                           cs["translation"])
             cams.append({"path": cd["filename"], "K": np.asarray(cs["camera_intrinsic"], float),
                          "lidar2cam": inv_rigid(cam2global) @ key2global})
-        return {"sweeps": sweeps, "cams": cams,
+        return {"sweeps": sweeps, "cams": cams, "prev": sample["prev"] or "",
                 "boxes": self._boxes(nusc, sample, global2key, cls_index, attr_name, cat2det)}, \
             reason
 
@@ -366,6 +377,7 @@ def _index_to_arrays(index: dict) -> dict[str, np.ndarray]:
     sweeps = [s for r in recs for s in r["sweeps"]]
     cams = [c for r in recs for c in r["cams"]]
     out = {"tokens": np.array(list(index["samples"]), dtype=str),
+           "prev": np.array([r.get("prev", "") for r in recs], dtype=str),
            "bad_keys": np.array(list(index["bad"]), dtype=str),
            "bad_reasons": np.array(list(index["bad"].values()), dtype=str),
            "split_names": np.array(list(index["splits"]), dtype=str),
@@ -396,6 +408,7 @@ def _index_from_arrays(a) -> dict:
     sw_path, sw_s2k, sw_dt = a["sweeps_path"], a["sweeps_sensor2key"], a["sweeps_dt"]
     cm_path, cm_K, cm_l2c = a["cams_path"], a["cams_K"], a["cams_lidar2cam"]
     boxes = {f: a[f"boxes_{f}"] for f in _BOXES}
+    prev = a["prev"]
     samples = {}
     for i, tok in enumerate(a["tokens"].tolist()):
         samples[tok] = {
@@ -404,6 +417,7 @@ def _index_from_arrays(a) -> dict:
             "cams": [{"path": str(cm_path[j]), "K": cm_K[j], "lidar2cam": cm_l2c[j]}
                      for j in range(cm[i], cm[i + 1])],
             "boxes": {f: v[bx[i]:bx[i + 1]] for f, v in boxes.items()},
+            "prev": str(prev[i]),
         }
     splits = {name: a[f"split_{i}"].tolist() for i, name in enumerate(a["split_names"].tolist())}
     return {"splits": splits, "samples": samples,

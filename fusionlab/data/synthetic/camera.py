@@ -48,16 +48,21 @@ def camera_calibration(params: WorldParams):
     return np.array(Ks), np.array(l2c)
 
 
-def render_cameras(scene: Scene, params: WorldParams, K, l2c, rng):
-    """Images (C, H, W, 3) uint8, owner ids (C, H, W) and ray lengths (C, H, W) at t = 0."""
+def render_cameras(scene: Scene, params: WorldParams, K, l2c, rng, t: float = 0.0, key2t=None):
+    """Images (C, H, W, 3) uint8, owner ids (C, H, W) and ray lengths (C, H, W) at time t.
+
+    ``key2t`` (4x4) maps the keyframe frame into the ego frame at time t (None: identity), so
+    the rig moves with the ego; the objects are where they are at time t."""
     H, W = params.image_hw
+    if key2t is not None:
+        l2c = l2c @ key2t
     C = len(K)
     prims = scene.primitives
     images = np.empty((C, H, W, 3), np.uint8)
     owners = np.empty((C, H, W), np.int64)
     depth = np.empty((C, H, W), np.float32)
     for ci in range(C):
-        col, hits, ground, sky = _shade_view(scene, K[ci], l2c[ci], (H, W))
+        col, hits, ground, sky = _shade_view(scene, K[ci], l2c[ci], (H, W), t)
         images[ci] = _expose(col, params.image_noise, rng).reshape(H, W, 3)
         own = np.where(ground, GROUND, SKY)
         own[hits.obj] = prims.owner[hits.prim]
@@ -66,14 +71,15 @@ def render_cameras(scene: Scene, params: WorldParams, K, l2c, rng):
     return images, owners, depth
 
 
-def _shade_view(scene: Scene, K, l2c, hw):
+def _shade_view(scene: Scene, K, l2c, hw, t: float = 0.0):
     """Noise-free colour (H*W, 3) float32 of one camera's pixels, its hits and ground/sky masks."""
     H, W = hw
     prims = scene.primitives
+    centers = prims.center if t == 0 else prims.at(t)
     sky_h, sky_z = scene.sky_horizon.astype(np.float32), scene.sky_zenith.astype(np.float32)
     origin, dirs, elev = _pixel_rays(K, l2c, (H, W))
-    pair_ray, pair_prim = _camera_pairs(prims, prims.center, K, l2c, (H, W))
-    hits = cast(prims, prims.center, origin, dirs, pair_ray, pair_prim, scene.ground_z)
+    pair_ray, pair_prim = _camera_pairs(prims, centers, K, l2c, (H, W))
+    hits = cast(prims, centers, origin, dirs, pair_ray, pair_prim, scene.ground_z)
     t, obj = hits.t, hits.obj
     ground = ~obj & np.isfinite(t)
     sky = ~obj & ~ground
