@@ -337,3 +337,14 @@ def test_lidar_only_ignores_camera_families(compose_cfg, tmp_path):
     assert all(r["metrics"] == recs["none"]["metrics"] for r in recs.values())
     assert recs["missing_camera"]["applied"]["effects"]["missing_camera"]["n_cameras_dropped_mean"] > 0
     assert recs["dark"]["applied"]["effects"]["dark"]["brightness_change_mean_mean"] < 0
+
+
+def test_presets_keep_their_five_fields_so_model_cache_keys_stay():
+    from dataclasses import asdict
+
+    from fusionlab.corrupt import build_augment
+
+    aug = asdict(build_augment(OmegaConf.load(ROOT / "conf" / "augment" / "last_epoch_noise.yaml")))
+    assert set(aug["corruption"]) == {"name", "misalign", "beams", "sensor", "points"}
+    plain = build_corruption(OmegaConf.load(FAMILY_DIR / "rot3.yaml"))
+    assert plain.with_frames(object()) is plain and not plain.effects

@@ -263,3 +263,36 @@ def test_kitti_nds_part_covers_exactly_the_configured_classes(kitti_root):
     assert list(m["per_class"]) == ["Car"] and m["mAP_center"] == m["per_class"]["Car"]["AP_center"]
     with pytest.raises(ValueError, match="not in the nuScenes-style preset"):
         KittiEvaluator(["Van"], r)
+
+
+# ---------------------------------------------------------------------------------------------
+# the corruption suite's families on the exported formats (no training)
+
+
+def test_every_family_runs_at_every_severity_on_the_exports(nus_root, kitti_root, tmp_path):
+    from test_families import FAMILIES, family_cfg
+
+    from fusionlab.corrupt import build_corruption
+    from fusionlab.data.cache import SampleCache
+    from fusionlab.data.nuscenes import NuScenesReader
+
+    nus = NuScenesReader(nus_root, version="v1.0-mini", progress=False)
+    kitti = KittiReader(kitti_root, num_rings=32)
+    for reader, table in ((nus, "hdl32e_elevation"), (kitti, "ring64")):
+        cache = SampleCache(reader, tmp_path / type(reader).__name__)
+        key = reader.keys("val")[0]
+        sample = cache.get(key)
+        for name in FAMILIES:
+            if name == "temporal_misalignment" and reader is kitti:
+                with pytest.raises(ValueError, match="no sequences"):
+                    cache.previous(key)
+                continue
+            over = {"effects.beams_reducing.params.table": table} if name == "beams_reducing" else {}
+            for severity in (1, 2, 3):
+                out = build_corruption(family_cfg(name, severity, **over)).with_frames(cache)(sample)
+                assert name in out.applied, (type(reader).__name__, name)
+                assert out.images.shape == sample.images.shape and out.images.dtype == np.uint8
+                assert all(s.points.dtype == np.float32 and s.points.shape[1] == 5 for s in out.sweeps)
+        if reader is nus:  # a scene's first sample has no previous one: unchanged, and recorded
+            rec = build_corruption(family_cfg("temporal_misalignment", 3)).with_frames(cache)(sample)
+            assert rec.applied["temporal_misalignment"]["has_previous"] == int(nus.previous_key(key) is not None)

@@ -113,7 +113,9 @@ class Corruption:
     Draws depend only on the sample key and the purpose tags, so the same object gives the same
     result in any process, worker or order, for every fusion step. ``frames`` (an object with
     ``previous(key) -> Sample | None``, e.g. the job's ``SampleCache``) serves the families that
-    need the previous keyframe; see :meth:`with_frames`.
+    need the previous keyframe; see :meth:`with_frames`. A corruption with families is a
+    :class:`FamilyCorruption`; the plain presets keep exactly these five fields, so what a model
+    cache key reads of an augmentation (``asdict``) did not change with the families.
     """
 
     name: str = "none"
@@ -121,9 +123,9 @@ class Corruption:
     beams: int | None = None
     sensor: str = "hdl32e_elevation"
     points: float | None = None
-    effects: tuple[Effect, ...] = ()
-    severity: int | None = None
-    frames: Any = None
+    effects = ()          # class attributes here, fields of FamilyCorruption
+    severity = None
+    frames = None
 
     @property
     def is_identity(self) -> bool:
@@ -151,7 +153,7 @@ class Corruption:
 
     def with_frames(self, frames) -> Corruption:
         """This corruption with a source of previous keyframes (``frames.previous(key)``)."""
-        return dataclasses.replace(self, frames=frames)
+        return dataclasses.replace(self, frames=frames) if self.effects else self
 
     def __call__(self, sample: Sample) -> Sample:
         for effect in self.effects:
@@ -183,6 +185,15 @@ class Corruption:
             "severity": self.severity,
             "effects": {e.name: e.describe() for e in self.effects},
         }
+
+
+@dataclass(frozen=True)
+class FamilyCorruption(Corruption):
+    """A Corruption with families (``effects``) at one ``severity``, and its previous keyframes."""
+
+    effects: tuple[Effect, ...] = ()
+    severity: int | None = None
+    frames: Any = None
 
 
 def validate_corruption(cfg: Any, where: str = "corruption") -> Corruption:
@@ -231,9 +242,11 @@ def validate_corruption(cfg: Any, where: str = "corruption") -> Corruption:
         severity = check_severity(cfg.get("severity", 2), f"{where}.severity")
     effects = tuple(build_effect(str(n), _plain(node, f"{where}.effects.{n}"), severity,
                                  f"{where}.effects.{n}") for n, node in effects_node.items())
-    return Corruption(name=name, misalign=spec, beams=None if keep is None else int(keep),
-                      sensor=sensor or "hdl32e_elevation", points=frac, effects=effects,
-                      severity=severity)
+    common = dict(name=name, misalign=spec, beams=None if keep is None else int(keep),
+                  sensor=sensor or "hdl32e_elevation", points=frac)
+    if not effects:
+        return Corruption(**common)
+    return FamilyCorruption(**common, effects=effects, severity=severity)
 
 
 def build_corruption(cfg: Any) -> Corruption:
