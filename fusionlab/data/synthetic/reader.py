@@ -131,7 +131,8 @@ def render_sample(key: str, params: WorldParams, scene_key: str | None = None,
     sweeps, owners = [], []
     for j in range(params.num_sweeps):
         dt = j * params.sweep_interval
-        pts, own, s2k = lidar_sweep(scene, params, t0 - dt, lidar_rng)
+        t = -dt if t0 == 0 else t0 - dt  # -dt exactly as before (0.0 - 0.0 is +0.0, not -0.0)
+        pts, own, s2k = lidar_sweep(scene, params, t, lidar_rng)
         sweeps.append(Sweep(points=pts, sensor2key=s2k if key2t is None else key2t @ s2k,
                             dt=float(dt)))
         owners.append(own)
