@@ -369,6 +369,8 @@ def make_context(cfg: DictConfig, out_dir: Path) -> Context:
     cache_root = Path(str(cfg.paths.cache_dir))
     samples = SampleCache(reader, cache_root / "data")
     needed = keys["val"] if cfg.get("mode") == "eval" else keys["train"] + keys["val"]
+    if validate_corruption(cfg.corruption).needs_previous:  # built once, in parallel, with the rest
+        needed = needed + [p for k in keys["val"] if (p := reader.previous_key(k)) is not None]
     models = ModelCache(cache_root / "models")
     if not process_rank():
         models.clean_leftovers()

@@ -172,17 +172,38 @@ def test_camera_families_leave_points_and_lidar_families_leave_images(world):
                                    if build_corruption(family_cfg(n)).effects[0].info.sensors == {"camera"}}
 
 
+def test_lidar_families_corrupt_every_sweep_not_only_the_keyframe(world):
+    sample = world[0]
+    assert len(sample.sweeps) > 1
+    for name in [*LIDAR, "fog", "snow", "motion_blur"]:
+        out = corrupt(name, sample, 3)
+        for j, (a, b) in enumerate(zip(out.sweeps, sample.sweeps)):
+            assert not np.array_equal(a.points, b.points), (name, j)
+            assert np.array_equal(a.sensor2key, b.sensor2key) and a.dt == b.dt
+
+
 def test_object_failure_removes_every_point_of_a_failed_box_in_every_sweep(world):
+    def counts(sample):  # points in each box (moved back by velocity x dt), per sweep
+        b = sample.boxes
+        out = []
+        for sw in sample.sweeps:
+            xyz = sw.points[:, :3].astype(np.float64) @ sw.sensor2key[:3, :3].T + sw.sensor2key[:3, 3]
+            centre = b.center.copy()
+            centre[:, :2] -= b.velocity * sw.dt
+            out.append(points_in_boxes(xyz, centre, b.size, b.yaw))
+        return np.array(out)
+
+    hit = 0
     for sample in world:
         out = corrupt("object_failure", sample, 3)
-        b = sample.boxes
-        rec = out.applied["object_failure"]
-        inside_before = sum(points_in_boxes(s.merged_points()[:, :3], b.center, b.size, b.yaw).sum()
-                            for s in [dataclasses.replace(sample, sweeps=sample.sweeps[:1])])
-        kept = dataclasses.replace(out, sweeps=out.sweeps[:1]).merged_points()[:, :3]
-        inside_after = points_in_boxes(kept, b.center, b.size, b.yaw)
-        assert (inside_after == 0).sum() >= rec["objects_failed"]
-        assert rec["n_removed"] > 0 or inside_before == 0
+        failed = out.applied["object_failure"]["failed_boxes"]
+        before, after = counts(sample), counts(out)
+        assert np.all(after[:, failed] == 0)
+        kept = np.setdiff1d(np.arange(len(sample.boxes)), failed)
+        assert np.all(after[:, kept] <= before[:, kept])
+        hit += int(before[:, failed].sum() > 0)
+        assert np.array_equal(out.boxes.num_pts, sample.boxes.num_pts)
+    assert hit > 0
 
 
 def test_fov_loss_keeps_the_forward_wedge_of_every_sweep(world):

@@ -27,7 +27,7 @@ def brightness(sample: Sample, delta: float) -> Sample:
     return with_images(sample, "brightness", from_unit(y), delta=float(delta))
 
 
-@family(("camera",), max_value=lambda v: probability(v) or (None if v > 0 else "must be > 0"),
+@family(("camera",), max_value=lambda v: probability(v) or (None if v > 0 else f"must be > 0, got {v!r}"),
         gamma=positive, poisson=positive, gauss=nonnegative)
 def dark(sample: Sample, max_value: float, poisson: float, gauss: float, gamma: float = 1.5) -> Sample:
     """Low light: x' = max_value * x^gamma, photon noise Poisson(x' poisson) / poisson, then

@@ -249,4 +249,5 @@ def object_failure(sample: Sample, p: float) -> Sample:
         return sw.points[~gone], {}
 
     return map_sweeps(sample, "object_failure", sweep,
-                      {"p": float(p), "objects_failed": len(failed), "num_objects": len(b)})
+                      {"p": float(p), "objects_failed": len(failed), "num_objects": len(b),
+                       "failed_boxes": failed.tolist()})
