@@ -369,3 +369,31 @@ def test_presets_keep_their_five_fields_so_model_cache_keys_stay():
     assert set(aug["corruption"]) == {"name", "misalign", "beams", "sensor", "points"}
     plain = build_corruption(OmegaConf.load(FAMILY_DIR / "rot3.yaml"))
     assert plain.with_frames(object()) is plain and not plain.effects
+
+
+def test_fog_blends_by_depth_where_the_sample_carries_it(tmp_path):
+    from fusionlab.data.cache import SampleCache
+    from fusionlab.data.transforms import resize_images
+
+    reader = SyntheticReader(splits={"train": 1, "val": 1}, num_cameras=2, num_sweeps=2,
+                             image_hw=[48, 128], depth=True)
+    assert reader.fingerprint() != READER.fingerprint()
+    key = reader.keys("val")[0]
+    sample = SampleCache(reader, tmp_path).get(key)
+    sample = SampleCache(reader, tmp_path).get(key)  # from the file: the depth survives the cache
+    assert np.array_equal(sample.depth, reader.render(key).cam_depth)
+    assert READER.load(key).depth is None  # the default reader: no depth, cache unchanged
+    assert resize_images(sample, (24, 64)).depth.shape == (2, 24, 64)
+    sky = ~np.isfinite(sample.depth)
+    near = sample.depth < 10
+    assert sky.any() and near.any()
+    gaps = []
+    for sev in (1, 2, 3):
+        out = corrupt("fog", sample, sev)
+        assert out.applied["fog"]["camera_model"] == "depth"
+        x = out.images.astype(float) / 255
+        assert np.allclose(x[sky], 0.8, atol=1 / 255)  # the sky is all airlight
+        gaps.append(np.abs(x[near] - sample.images[near] / 255).mean())
+    assert 0 < gaps[0] < gaps[1] < gaps[2]  # near pixels fade more as visibility drops
+    plain = corrupt("fog", dataclasses.replace(sample, depth=None), 2)
+    assert plain.applied["fog"]["camera_model"] == "image_space"

@@ -10,7 +10,7 @@ effects:
   fog:
     fn: fusionlab.corrupt.weather.fog
     ladder: {alpha: [0.02, 0.03, 0.06], thickness: [1.5, 2.0, 2.5], decay: [2.0, 2.0, 1.7]}   # severity 1, 2, 3
-    params: {noise_floor: 0.05, scatter: 0.2, range_noise: 2.0}   # range_noise: sigma = range_noise * alpha (m)
+    params: {noise_floor: 0.05, scatter: 0.2, range_noise: 2.0, airlight: 0.8}   # range_noise: sigma = range_noise * alpha (m); airlight: the depth blend's grey
 # what the reports show
 label: 'Fog ${.severity}'
 tex: 'Fog ${.severity}'

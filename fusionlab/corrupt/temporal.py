@@ -29,14 +29,17 @@ def temporal_misalignment(sample: Sample, p: float, previous: Sample | None) -> 
     if previous.images.shape != sample.images.shape:
         raise ValueError(f"temporal_misalignment: previous keyframe of {sample.key!r} has images "
                          f"{previous.images.shape}, the sample {sample.images.shape}")
-    images = sample.images
+    images, depth = sample.images, sample.depth
     if len(cams):
         images = sample.images.copy()
         images[cams] = previous.images[cams]
+        if depth is not None and previous.depth is not None:  # the depth of what is shown
+            depth = depth.copy()
+            depth[cams] = previous.depth[cams]
     sweeps = previous.sweeps if lidar else sample.sweeps
     record.update(lidar_replaced=int(lidar), cameras_replaced=cams.tolist(),
                   frames_replaced=int(lidar) + len(cams),
                   n_in=sum(len(s.points) for s in sample.sweeps),
                   n_out=sum(len(s.points) for s in sweeps))
-    return dataclasses.replace(sample, sweeps=sweeps, images=images,
+    return dataclasses.replace(sample, sweeps=sweeps, images=images, depth=depth,
                                applied={**sample.applied, "temporal_misalignment": record})

@@ -112,22 +112,40 @@ def fog_image(img: np.ndarray, rng, thickness: float, decay: float) -> np.ndarra
     return from_unit(x * top / (top + thickness))
 
 
+def fog_depth_image(img: np.ndarray, depth: np.ndarray, alpha: float, airlight: float) -> np.ndarray:
+    """Koschmieder's law on one image with per-pixel depth d (m, inf for sky):
+    x' = x t + airlight (1 - t), t = exp(-alpha d)."""
+    t = np.exp(-alpha * depth.astype(np.float64))[..., None]
+    return from_unit(to_unit(img) * t + airlight * (1 - t))
+
+
+def _has_depth(sample: Sample) -> bool:
+    return sample.depth is not None and sample.depth.shape == sample.images.shape[:3]
+
+
 @family(("lidar", "camera"), alpha=positive, noise_floor=probability, scatter=nonnegative,
-        range_noise=nonnegative, thickness=nonnegative, decay=positive)
+        range_noise=nonnegative, thickness=nonnegative, decay=positive, airlight=probability)
 def fog(sample: Sample, alpha: float, thickness: float, decay: float, noise_floor: float = 0.05,
-        scatter: float = 0.2, range_noise: float = 2.0) -> Sample:
+        scatter: float = 0.2, range_noise: float = 2.0, airlight: float = 0.8) -> Sample:
     """Fog of extinction ``alpha`` (1/m) on both sensors.
 
     LiDAR, every sweep: a return turns into a false return at U(0, r) with probability
     1 - exp(-scatter alpha r); the others keep intensity I exp(-2 alpha r) and are lost when
     (I / I_99) exp(-2 alpha r) < noise_floor; ranges get N(0, (range_noise alpha)^2) noise.
-    Camera: the image-space veil (``fog_image``; the samples carry no per-pixel depth).
+    Camera: the depth-based blend (``fog_depth_image``, same alpha) where the sample carries
+    depth, else the image-space veil (``fog_image``); ``camera_model`` records which.
     """
     out = map_sweeps(sample, "fog", lambda j, sw: _fog_sweep(
         sw.points, sweep_rng(sample.key, "fog", j), alpha, noise_floor, scatter, range_noise),
         {"alpha": float(alpha), "visibility_m": visibility_m(alpha)})
+    if not len(sample.images):
+        return with_images(out, "fog", sample.images, camera_model="none")
+    if _has_depth(sample):
+        images = np.stack([fog_depth_image(im, d, alpha, airlight)
+                           for im, d in zip(sample.images, sample.depth)])
+        return with_images(out, "fog", images, camera_model="depth")
     images = np.stack([fog_image(im, camera_rng(sample.key, "fog", c), thickness, decay)
-                       for c, im in enumerate(sample.images)]) if len(sample.images) else sample.images
+                       for c, im in enumerate(sample.images)])
     return with_images(out, "fog", images, camera_model="image_space")
 
 

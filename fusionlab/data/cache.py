@@ -45,6 +45,8 @@ def sample_to_arrays(sample: Sample) -> dict[str, np.ndarray]:
         out[f"sweep{i}_dt"] = np.array(sw.dt, np.float64)
     for name in _BOX_FIELDS:
         out[f"boxes_{name}"] = getattr(sample.boxes, name)
+    if sample.depth is not None:
+        out["depth"] = sample.depth
     return out
 
 
@@ -69,6 +71,7 @@ def sample_from_arrays(a) -> Sample:
         lidar2cam=a["lidar2cam"],
         boxes=boxes,
         applied=json.loads(str(a["applied"])),
+        depth=a["depth"] if "depth" in a else None,
     )
 
 

@@ -65,6 +65,9 @@ class Sample:
     K: (C, 3, 3) float64 intrinsics in the pixels of ``images``.
     lidar2cam: (C, 4, 4) float64 extrinsics (keyframe LiDAR -> camera, camera z forward).
     applied: what corruptions did to this sample (e.g. drawn translations, points kept); empty when clean.
+    depth: optional (C, H, W) float32 ray length (m) of every pixel's hit (inf for sky), from a
+        reader that knows it (the synthetic one with ``depth=True``); only corruptions read it
+        (fog's depth-based blend), never the model.
     """
 
     key: str
@@ -74,6 +77,7 @@ class Sample:
     lidar2cam: np.ndarray
     boxes: Boxes
     applied: dict = field(default_factory=dict)
+    depth: np.ndarray | None = None
 
     @property
     def lidar2img(self) -> np.ndarray:

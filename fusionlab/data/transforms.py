@@ -27,7 +27,12 @@ def resize_images(sample: Sample, size_hw: tuple[int, int]) -> Sample:
     # Pixel centres: u' + 0.5 = (u + 0.5) * sx, so the principal point shifts by 0.5 (sx - 1).
     shift = np.array([[0, 0, 0.5 * (w / w0 - 1)], [0, 0, 0.5 * (h / h0 - 1)], [0, 0, 0]])
     K = np.einsum("ij,cjk->cik", scale, sample.K) + shift @ sample.K
-    return replace(sample, images=images, K=K)
+    depth = sample.depth
+    if depth is not None:  # nearest pixel centre, so depths are never blended across edges
+        rows = np.minimum(((np.arange(h) + 0.5) * h0 / h).astype(np.int64), h0 - 1)
+        cols = np.minimum(((np.arange(w) + 0.5) * w0 / w).astype(np.int64), w0 - 1)
+        depth = depth[:, rows][:, :, cols]
+    return replace(sample, images=images, K=K, depth=depth)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -3,6 +3,7 @@ from its scene by the LiDAR and the cameras."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import re
@@ -41,13 +42,14 @@ class Render:
 class SyntheticReader:
     """Procedural camera+LiDAR scenes, keys ``synthetic-<split>-<index:06d>``.
 
-    ``splits`` gives the samples per split; every other keyword is a ``WorldParams`` field, a
-    plain value (Hydra instantiates it from ``conf/data/synthetic.yaml``). Unknown keywords and
-    nonsense values raise errors naming the config key. Classes outside ``CLASSES`` are refused;
-    known classes left out of ``classes`` still appear in the scenes, unlabelled.
+    ``splits`` gives the samples per split; ``depth=True`` gives each sample its per-pixel depth
+    (``Sample.depth``, read by fog's depth-based blend); every other keyword is a ``WorldParams``
+    field, a plain value (Hydra instantiates it from ``conf/data/synthetic.yaml``). Unknown
+    keywords and nonsense values raise errors naming the config key. Classes outside ``CLASSES``
+    are refused; known classes left out of ``classes`` still appear in the scenes, unlabelled.
     """
 
-    def __init__(self, *, splits=None, **world):
+    def __init__(self, *, splits=None, depth: bool = False, **world):
         unknown = [name for name in world if name not in WORLD_FIELDS]
         if unknown:
             raise TypeError(
@@ -56,6 +58,9 @@ class SyntheticReader:
             )
         self.params = WorldParams(**world)
         self.splits = check_splits(splits)
+        if not isinstance(depth, bool):
+            raise TypeError(f"data.reader.depth must be true or false, got {depth!r}")
+        self.depth = depth
         self.classes = list(self.params.classes)
         self._fingerprint = None
 
@@ -71,7 +76,8 @@ class SyntheticReader:
 
     def load(self, key: str) -> Sample:
         """The clean sample of ``key`` (identical arrays every time)."""
-        return self.render(key).sample
+        r = self.render(key)
+        return dataclasses.replace(r.sample, depth=r.cam_depth) if self.depth else r.sample
 
     def previous_key(self, key: str) -> str | None:
         """The key of the previous keyframe: the same scene rendered 0.5 s earlier, in the ego
@@ -84,8 +90,9 @@ class SyntheticReader:
     def fingerprint(self) -> str:
         """Hash of the generator version and every world parameter (split sizes excluded)."""
         if self._fingerprint is None:
+            extra = {"depth": True} if self.depth else {}  # unchanged for the default
             payload = json.dumps(
-                {"version": GENERATOR_VERSION, **self.params.record()}, sort_keys=True
+                {"version": GENERATOR_VERSION, **self.params.record(), **extra}, sort_keys=True
             )
             self._fingerprint = "synthetic-" + hashlib.sha256(payload.encode()).hexdigest()[:16]
         return self._fingerprint
@@ -97,6 +104,7 @@ class SyntheticReader:
         return {
             "generator_version": GENERATOR_VERSION,
             **json.loads(json.dumps(self.params.record())),
+            **({"depth": True} if self.depth else {}),
         }
 
     def render(self, key: str) -> Render:
