@@ -266,6 +266,7 @@ def test_applied_summary_shows_what_each_family_did_and_zeros_for_a_no_op(world)
     fog = summarize_applied([corrupt("fog", s, 3).applied for s in world])
     assert fog["points_fraction_kept_mean"] < 1 and fog["effects"]["fog"]["n_false_returns_mean"] > 0
     assert fog["effects"]["fog"]["intensity_change_mean_mean"] < 0
+    assert fog["effects"]["fog"]["camera_model_values"] == ["image_space"]
 
 
 def test_synthetic_previous_keyframe_is_the_scene_half_a_second_earlier():

@@ -22,20 +22,24 @@ def _fraction(applied: dict) -> float:
 
 def _effects(applied_dicts: list[dict]) -> dict:
     """Per family: the mean over samples of every number it recorded (a list counts by its
-    length, as ``<name>_count``), so a family that did nothing shows zeros."""
+    length, as ``<name>_count``), so a family that did nothing shows zeros, and the distinct
+    values of every text it recorded (``<name>_values``, e.g. fog's camera model)."""
     values: dict[str, dict[str, list[float]]] = {}
+    texts: dict[str, dict[str, set[str]]] = {}
     for applied in applied_dicts:
         for name, rec in applied.items():
             if name in PRESET_PARTS or not isinstance(rec, dict):
                 continue
-            fam = values.setdefault(name, {})
+            fam, words = values.setdefault(name, {}), texts.setdefault(name, {})
             for k, v in rec.items():
-                if isinstance(v, bool) or not isinstance(v, (int, float, list)):
-                    continue
-                k, v = (f"{k}_count", len(v)) if isinstance(v, list) else (k, v)
-                fam.setdefault(k, []).append(float(v))
+                if isinstance(v, str):
+                    words.setdefault(k, set()).add(v)
+                elif isinstance(v, (int, float, list)) and not isinstance(v, bool):
+                    k, v = (f"{k}_count", len(v)) if isinstance(v, list) else (k, v)
+                    fam.setdefault(k, []).append(float(v))
     return {name: {"samples": max((len(v) for v in fam.values()), default=0),
-                   **{f"{k}_mean": float(np.mean(v)) for k, v in fam.items()}}
+                   **{f"{k}_mean": float(np.mean(v)) for k, v in fam.items()},
+                   **{f"{k}_values": sorted(v) for k, v in texts[name].items()}}
             for name, fam in values.items()}
 
 
