@@ -293,6 +293,19 @@ def test_every_family_runs_at_every_severity_on_the_exports(nus_root, kitti_root
                 assert name in out.applied, (type(reader).__name__, name)
                 assert out.images.shape == sample.images.shape and out.images.dtype == np.uint8
                 assert all(s.points.dtype == np.float32 and s.points.shape[1] == 5 for s in out.sweeps)
-        if reader is nus:  # a scene's first sample has no previous one: unchanged, and recorded
-            rec = build_corruption(family_cfg("temporal_misalignment", 3)).with_frames(cache)(sample)
-            assert rec.applied["temporal_misalignment"]["has_previous"] == int(nus.previous_key(key) is not None)
+    # nuScenes: the scene's previous sample; at a scene's first sample the data is unchanged, recorded
+    cache = SampleCache(nus, tmp_path / "nus")
+    corruption = build_corruption(family_cfg("temporal_misalignment", 3)).with_frames(cache)
+    seen = set()
+    for key in nus.keys("train") + nus.keys("val"):
+        prev = nus.previous_key(key)
+        assert prev == (nus.devkit().get("sample", key)["prev"] or None)
+        out = corruption(cache.get(key))
+        rec = out.applied["temporal_misalignment"]
+        assert rec["has_previous"] == int(prev is not None)
+        if prev is None:
+            assert rec["frames_replaced"] == 0
+        elif rec["lidar_replaced"]:
+            assert [len(s.points) for s in out.sweeps] == [len(s.points) for s in cache.get(prev).sweeps]
+        seen.add(prev is None)
+    assert seen == {True, False}
