@@ -111,6 +111,7 @@ class CenterHead(nn.Module):
         score_threshold: float = 0.05,
         weights: Mapping[str, float] | None = None,
         half_turn_classes: Sequence[str] = ("barrier",),
+        regression_radius: int = 0,
     ):
         super().__init__()
         if not classes:
@@ -127,6 +128,11 @@ class CenterHead(nn.Module):
         self.min_overlap = float(min_overlap)
         self.max_detections = int(max_detections)
         self.score_threshold = float(score_threshold)
+        if int(regression_radius) < 0:
+            raise ValueError(
+                f"backbone.head.regression_radius must be >= 0 cells, got {regression_radius}"
+            )
+        self.regression_radius = int(regression_radius)
         self.weights = {**DEFAULT_WEIGHTS, **dict(weights or {})}
         # Classes that look the same turned by pi (the devkit scores barrier yaw modulo pi): their
         # yaw target is folded into [-pi/2, pi/2), else a flipped copy of the same barrier asks
@@ -263,6 +269,48 @@ class CenterHead(nn.Module):
         }
 
     # ---------------------------------------------------------------- losses
+    def regression_rows(self, targets: dict, h: int, w: int) -> dict[str, torch.Tensor]:
+        """The cells the box regression is supervised at, with their weights.
+
+        ``regression_radius`` 0 is CenterPoint's: each object's centre cell only, weight 1.
+        With radius R, every cell within R cells (Chebyshev) of the centre also regresses the
+        object's box (its offset target measured from that cell), weighted exp(-d^2 / 2R^2): a
+        few thousand training steps see (2R + 1)^2 times as many yaw and velocity targets, and
+        decoding, which reads the peak cell, tolerates a peak one cell off. A cell two objects
+        claim goes to the nearer centre.
+        """
+        n = len(targets["batch"])
+        dev = targets["reg"].device
+        r = self.regression_radius
+        if r == 0 or n == 0:
+            return {**targets, "weight": torch.ones(n, device=dev)}
+        off = torch.arange(-r, r + 1, device=dev)
+        dy, dx = (t.reshape(1, -1) for t in torch.meshgrid(off, off, indexing="ij"))
+        ix, iy = targets["cell"] % w, targets["cell"] // w
+        cx, cy = ix.unsqueeze(1) + dx, iy.unsqueeze(1) + dy  # (N, S)
+        weight = torch.exp(-(dx**2 + dy**2).float() / (2.0 * r * r)).expand(n, -1)
+        ok = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)
+        obj = torch.arange(n, device=dev).unsqueeze(1).expand_as(cx)[ok]
+        cell = (cy * w + cx)[ok]
+        weight = weight[ok]
+        batch = targets["batch"][obj]
+        # the nearer centre wins a shared cell (ties, equally near: both regress there)
+        slot = batch * h * w + cell
+        best = torch.full((int(targets["batch"].max()) + 1) * h * w, -1.0, device=dev)
+        best = best.scatter_reduce(0, slot, weight, "amax")
+        keep = weight >= best[slot]
+        obj, cell, weight, batch = obj[keep], cell[keep], weight[keep], batch[keep]
+        reg = targets["reg"][obj].clone()
+        reg[:, 0] -= (cell % w - ix[obj]).to(reg.dtype)
+        reg[:, 1] -= (cell // w - iy[obj]).to(reg.dtype)
+        return {
+            "batch": batch,
+            "cell": cell,
+            "reg": reg,
+            "vel_ok": targets["vel_ok"][obj],
+            "weight": weight,
+        }
+
     def loss_maps(
         self, heat_logits: torch.Tensor, reg: torch.Tensor, targets: dict
     ) -> dict[str, torch.Tensor]:
@@ -279,18 +327,19 @@ class CenterHead(nn.Module):
         neg_loss = (torch.log(1 - p) * p**2 * (1 - t) ** 4)[~pos].sum()
         out = {"heatmap": w["heatmap"] * -(pos_loss + neg_loss) / num_pos}
 
-        n = len(targets["batch"])
+        rows = self.regression_rows(targets, h, wd)
+        weight = rows["weight"]
         flat = reg.float().permute(0, 2, 3, 1).reshape(bsz * h * wd, REG_CHANNELS)
-        pred = flat[targets["batch"] * h * wd + targets["cell"]]  # (N, 10)
-        err = (pred - targets["reg"]).abs()
+        pred = flat[rows["batch"] * h * wd + rows["cell"]]  # (R, 10)
+        err = (pred - rows["reg"]).abs()
         for name, sl in REG_SLICES.items():
             e = err[:, sl].sum(1)
             if name == "velocity":
-                e = F.smooth_l1_loss(pred[:, sl], targets["reg"][:, sl], reduction="none",
+                e = F.smooth_l1_loss(pred[:, sl], rows["reg"][:, sl], reduction="none",
                                      beta=VELOCITY_BETA).sum(1)
-                e = e * targets["vel_ok"].to(e.dtype)
+                e = e * rows["vel_ok"].to(e.dtype)
             # `+ 0 * reg.sum()` keeps the graph connected when a batch has no objects.
-            out[name] = w[name] * e.sum() / max(n, 1) + 0.0 * reg.sum()
+            out[name] = w[name] * (weight * e).sum() / weight.sum().clamp(min=1.0) + 0.0 * reg.sum()
         return out
 
     def loss(self, features: torch.Tensor, batch) -> dict[str, torch.Tensor]:
