@@ -258,3 +258,34 @@ def test_error_breakdown_names_flips_signs_swaps_and_shrinkage():
     car = error_breakdown(gt, pred, CLASSES)["car"]
     assert car["vel_slope"] == pytest.approx(0.3)
     assert car["vel_err"] < car["vel_err_zero"]
+
+
+def test_dense_regression_rows_point_at_the_same_box_and_nearer_centre_wins():
+    """With regression_radius 1 every cell of the 3x3 window regresses the object's own box: its
+    offset target puts the decoded centre where the box is, whichever of the cells the peak is
+    in; a cell between two objects goes to the nearer centre; radius 0 is the centre cell only."""
+    g = BEVGrid(-16, -16, 16, 16, -5, 3, 1.0)
+    boxes = torch.tensor([[-5.7, 2.4, 0.5, 4.5, 1.9, 1.6, 0.3, 3.0, -1.0],
+                          [-3.2, 2.4, 0.5, 4.5, 1.9, 1.6, 2.0, 0.0, 0.0]])
+    labels = torch.tensor([0, 0])
+    dense = CenterHead(8, g, CLASSES, regression_radius=1)
+    t = dense.targets([boxes], [labels])
+    rows = dense.regression_rows(t, g.H, g.W)
+    fx = (boxes[:, 0] - g.x_min) / g.cell
+    fy = (boxes[:, 1] - g.y_min) / g.cell
+    cx, cy = rows["cell"] % g.W, rows["cell"] // g.W
+    owner = [int(torch.argmin((fx - x - 0.5) ** 2 + (fy - y - 0.5) ** 2)) for x, y in zip(cx, cy)]
+    for i in range(len(rows["cell"])):
+        o = owner[i]
+        assert cx[i] + rows["reg"][i, 0] == pytest.approx(float(fx[o]), abs=1e-5)
+        assert cy[i] + rows["reg"][i, 1] == pytest.approx(float(fy[o]), abs=1e-5)
+        assert torch.equal(rows["reg"][i, 2:], t["reg"][o, 2:])
+    assert len(set(rows["cell"].tolist())) == len(rows["cell"])  # no cell regresses two boxes here
+    assert len(rows["cell"]) == 15  # two 3x3 windows share a column of 3 cells (nearer: the first)
+    assert owner.count(0) == 9 and owner.count(1) == 6
+    assert float(rows["weight"].max()) == 1.0 and float(rows["weight"].min()) == pytest.approx(np.exp(-1))
+
+    centre = CenterHead(8, g, CLASSES).regression_rows(t, g.H, g.W)
+    assert torch.equal(centre["cell"], t["cell"]) and torch.equal(centre["weight"], torch.ones(2))
+    with pytest.raises(ValueError, match="backbone.head.regression_radius"):
+        CenterHead(8, g, CLASSES, regression_radius=-1)

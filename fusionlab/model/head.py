@@ -277,7 +277,7 @@ class CenterHead(nn.Module):
         object's box (its offset target measured from that cell), weighted exp(-d^2 / 2R^2): a
         few thousand training steps see (2R + 1)^2 times as many yaw and velocity targets, and
         decoding, which reads the peak cell, tolerates a peak one cell off. A cell two objects
-        claim goes to the nearer centre.
+        claim goes to the nearer box centre.
         """
         n = len(targets["batch"])
         dev = targets["reg"].device
@@ -290,15 +290,18 @@ class CenterHead(nn.Module):
         cx, cy = ix.unsqueeze(1) + dx, iy.unsqueeze(1) + dy  # (N, S)
         weight = torch.exp(-(dx**2 + dy**2).float() / (2.0 * r * r)).expand(n, -1)
         ok = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)
+        # squared distance from each cell's middle to the box centre, in cells
+        fx = ix + targets["reg"][:, 0]
+        fy = iy + targets["reg"][:, 1]
+        dist = (cx + 0.5 - fx.unsqueeze(1)) ** 2 + (cy + 0.5 - fy.unsqueeze(1)) ** 2
         obj = torch.arange(n, device=dev).unsqueeze(1).expand_as(cx)[ok]
-        cell = (cy * w + cx)[ok]
-        weight = weight[ok]
+        cell, weight, dist = (cy * w + cx)[ok], weight[ok], dist[ok]
         batch = targets["batch"][obj]
-        # the nearer centre wins a shared cell (ties, equally near: both regress there)
+        # a cell within two windows regresses the box whose centre is nearer
         slot = batch * h * w + cell
-        best = torch.full((int(targets["batch"].max()) + 1) * h * w, -1.0, device=dev)
-        best = best.scatter_reduce(0, slot, weight, "amax")
-        keep = weight >= best[slot]
+        nearest = torch.full(((int(targets["batch"].max()) + 1) * h * w,), math.inf, device=dev)
+        nearest = nearest.scatter_reduce(0, slot, dist, "amin")
+        keep = dist <= nearest[slot]
         obj, cell, weight, batch = obj[keep], cell[keep], weight[keep], batch[keep]
         reg = targets["reg"][obj].clone()
         reg[:, 0] -= (cell % w - ix[obj]).to(reg.dtype)
