@@ -270,7 +270,7 @@ def test_dense_regression_rows_point_at_the_same_box_and_nearer_centre_wins():
     labels = torch.tensor([0, 0])
     dense = CenterHead(8, g, CLASSES, regression_radius=1)
     t = dense.targets([boxes], [labels])
-    rows = dense.regression_rows(t, g.H, g.W)
+    rows = dense.regression_rows(t, 1, g.H, g.W)
     fx = (boxes[:, 0] - g.x_min) / g.cell
     fy = (boxes[:, 1] - g.y_min) / g.cell
     cx, cy = rows["cell"] % g.W, rows["cell"] // g.W
@@ -285,7 +285,7 @@ def test_dense_regression_rows_point_at_the_same_box_and_nearer_centre_wins():
     assert owner.count(0) == 9 and owner.count(1) == 6
     assert float(rows["weight"].max()) == 1.0 and float(rows["weight"].min()) == pytest.approx(np.exp(-1))
 
-    centre = CenterHead(8, g, CLASSES).regression_rows(t, g.H, g.W)
+    centre = CenterHead(8, g, CLASSES).regression_rows(t, 1, g.H, g.W)
     assert torch.equal(centre["cell"], t["cell"]) and torch.equal(centre["weight"], torch.ones(2))
     with pytest.raises(ValueError, match="backbone.head.regression_radius"):
         CenterHead(8, g, CLASSES, regression_radius=-1)

@@ -269,7 +269,7 @@ class CenterHead(nn.Module):
         }
 
     # ---------------------------------------------------------------- losses
-    def regression_rows(self, targets: dict, h: int, w: int) -> dict[str, torch.Tensor]:
+    def regression_rows(self, targets: dict, bsz: int, h: int, w: int) -> dict[str, torch.Tensor]:
         """The cells the box regression is supervised at, with their weights.
 
         ``regression_radius`` 0 is CenterPoint's: each object's centre cell only, weight 1.
@@ -299,7 +299,7 @@ class CenterHead(nn.Module):
         batch = targets["batch"][obj]
         # a cell within two windows regresses the box whose centre is nearer
         slot = batch * h * w + cell
-        nearest = torch.full(((int(targets["batch"].max()) + 1) * h * w,), math.inf, device=dev)
+        nearest = torch.full((bsz * h * w,), math.inf, device=dev)
         nearest = nearest.scatter_reduce(0, slot, dist, "amin")
         keep = dist <= nearest[slot]
         obj, cell, weight, batch = obj[keep], cell[keep], weight[keep], batch[keep]
@@ -330,7 +330,7 @@ class CenterHead(nn.Module):
         neg_loss = (torch.log(1 - p) * p**2 * (1 - t) ** 4)[~pos].sum()
         out = {"heatmap": w["heatmap"] * -(pos_loss + neg_loss) / num_pos}
 
-        rows = self.regression_rows(targets, h, wd)
+        rows = self.regression_rows(targets, bsz, h, wd)
         weight = rows["weight"]
         flat = reg.float().permute(0, 2, 3, 1).reshape(bsz * h * wd, REG_CHANNELS)
         pred = flat[rows["batch"] * h * wd + rows["cell"]]  # (R, 10)
