@@ -245,15 +245,24 @@ def naive_pillars(pfn: PillarFeatureNet, points: torch.Tensor, batch_size: int) 
         scale = [*half, 1.0, pfn.dt_scale] if pfn.use_intensity else [*half, pfn.dt_scale]
         f = f / torch.tensor(scale + [g.pillar] * 6)
         h = torch.relu(pfn.norm(pfn.linear(f)))
-        out[b, :, py, px] = h.max(0).values
+        # time bins: one max per equal bin of [0, dt_scale), stacked along the channels
+        tbin = (t[:, 5] / pfn.dt_scale * pfn.time_bins).floor().clamp(0, pfn.time_bins - 1)
+        c = h.shape[1]
+        for k in range(pfn.time_bins):
+            if (tbin == k).any():
+                out[b, k * c:(k + 1) * c, py, px] = h[tbin == k].max(0).values
     return out
 
 
-@pytest.mark.parametrize("cap, intensity", [(None, False), (2, False), (None, True)])
-def test_vectorised_pillars_match_a_loop(cap, intensity):
+@pytest.mark.parametrize(
+    "cap, intensity, bins", [(None, False, 1), (2, False, 1), (None, True, 1), (None, False, 3)]
+)
+def test_vectorised_pillars_match_a_loop(cap, intensity, bins):
     torch.manual_seed(0)
     grid = BEVGrid(-4, -4, 4, 4, -2, 2, 2.0)  # 8 x 8 pillars of 1 m
-    pfn = PillarFeatureNet(grid, 5, use_intensity=intensity, max_points_per_pillar=cap).eval()
+    pfn = PillarFeatureNet(
+        grid, 5, use_intensity=intensity, max_points_per_pillar=cap, time_bins=bins
+    ).eval()
     pfn.norm.running_mean.uniform_(-0.5, 0.5)
     pfn.norm.running_var.uniform_(0.5, 2)
     n = 1000  # ~4 points per pillar, so a cap of 2 drops points
@@ -262,12 +271,13 @@ def test_vectorised_pillars_match_a_loop(cap, intensity):
             torch.randint(0, 2, (n, 1)).float(),
             torch.rand(n, 3) * 10 - 5,
             torch.rand(n, 1),
-            torch.rand(n, 1) * 0.1,
+            torch.rand(n, 1) * 0.6,  # dt up to past dt_scale (0.5 s): the last bin takes it
         ],
         1,
     )
     with torch.no_grad():
         got = pfn(pts, 2)
+    assert got.shape[1] == 5 * bins
     assert torch.allclose(got, naive_pillars(pfn, pts, 2), atol=1e-5)
 
 

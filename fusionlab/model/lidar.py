@@ -49,6 +49,12 @@ class PillarFeatureNet(nn.Module):
     went unlearned (issue 13). Everything is vectorised: pillar ids are flat canvas indices, means come
     from ``index_add_`` and the max from ``scatter_reduce('amax')``; no loop over pillars or points.
 
+    ``time_bins`` T > 1 takes the max separately over the points of each of T equal time bins of
+    [0, ``dt_scale``) and stacks them (C per bin, T * C channels): with one max over all sweeps an
+    object that moves less than a pillar between sweeps (a pedestrian: 0.3-0.8 m in 0.45 s) shows
+    its motion only through a correlation of dt and offset that one max barely keeps; per bin, the
+    convolutions see where each sweep's points lie (issue 13). T = 1 is the paper's HardVFE.
+
     ``max_points_per_pillar``: None keeps every point (the default for small grids: nothing is
     thrown away and no sort is needed); an int keeps the first N points of each pillar in input
     order (the paper's 64), found with one stable sort. Unlike hard voxelisation there is no cap on
@@ -62,8 +68,12 @@ class PillarFeatureNet(nn.Module):
         use_intensity: bool = False,
         max_points_per_pillar: int | None = None,
         dt_scale: float = 0.5,
+        time_bins: int = 1,
     ):
         super().__init__()
+        if int(time_bins) < 1:
+            raise ValueError(f"backbone.lidar.time_bins must be >= 1, got {time_bins}")
+        self.time_bins = int(time_bins)
         if not dt_scale > 0:
             raise ValueError(f"backbone.lidar.dt_scale must be positive (seconds), got {dt_scale}")
         self.dt_scale = float(dt_scale)
@@ -76,7 +86,7 @@ class PillarFeatureNet(nn.Module):
         self.use_intensity = bool(use_intensity)
         self.max_points = max_points_per_pillar
         self.in_features = (5 if use_intensity else 4) + 6
-        self.out_channels = int(out_channels)
+        self.out_channels = int(out_channels) * self.time_bins
         self.linear = nn.Linear(self.in_features, out_channels, bias=False)
         self.norm = nn.BatchNorm1d(out_channels, eps=BN_EPS, momentum=BN_MOMENTUM)
         self.canvas_hw = (2 * grid.H, 2 * grid.W)
@@ -162,7 +172,10 @@ class PillarFeatureNet(nn.Module):
             h = self.norm(h)
         # max over points of ReLU(h) = ReLU(max over points of h): take the max first (empty
         # pillars give -inf -> 0), so the ReLU runs on the canvas, not on every point.
-        canvas = F.relu(_PillarMax.apply(h, pid, n))
+        if self.time_bins > 1:
+            t = (points[:, 5] / self.dt_scale * self.time_bins).floor().long()
+            pid = pid * self.time_bins + t.clamp_(0, self.time_bins - 1)
+        canvas = F.relu(_PillarMax.apply(h, pid, n * self.time_bins))
         return canvas.view(batch_size, hp, wp, self.out_channels).permute(0, 3, 1, 2)
 
 
@@ -233,6 +246,7 @@ class LidarStream(nn.Module):
         use_intensity: bool = False,
         max_points_per_pillar: int | None = None,
         dt_scale: float = 0.5,
+        time_bins: int = 1,
         channels_last: bool = False,
     ):
         super().__init__()
@@ -252,9 +266,11 @@ class LidarStream(nn.Module):
             )
         self.grid = grid
         self.channels_last = channels_last
-        self.pfn = PillarFeatureNet(grid, pfn_channels, use_intensity, max_points_per_pillar, dt_scale)
+        self.pfn = PillarFeatureNet(
+            grid, pfn_channels, use_intensity, max_points_per_pillar, dt_scale, time_bins
+        )
         self.backbone = SECOND(
-            pfn_channels, list(second_channels), list(second_layers), list(second_strides)
+            self.pfn.out_channels, list(second_channels), list(second_layers), list(second_strides)
         )
         self.neck = SECONDFPN(list(second_channels), list(fpn_channels), list(fpn_upsample))
         self.out_channels = self.neck.out_channels
