@@ -24,7 +24,7 @@ sweep:
 hydra:
   callbacks:
     report:   # grid.csv/md/tex/png in the sweep root when a multirun ends
-      _target_: fusionlab.sweep_callback.ReportCallback
+      _target_: fusionlab.analysis.callback.ReportCallback
   job:
     name: fusionlab
     chdir: false

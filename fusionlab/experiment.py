@@ -5,6 +5,7 @@ corruption, write ``metrics.json``. The only module besides ``cli`` that knows a
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import logging
 import math
@@ -20,6 +21,7 @@ from pathlib import Path
 import lightning.pytorch as pl
 import torch
 from hydra.utils import instantiate
+from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf, open_dict
 from omegaconf.errors import OmegaConfBaseException
 
@@ -34,6 +36,7 @@ from .data.cache import SampleCache
 from .data.realdata import register_resolver
 from .grid import BEVGrid
 from .model import step_class
+from .records import JobRecord, RecordError, this_machine
 from .train.builders import (
     Context,
     build_datamodule,
@@ -59,7 +62,6 @@ from .train.module import DetectorModule
 from .utils import (
     git_commit,
     json_default,
-    process_rank,
     split_keys,
     strict_json,
     write_json,
@@ -135,8 +137,8 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
         return {**seconds, "total_s": time.perf_counter() - t0, "started_at": started_at,
                 "finished_at": time.time()}
 
-    record = {"status": "running", "choices": choices_of(cfg), "git_commit": git_commit(),
-              "config": _config_record(cfg)}
+    record = JobRecord(status="running", choices=choices_of(cfg), git_commit=git_commit(),
+                       config=_config_record(cfg), machine=this_machine())
     _quiet_lightning()
     with _interruptible():
         try:
@@ -144,43 +146,46 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
             if cfg.mode == "eval":
                 ckpt = Path(str(cfg.ckpt))
                 cfg = config_from_checkpoint(cfg, ckpt, _explicit_overrides())
-                record.update(choices=choices_of(cfg), config=_config_record(cfg))
+                record.choices, record.config = choices_of(cfg), _config_record(cfg)
             previous = _finished(out_dir, record)
             if previous is not None:
                 log.info("job already finished in %s: skipping", out_dir)
-                return previous
+                return previous.to_json()
             _reset_process_state(cfg)
             ctx = make_context(cfg, out_dir)
             if cfg.mode == "train":
                 ckpt = obtain_model(ctx, str(cfg.fusion.name), cfg.augment) / MODEL
             t_eval = time.perf_counter()
             metrics, applied, n_val = evaluate(ctx, ckpt)
-            record.update(
-                status="ok", metrics=metrics, applied=applied, num_val_samples=n_val,
+            record = dataclasses.replace(
+                record, status="ok", metrics=metrics, applied=applied, num_val_samples=n_val,
                 checkpoint=str(ckpt), trained=ctx.trained,
                 timing=timing(train_s=ctx.train_s, eval_s=time.perf_counter() - t_eval),
             )
         except Interrupted as err:
-            record.update(status="interrupted", error=str(err), timing=timing())
-            if not process_rank():
-                write_json(out_dir / "metrics.json", record)
+            record = dataclasses.replace(record, status="interrupted", error=str(err), timing=timing())
+            _write_record(record, out_dir)
             log.error("job %s; rerun the same command to resume", err)
             raise
         except Exception as err:  # noqa: BLE001 - recorded, then re-raised or reported as NaN
-            record.update(status="failed", error=f"{type(err).__name__}: {err}",
-                          traceback=traceback.format_exc(), timing=timing())
-            if not process_rank():
-                write_json(out_dir / "metrics.json", record)
-            log.error("job failed: %s", record["error"])
+            record = dataclasses.replace(record, status="failed", error=f"{type(err).__name__}: {err}",
+                                         traceback=traceback.format_exc(), timing=timing())
+            _write_record(record, out_dir)
+            log.error("job failed: %s", record.error)
             if cfg.get("fail_fast", False) is True:
                 raise
-            return record
-    if not process_rank():  # one result file per job, whatever the number of DDP ranks
-        write_json(out_dir / "metrics.json", record)
-    m = record["metrics"]
-    log.info("mAP %.4f  NDS %.4f  (%s, corruption=%s)", m["mAP"], m["NDS"], record["choices"]["fusion"],
-             record["choices"]["corruption"])
-    return record
+            return record.to_json()
+    _write_record(record, out_dir)
+    m = record.metrics
+    log.info("mAP %.4f  NDS %.4f  (%s, corruption=%s)", m["mAP"], m["NDS"], record.choices["fusion"],
+             record.choices["corruption"])
+    return record.to_json()
+
+
+@rank_zero_only
+def _write_record(record: JobRecord, out_dir: Path) -> None:
+    """One result file per job, whatever the number of DDP ranks."""
+    record.write(out_dir)
 
 
 def objective(record: dict) -> float:
@@ -325,7 +330,12 @@ def config_from_checkpoint(cfg: DictConfig, path: Path, explicit: list[str]) -> 
             continue
         mine = OmegaConf.to_container(cfg[key], resolve=True) if key != "seed" else cfg.seed
         theirs = trained[key]
-        same = (mine.get("name") == theirs.get("name")) if key == "fusion" else mine == theirs
+        if key == "fusion":
+            same = mine.get("name") == theirs.get("name")
+        elif key == "augment":  # its label is what the reports show, not what trains
+            same = {k: v for k, v in mine.items() if k != "label"} == {k: v for k, v in theirs.items() if k != "label"}
+        else:
+            same = mine == theirs
         given = any(k == key or k.startswith(f"{key}.") or (k == "method" and key in ("fusion", "augment"))
                     for k in explicit)
         if given and not same:
@@ -352,7 +362,7 @@ def make_context(cfg: DictConfig, out_dir: Path) -> Context:
     samples = SampleCache(reader, cache_root / "data")
     needed = keys["val"] if cfg.get("mode") == "eval" else keys["train"] + keys["val"]
     models = ModelCache(cache_root / "models")
-    if not process_rank():
+    if rank_zero_only.rank == 0:
         models.clean_leftovers()
     samples.prepare(needed, workers=int(cfg.data.get("num_workers", 0)), progress=show_progress(cfg))
     return Context(cfg=cfg, out_dir=out_dir, reader=reader, samples=samples, grid=grid,
@@ -416,7 +426,8 @@ def seed_from_config(cfg: DictConfig) -> None:
 def obtain_model(ctx: Context, fusion: str, augment) -> Path:
     """The cache entry of the model for this training config, training it (once) if missing."""
     key = model_key(ctx.cfg, fusion, augment)
-    scratch = ctx.out_dir / f".rank{process_rank()}" / key if process_rank() else None
+    rank = rank_zero_only.rank  # Lightning's, from the launcher's environment before the Trainer sets it
+    scratch = ctx.out_dir / f".rank{rank}" / key if rank else None
     return ctx.models.get_or_train(key, lambda tmp: train_model(ctx, fusion, augment, tmp, key), scratch)
 
 
@@ -544,18 +555,15 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int]:
 # files
 
 
-def _finished(out_dir: Path, record: dict) -> dict | None:
+def _finished(out_dir: Path, record: JobRecord) -> JobRecord | None:
     """The previous result of this very job (same resolved config), so a rerun sweep skips it."""
-    path = out_dir / "metrics.json"
-    if not path.is_file():
-        return None
     try:
-        previous = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+        previous = JobRecord.read(out_dir)
+    except RecordError:
         return None
+
     def job(config) -> dict:  # sweep.* says how the sweep ends, not what the job computes
         return {k: v for k, v in (config or {}).items() if k != "sweep"}
 
-    same = job(previous.get("config")) == job(json.loads(json.dumps(strict_json(record["config"]),
-                                                                    default=json_default)))
-    return previous if previous.get("status") == "ok" and same else None
+    same = job(previous.config) == job(json.loads(json.dumps(strict_json(record.config), default=json_default)))
+    return previous if previous.status == "ok" and same else None

@@ -1,5 +1,5 @@
-"""Small helpers shared by the entry modules: strict JSON files, the code's git commit, the
-process rank before Lightning sets up, the config directory."""
+"""Small helpers shared by the entry modules: strict JSON files, the code's git commit, the config
+directory, the max_samples cut, the progress bar."""
 
 from __future__ import annotations
 
@@ -50,20 +50,6 @@ def git_commit() -> str:
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-
-
-def process_rank() -> int:
-    """This process's global rank in a DDP job before Lightning sets up (0 when not distributed).
-
-    Lightning starts ranks > 0 by re-running the same command (LOCAL_RANK set); SLURM starts
-    every task itself (SLURM_PROCID); torchrun sets RANK.
-    """
-    for var in ("RANK", "SLURM_PROCID", "LOCAL_RANK"):
-        if os.environ.get(var, "").isdigit() and int(os.environ[var]) > 0:
-            if var == "SLURM_PROCID" and int(os.environ.get("SLURM_NTASKS", "1")) <= 1:
-                continue
-            return int(os.environ[var])
-    return 0
 
 
 def split_keys(reader, max_samples, splits=("train", "val")) -> dict[str, list[str]]:

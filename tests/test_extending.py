@@ -57,7 +57,7 @@ def test_a_step_outside_the_package_sweeps_and_reports(tmp_path):
     assert all(r["status"] == "ok" for r in records), [r.get("error") for r in records]
     assert {r["config"]["fusion"]["label"] for r in records} == {"gated sum", "conv_se"}
 
-    run_cli([str(sweep)], tmp_path / "out", module="fusionlab.report")
+    run_cli(["report", str(sweep)], tmp_path / "out", module="fusionlab.analysis")
     md = (sweep / "grid.md").read_text()
     rows = [line.split("|")[1].strip() for line in md.splitlines() if line.startswith("| ")][1:]
     assert [r for r in rows if r] == ["gated sum", "conv_se"]  # its label, in its table order

@@ -18,11 +18,14 @@ import pytest
 from conftest import REPO, run_cli
 from filelock import FileLock
 from hydra import compose, initialize_config_dir
-from test_report import make_job
+from test_analysis_report import make_job
 
-from fusionlab import experiment, report
+from fusionlab import experiment
+from fusionlab.analysis import sweep
+from fusionlab.analysis.cli import main as analysis_main
 from fusionlab.cli import CONFIG_DIR
 from fusionlab.eval.__main__ import main as eval_main
+from fusionlab.records import JobRecord
 
 SMOKE = ["experiment=smoke", "fusion=lidar_only"]
 
@@ -99,6 +102,26 @@ def test_metrics_json_is_strict_json(trained):
     out, _, _ = trained
     doc = strict_json((out / "jobs" / "first" / "metrics.json").read_text())
     assert doc["status"] == "ok" and "per_class" in doc["metrics"]
+
+
+def test_a_real_job_record_reads_back_through_the_schema(trained, tmp_path):
+    """What experiment writes is what analysis reads: every schema field is written by a job."""
+    out, key, _ = trained
+    job = out / "jobs" / "first"
+    doc = strict_json((job / "metrics.json").read_text())
+    rec = JobRecord.read(job)
+    assert rec.to_json() == doc  # nothing written outside the schema
+    fields = set(JobRecord.__dataclass_fields__)
+    assert set(doc) == fields - {"error", "traceback"}
+    assert rec.trained == [key] and rec.machine["cpu_count"] >= 1 and rec.timing["eval_s"] > 0
+    row = sweep.read_job(out / "jobs", job)
+    assert row["status"] == "ok" and row["mAP"] == doc["metrics"]["mAP"]
+    assert row["applied.points_fraction_kept_mean"] == doc["applied"]["points_fraction_kept_mean"] == 1.0
+    assert row["num_val_samples"] == doc["num_val_samples"] and row["_machine"] == doc["machine"]
+
+    failed = experiment.run(compose_in(tmp_path, "seed=abc"), tmp_path / "job")
+    assert set(failed) == fields - {"metrics", "applied", "num_val_samples", "checkpoint", "trained"}
+    assert JobRecord.read(tmp_path / "job").error == failed["error"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -201,17 +224,17 @@ def test_config_errors_are_recorded_in_one_line_naming_the_key(tmp_path, overrid
 def test_report_refuses_a_metric_typo_and_never_shrinks_the_grid(tmp_path, capsys):
     for i, (fusion, corruption) in enumerate([("ours", "none"), ("ours", "rot3"), ("add", "none")]):
         make_job(tmp_path, i, fusion, corruption)
-    assert report.main([str(tmp_path), "--no-plot", "--quiet"]) == 0
+    assert analysis_main(["report", str(tmp_path), "--no-plot", "--quiet"]) == 0
     grid = {p.name: p.read_bytes() for p in tmp_path.glob("grid.*")}
-    assert report.main([str(tmp_path), "--metrics", "mAPP", "--no-plot"]) == 2
+    assert analysis_main(["report", str(tmp_path), "--metrics", "mAPP", "--no-plot"]) == 2
     err = capsys.readouterr().err
     assert "mAPP" in err and "mAP" in err.replace("mAPP", "") and "NDS" in err
     for name in sorted(tmp_path.glob("2_*")):
         (name / "metrics.json").unlink()  # a job lost: fewer finished cells than the grid holds
-    assert report.main([str(tmp_path), "--no-plot", "--quiet"]) == 2
+    assert analysis_main(["report", str(tmp_path), "--no-plot", "--quiet"]) == 2
     assert "3 finished cells" in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in tmp_path.glob("grid.*")} == grid
-    assert report.main([str(tmp_path), "--no-plot", "--quiet", "--force"]) == 0
+    assert analysis_main(["report", str(tmp_path), "--no-plot", "--quiet", "--force"]) == 0
     assert (tmp_path / "grid.md").read_bytes() != grid["grid.md"]
 
 

@@ -5,3 +5,4 @@ misalign: {trans: 0.1, rot: 1.0, space: metric} # trans: metres, rot: degrees, a
 # seed tag of the per-sample draws; 'misalign' = exactly the noise the evaluation under
 # trans10_rot1 draws for the same sample, as in the authors' code
 purpose: misalign
+label: aug   # what the reports append to the step's label: "ours + aug"

@@ -10,3 +10,6 @@ tick: '4'
 family: beams
 severity: 2  # position on the family's axis
 clean_tick: '32'  # the clean column's tick on that axis
+family_title: 'LiDAR layer removal'  # the family's figure panel title
+family_tex: 'LiDAR layers'  # its LaTeX column group
+family_order: 2  # column group order (lower first; families without one come last)

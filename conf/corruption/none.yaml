@@ -7,3 +7,6 @@ points: {keep: null}                             # fraction of points kept per s
 label: 'None'
 tex: 'None'
 family: clean
+family_title: 'Clean'  # the family's figure panel title
+family_tex: 'Clean'  # its LaTeX column group
+family_order: 0  # column group order (lower first; families without one come last)

@@ -10,3 +10,6 @@ tick: '90%'
 family: points
 severity: 1  # position on the family's axis
 clean_tick: '100%'  # the clean column's tick on that axis
+family_title: 'LiDAR point reduction'  # the family's figure panel title
+family_tex: 'LiDAR points'  # its LaTeX column group
+family_order: 3  # column group order (lower first; families without one come last)

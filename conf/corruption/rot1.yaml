@@ -10,3 +10,6 @@ tick: '1°'
 family: misalignment
 severity: 3  # position on the family's axis
 clean_tick: 'None'  # the clean column's tick on that axis
+family_title: 'Camera-LiDAR misalignment'  # the family's figure panel title
+family_tex: 'Misalignment'  # its LaTeX column group
+family_order: 1  # column group order (lower first; families without one come last)

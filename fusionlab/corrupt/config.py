@@ -28,12 +28,13 @@ from .lidar import BEAM_TABLES, reduce_points, remove_beams
 from .misalignment import SPACES, misalign
 
 CORRUPTION_KEYS = {"name", "misalign", "beams", "points"}
-LABEL_KEYS = {"label", "tex", "tick", "family", "severity", "clean_tick"}
+LABEL_KEYS = {"label", "tex", "tick", "family", "severity", "clean_tick", "family_title", "family_tex",
+              "family_order"}
 """Keys of a corruption node that only the reports read (how its column is named and placed)."""
 MISALIGN_KEYS = {"trans", "rot", "space"}
 BEAMS_KEYS = {"keep", "sensor"}
 POINTS_KEYS = {"keep"}
-AUGMENT_KEYS = {"name", "epochs", "misalign", "purpose"}
+AUGMENT_KEYS = {"name", "epochs", "misalign", "purpose", "label"}
 
 
 def _plain(cfg: Any, where: str) -> dict:

@@ -1,4 +1,4 @@
-"""docs/results.md generation: hand-made sweeps (one per seed) -> checks, claims and document."""
+"""fusionlab.analysis claims and document: hand-made sweeps (one per seed) -> checks, claims, results.md."""
 
 from __future__ import annotations
 
@@ -12,8 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from fusionlab import report, results
-from fusionlab.results import FAIL, INCONCLUSIVE, NOT_REPRODUCED, PASS, REPRODUCED, UNCLEAR
+from fusionlab.analysis import claims as judge
+from fusionlab.analysis import document, report
+from fusionlab.analysis.claims import FAIL, INCONCLUSIVE, NOT_REPRODUCED, PASS, REPRODUCED, UNCLEAR
+from fusionlab.analysis.sweep import sweep_command
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -90,7 +92,7 @@ def make_sweep(root: Path, kind: str, values: dict[tuple[str, str], float], seed
             (job / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
             if (method, corruption) in skip:
                 continue
-            doc = {"status": "ok", "git_commit": commit,
+            doc = {"status": "ok", "git_commit": commit, "config": {},
                    "choices": {"data": "synthetic", "backbone": "small", "fusion": fusion,
                                "corruption": corruption, "augment": augment, "seed": seed},
                    "timing": {"train_s": train_s if corruption == "none" else 0.0,
@@ -118,8 +120,8 @@ def make_world(tmp: Path, world, offsets=(-0.5, 0.0, 0.5), kinds=("misalignment"
 
 
 def grids(dirs):
-    return (results.load_grid("misalignment", dirs.get("misalignment", [])),
-            results.load_grid("robustness", dirs.get("robustness", [])))
+    return (judge.load_grid("misalignment", dirs.get("misalignment", [])),
+            judge.load_grid("robustness", dirs.get("robustness", [])))
 
 
 def verdicts(items) -> dict[str, str]:
@@ -131,11 +133,11 @@ def test_good_world_passes_everything_with_mean_std(tmp_path):
     assert mis.seeds == [0, 1, 2] and rob.seeds == [0, 1, 2]
     s = mis.stat(mis.method("conv_se"), "none")
     assert (round(s.mean, 6), round(s.std, 6), s.n) == (55.0, 0.5, 3)
-    assert verdicts(results.sensor_checks(mis, rob)) == {"a": PASS, "b": PASS, "c": PASS}
-    claims = verdicts(results.paper_claims(mis, rob))
+    assert verdicts(judge.sensor_checks(mis, rob)) == {"a": PASS, "b": PASS, "c": PASS}
+    claims = verdicts(judge.paper_claims(mis, rob))
     assert claims == {"clean": REPRODUCED, "robust": REPRODUCED, "aug": REPRODUCED,
                       "concat": REPRODUCED}
-    text = results.render(mis, rob, tmp_path / "img", tmp_path / "results.md")
+    text = document.render(mis, rob, tmp_path / "img", tmp_path / "results.md")
     assert "| conv_se | mAP | <u>55.00 ± 0.50</u> |" in text  # second to ours + aug 55.50
     assert "ΔmAP" in text and "Cells with several seeds show mean ± sample std" in text
     assert "None: every expected cell has a finished job" in text
@@ -143,14 +145,14 @@ def test_good_world_passes_everything_with_mean_std(tmp_path):
 
 def test_bad_world_fails_everything(tmp_path):
     mis, rob = grids(make_world(tmp_path, bad_world()))
-    checks = {v.key: v for v in results.sensor_checks(mis, rob)}
+    checks = {v.key: v for v in judge.sensor_checks(mis, rob)}
     assert {k: v.verdict for k, v in checks.items()} == {"a": FAIL, "b": FAIL, "c": FAIL}
     b = "\n".join(checks["b"].lines)
     assert "loss at trans100: 55.00 − 53.00 = 2.00 points" in b and "too small" in b
     assert "loss(trans10) = 4.00 <= loss(trans100) = 2.00 + tol 1.00 (2 x seed std)" in b
     assert "violated" in b and "loss(rot1)" in b and b.count("violated") == 1
     assert "lidar_only: 18.00 / 45.00 = 40.0% kept" in checks["c"].lines[0]
-    claims = {v.key: v for v in results.paper_claims(mis, rob)}
+    claims = {v.key: v for v in judge.paper_claims(mis, rob)}
     assert {k: v.verdict for k, v in claims.items()} == {
         "clean": NOT_REPRODUCED, "robust": NOT_REPRODUCED, "aug": NOT_REPRODUCED,
         "concat": NOT_REPRODUCED}
@@ -165,11 +167,11 @@ def test_one_seed_rules(tmp_path):
     mis_v[("ours", "none")] = 54.5       # conv_se ahead by 0.5 < 1 point: inconclusive
     mis_v[("conv_se", "trans10")] = 55.0 - 11.4  # loss 11.4 vs trans100's 11.0: within 0.5
     mis, rob = grids(make_world(tmp_path, w, offsets=(0.0,)))
-    checks = {v.key: v for v in results.sensor_checks(mis, rob)}
+    checks = {v.key: v for v in judge.sensor_checks(mis, rob)}
     assert checks["a"].verdict == INCONCLUSIVE and "one seed" in checks["a"].summary
     assert checks["b"].verdict == PASS
     assert "+ tol 0.50 (one seed): ok" in "\n".join(checks["b"].lines)
-    claims = {v.key: v for v in results.paper_claims(mis, rob)}
+    claims = {v.key: v for v in judge.paper_claims(mis, rob)}
     assert claims["clean"].verdict == UNCLEAR
     assert "threshold 1.00 (one seed)" in claims["clean"].summary
     assert claims["concat"].verdict == REPRODUCED  # 3 points > 1
@@ -178,8 +180,8 @@ def test_one_seed_rules(tmp_path):
     worse["robustness"][("conv_se", "none")] = 47.0  # 2 points over lidar_only
     worse["misalignment"][("conv_se", "trans10")] = 55.0 - 11.6  # 0.6 over: violated
     mis, rob = grids(make_world(tmp_path / "worse", worse, offsets=(0.0,)))
-    assert verdicts(results.sensor_checks(mis, rob))["a"] == FAIL
-    assert verdicts(results.sensor_checks(mis, rob))["b"] == FAIL
+    assert verdicts(judge.sensor_checks(mis, rob))["a"] == FAIL
+    assert verdicts(judge.sensor_checks(mis, rob))["b"] == FAIL
 
 
 def test_seed_noise_decides(tmp_path):
@@ -187,10 +189,10 @@ def test_seed_noise_decides(tmp_path):
     w = good_world()
     w["robustness"][("lidar_only", "none")] = 51.0  # conv_se only 4 ahead: >= 3 but < 2 std
     mis, rob = grids(make_world(tmp_path, w, offsets=(-3.0, 0.0, 3.0)))
-    a = results.check_fusion_helps(rob)
+    a = judge.check_fusion_helps(rob)
     assert a.verdict == FAIL and "within 2 x seed std" in a.summary
     assert "2 x seed std = 6.00" in a.lines[0]
-    claims = {v.key: v for v in results.paper_claims(mis, rob)}
+    claims = {v.key: v for v in judge.paper_claims(mis, rob)}
     assert claims["clean"].verdict == UNCLEAR  # 2 points < 6
     assert "threshold 6.00 (2 x pooled seed std, n=3)" in claims["clean"].summary
     assert claims["aug"].verdict == UNCLEAR and claims["concat"].verdict == UNCLEAR
@@ -202,13 +204,13 @@ def test_check_c_reports_each_fusion_model(tmp_path):
     w = good_world()
     w["robustness"][("conv_se", "layers1")] = 0.1 * 55.0  # conv_se keeps less than lidar_only
     mis, rob = grids(make_world(tmp_path, w, kinds=("robustness",)))
-    c = results.check_lidar_degradation(rob)
+    c = judge.check_lidar_degradation(rob)
     assert c.verdict == PASS and "ours keep more" in c.summary
     assert any(line.startswith("conv_se:") and "<= lidar_only" in line for line in c.lines)
     assert any(line.startswith("ours:") and "> lidar_only" in line for line in c.lines)
     w["robustness"][("ours", "layers1")] = 0.1 * 53.0
     mis, rob = grids(make_world(tmp_path / "both", w, kinds=("robustness",)))
-    c = results.check_lidar_degradation(rob)
+    c = judge.check_lidar_degradation(rob)
     assert c.verdict == FAIL and "no fusion model keeps more" in c.summary
 
 
@@ -217,9 +219,9 @@ def test_missing_grid_and_cells_are_reported_not_fatal(tmp_path):
                       skip=(("ours_aug", "rot3"),), fail=(("fc", "trans10"),))
     mis, rob = grids(dirs)
     assert rob is None
-    checks = verdicts(results.sensor_checks(mis, rob))
+    checks = verdicts(judge.sensor_checks(mis, rob))
     assert checks == {"a": INCONCLUSIVE, "b": PASS, "c": INCONCLUSIVE}
-    claims = {v.key: v for v in results.paper_claims(mis, rob)}
+    claims = {v.key: v for v in judge.paper_claims(mis, rob)}
     # Every misalignment column supports augmentation, but rot3 and the robustness grid
     # are not there to judge.
     assert claims["aug"].verdict == UNCLEAR
@@ -227,7 +229,7 @@ def test_missing_grid_and_cells_are_reported_not_fatal(tmp_path):
     assert "no robustness grid" in claims["aug"].summary
     assert claims["robust"].verdict == UNCLEAR  # fc left out: it might be the most robust
     out = tmp_path / "docs" / "results.md"
-    results.write_results(dirs["misalignment"], [], out)
+    document.write_results(dirs["misalignment"], [], out)
     text = out.read_text()
     assert "No robustness sweep was given (`--robustness`)" in text
     assert "- robustness: no sweep given" in text
@@ -240,15 +242,15 @@ def test_missing_grid_and_cells_are_reported_not_fatal(tmp_path):
 
 def test_empty_sweep_and_no_sweep(tmp_path):
     (tmp_path / "empty").mkdir()
-    mis = results.load_grid("misalignment", [tmp_path / "empty"])
+    mis = judge.load_grid("misalignment", [tmp_path / "empty"])
     assert mis.table is None
-    text = results.render(mis, None, tmp_path / "img", tmp_path / "r.md")
+    text = document.render(mis, None, tmp_path / "img", tmp_path / "r.md")
     assert "hold no job yet" in text and "- misalignment: no job found" in text
-    assert {v.verdict for v in results.paper_claims(mis, None)} == {UNCLEAR}
+    assert {v.verdict for v in judge.paper_claims(mis, None)} == {UNCLEAR}
     with pytest.raises(ValueError, match="at least one sweep"):
-        results.write_results([], [], tmp_path / "r.md")
+        document.write_results([], [], tmp_path / "r.md")
     with pytest.raises(FileNotFoundError, match="sweep directory not found"):
-        results.load_grid("robustness", [tmp_path / "nope"])
+        judge.load_grid("robustness", [tmp_path / "nope"])
 
 
 def test_provenance_header(tmp_path):
@@ -260,7 +262,7 @@ def test_provenance_header(tmp_path):
             os.utime(path, (1_000_000 + 10 * k + 5000 * i,) * 2)
         os.utime(sweep / "multirun.yaml", (1_000_000 - 600 + 5000 * i,) * 2)
     mis, _ = grids(dirs)
-    text = results.render(mis, None, tmp_path / "img", tmp_path / "results.md", command="CMD")
+    text = document.render(mis, None, tmp_path / "img", tmp_path / "results.md", command="CMD")
     assert "```\nCMD\n```" in text
     for seed in (0, 1):
         assert (f"python -m fusionlab -m experiment=misalignment_grid seed={seed} "
@@ -278,7 +280,7 @@ def test_provenance_header(tmp_path):
 
     recorded = make_sweep(tmp_path / "rec", "misalignment", good_world()["misalignment"], 0,
                           machine={"cpu": "TestCPU 9000", "cpu_count": 2})
-    text = results.render(results.load_grid("misalignment", [recorded]), None,
+    text = document.render(judge.load_grid("misalignment", [recorded]), None,
                           tmp_path / "img", tmp_path / "results.md")
     assert "Recorded by the jobs themselves" in text
     assert "- 48 jobs: cpu TestCPU 9000, cpu_count 2" in text
@@ -295,7 +297,7 @@ def test_wall_time_from_recorded_timestamps_not_mtimes(tmp_path):
         path.write_text(json.dumps(doc))
         os.utime(path, (9_000_000,) * 2)  # as if just checked out
     os.utime(sweep / "multirun.yaml", (9_000_000,) * 2)
-    text = results.render(results.load_grid("misalignment", [sweep]), None, tmp_path / "img",
+    text = document.render(judge.load_grid("misalignment", [sweep]), None, tmp_path / "img",
                           tmp_path / "results.md")
     row = next(ln for ln in text.splitlines() if "`misalignment_seed0` |" in ln)
     # 48 jobs finish 10 s apart: 470 s first to last, 473 s from the first job's start.
@@ -310,7 +312,7 @@ def test_duplicate_seed_across_pooled_sweeps_counted_once(tmp_path):
     w = good_world()["misalignment"]
     a = make_sweep(tmp_path / "a" / "sweep", "misalignment", w, 0)
     b = make_sweep(tmp_path / "b" / "sweep", "misalignment", w, 0, offset=5.0)
-    mis = results.load_grid("misalignment", [a, b])
+    mis = judge.load_grid("misalignment", [a, b])
     s = mis.stat(mis.method("conv_se"), "none")
     assert (round(s.mean, 6), s.n) == (55.0, 1)
     assert any(i.startswith("duplicate: conv_se / none (seed 0)") for i in mis.table.issues)
@@ -320,7 +322,7 @@ def test_cli_writes_document_and_images(tmp_path):
     dirs = make_world(tmp_path, good_world())
     out = tmp_path / "docs" / "results.md"
     env = dict(os.environ, OMP_NUM_THREADS="1", MPLBACKEND="Agg")
-    args = [sys.executable, "-m", "fusionlab.results", "--misalignment",
+    args = [sys.executable, "-m", "fusionlab.analysis", "results", "--misalignment",
             *map(str, dirs["misalignment"]), "--robustness", *map(str, dirs["robustness"]),
             "--out", str(out), "--img-dir", str(tmp_path / "docs" / "figs")]
     proc = subprocess.run(args, capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
@@ -330,14 +332,15 @@ def test_cli_writes_document_and_images(tmp_path):
     assert links == ["figs/misalignment.png", "figs/robustness.png"]
     for link in links:
         assert (out.parent / link).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "python -m fusionlab.results --misalignment" in text
+    assert "python -m fusionlab.analysis results --misalignment" in text
     assert text.count("**PASS**") == 3 and text.count("**reproduced**") == 4
     assert "torch threads 1 (OMP_NUM_THREADS=1)" in text
+    # the command earlier documents print, a shim for the same command line
     bad = subprocess.run([sys.executable, "-m", "fusionlab.results", "--robustness",
                           str(tmp_path / "nope"), "--out", str(tmp_path / "x.md")],
                          capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
     assert bad.returncode == 2 and "sweep directory not found" in bad.stderr
-    none = subprocess.run([sys.executable, "-m", "fusionlab.results", "--out",
+    none = subprocess.run([sys.executable, "-m", "fusionlab.analysis", "results", "--out",
                            str(tmp_path / "x.md")],
                           capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
     assert none.returncode == 2 and "at least one sweep" in none.stderr
@@ -346,14 +349,14 @@ def test_cli_writes_document_and_images(tmp_path):
 
 def test_command_line_value_of_a_swept_key_is_what_was_swept(tmp_path):
     # ``method=lidar_only,conv_se`` on the command line replaces the experiment's method list.
-    sweep = tmp_path / "narrow"
-    sweep.mkdir()
-    (sweep / "multirun.yaml").write_text(json.dumps({"hydra": {
+    narrow = tmp_path / "narrow"
+    narrow.mkdir()
+    (narrow / "multirun.yaml").write_text(json.dumps({"hydra": {
         "sweeper": {"params": {"method": "add,concat,conv_se", "corruption": "none,rot3"}},
         "overrides": {"hydra": ["hydra.mode=MULTIRUN"],
                       "task": ["experiment=misalignment_grid", "method=lidar_only,conv_se"]},
     }}))
-    command, _, params = results.sweep_command(sweep)
+    command, _, params = sweep_command(narrow)
     assert command == "python -m fusionlab -m experiment=misalignment_grid method=lidar_only,conv_se"
     assert params == {"method": "lidar_only,conv_se", "corruption": "none,rot3"}
 
@@ -364,6 +367,6 @@ def test_best_step_is_not_claimed_when_paper_steps_are_missing(tmp_path):
     skip = tuple((m, c) for m in others for c in MIS_CORRS)
     dirs = make_world(tmp_path, good_world(), kinds=("misalignment",), skip=skip)
     mis, _ = grids(dirs)
-    clean = results.claim_conv_se_best_clean(mis)
+    clean = judge.claim_conv_se_best_clean(mis)
     assert clean.verdict == UNCLEAR
     assert "not in the grid: add, concat, fc, conv, conv_encdec" in clean.summary

@@ -1,17 +1,10 @@
-"""Hydra callback: write the sweep's tables and plot when a multirun ends.
+"""Hydra callback: write the sweep's grid files when a multirun ends.
 
-Wire it in ``conf/config.yaml``::
-
-    hydra:
-      callbacks:
-        report:
-          _target_: fusionlab.sweep_callback.ReportCallback
-          delta: false
-
-A report problem must never turn a finished sweep into a failed command, so every report error
-is logged, not raised; ``python -m fusionlab.report SWEEP_DIR`` redoes the report on demand.
-A job that did not finish does: after the grid files are written the command exits 1 naming
-those cells, unless ``sweep.allow_failures=true``.
+Wired in ``conf/config.yaml`` (``hydra.callbacks.report``). A report problem must never turn a
+finished sweep into a failed command, so every report error is logged, not raised;
+``python -m fusionlab.analysis report SWEEP_DIR`` redoes it. A job that did not finish does:
+after the grid files are written the command exits 1 naming those cells, unless
+``sweep.allow_failures=true``.
 """
 
 from __future__ import annotations
@@ -24,11 +17,14 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from .report import write_report
+from .sweep import collect, describe
+
 log = logging.getLogger(__name__)
 
 
 class ReportCallback(Callback):
-    """Calls :func:`fusionlab.report.write_report` on ``hydra.sweep.dir`` after the last job."""
+    """Calls :func:`fusionlab.analysis.report.write_report` on ``hydra.sweep.dir`` after the last job."""
 
     def __init__(
         self, delta: bool = False, metrics: Sequence[str] = ("mAP", "NDS"), plot: bool = True
@@ -39,8 +35,6 @@ class ReportCallback(Callback):
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         try:
-            from fusionlab.report import write_report
-
             sweep_dir = Path(str(config.hydra.sweep.dir))
             paths = write_report(
                 sweep_dir, metrics=self.metrics, delta=self.delta, plot=self.plot, echo=True
@@ -50,7 +44,7 @@ class ReportCallback(Callback):
             log.error("fusionlab sweep report not written: %s", err)
         except Exception:  # noqa: BLE001 - a report bug must not fail a finished sweep
             log.exception(
-                "fusionlab sweep report failed; rerun it with `python -m fusionlab.report "
+                "fusionlab sweep report failed; rerun it with `python -m fusionlab.analysis report "
                 "SWEEP_DIR` once fixed"
             )
         if not OmegaConf.select(config, "sweep.allow_failures", default=False):
@@ -59,14 +53,12 @@ class ReportCallback(Callback):
 
 def exit_unless_all_ok(sweep_dir) -> None:
     """SystemExit (status 1) naming every job of the sweep that failed or did not finish."""
-    from fusionlab.report import _describe, collect
-
     try:
         rows = collect(Path(str(sweep_dir)))
     except Exception:  # noqa: BLE001 - nothing readable: the report error above says why
         return
     bad = [r for r in rows if r["status"] != "ok"]
     if bad:
-        lines = "\n".join(f"  {_describe(r)}" for r in bad)
+        lines = "\n".join(f"  {describe(r)}" for r in bad)
         raise SystemExit(f"fusionlab: {len(bad)} of {len(rows)} jobs in {sweep_dir} did not finish "
                          f"(the grid files mark them; sweep.allow_failures=true exits 0):\n{lines}")

@@ -1,4 +1,4 @@
-"""Sweep aggregation: hand-made sweep directories -> grid.csv / .md / .tex / .png."""
+"""fusionlab.analysis.report: hand-made sweep directories -> grid.csv / .md / .tex / .png."""
 
 from __future__ import annotations
 
@@ -15,8 +15,12 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from fusionlab import report
-from fusionlab.sweep_callback import ReportCallback
+from fusionlab.analysis import labels, report, sweep
+from fusionlab.analysis.callback import ReportCallback
+from fusionlab.analysis.labels import Method
+from fusionlab.analysis.plot import plot_grid
+from fusionlab.analysis.render import format_latex, format_markdown
+from fusionlab.analysis.table import MISSING, build_table
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -126,15 +130,16 @@ def mark_of(md_cell: str) -> str:
 
 
 def test_paper_table_layout_and_marks(tmp_path):
-    rows = report.collect(paper_sweep(tmp_path))
-    table = report.build_table(rows)
-    assert table.methods == PAPER_METHODS
+    rows = sweep.collect(paper_sweep(tmp_path))
+    table = build_table(rows)
+    assert [table.label(m) for m in table.methods] == PAPER_METHODS
+    assert table.methods[-1] == Method("ours", "last_epoch_noise")  # a key, not a parsed label
     assert table.corruptions == CORRS
-    header, body = parse_md(report.format_markdown(table))
+    header, body = parse_md(format_markdown(table))
     assert header[:3] == ["Method", "Metric", "none"]
     assert [h.split()[0] for h in header[2:]] == CORRS
     assert list(body) == [(m, k) for m in PAPER_METHODS for k in ("mAP", "NDS")]
-    tex = parse_tex(report.format_latex(table))
+    tex = parse_tex(format_latex(table))
     assert list(tex) == list(body)
     for (fusion, augment), (maps, ndss) in PAPER.items():
         method = fusion if augment == "none" else f"{fusion} + aug"
@@ -151,8 +156,8 @@ def test_paper_table_layout_and_marks(tmp_path):
 
 
 def test_latex_is_booktabs_and_escaped(tmp_path):
-    table = report.build_table(report.collect(paper_sweep(tmp_path)))
-    tex = report.format_latex(table, delta=True)
+    table = build_table(sweep.collect(paper_sweep(tmp_path)))
+    tex = format_latex(table, delta=True)
     for token in (r"\toprule", r"\midrule", r"\bottomrule", r"\begin{tabular}{ll" + "r" * 6 + "}"):
         assert token in tex
     assert r"conv\_se &" in tex and "conv_se &" not in tex
@@ -169,7 +174,7 @@ def test_latex_is_booktabs_and_escaped(tmp_path):
 def test_latex_family_header_spans_all_columns(tmp_path):
     for num, corr in enumerate(["none", "rot3", "layers4", "points50", "custom"]):
         make_job(tmp_path, num, "ours", corr)
-    tex = report.format_latex(report.build_table(report.collect(tmp_path)))
+    tex = format_latex(build_table(sweep.collect(tmp_path)))
     lines = tex.splitlines()
     top = lines.index(r"\toprule")
     spans = [int(n) for n in re.findall(r"\\multicolumn\{(\d+)\}", lines[top + 1])]
@@ -181,7 +186,7 @@ def test_latex_family_header_spans_all_columns(tmp_path):
 
 def test_corruption_order_known_then_unknown():
     names = ["zebra", "points50", "rot3", "layers1", "none", "alpha", "trans10", "layers16"]
-    assert report.corruption_order(names) == [
+    assert labels.corruption_order(names) == [
         "none", "trans10", "rot3", "layers16", "layers1", "points50", "alpha", "zebra"]
 
 
@@ -195,14 +200,14 @@ def test_labels_come_from_the_job_records(tmp_path):
         config = {"fusion": step if fusion == "gated" else {"name": fusion},
                   "corruption": fog if corruption == "fog2" else {"name": "none"}}
         make_job(tmp_path, num, fusion, corruption, extra={"config": config})
-    table = report.build_table(report.collect(tmp_path))
-    assert table.methods == ["gated sum", "conv_se"]  # order 3 before conv_se's 7
+    table = build_table(sweep.collect(tmp_path))
+    assert [table.label(m) for m in table.methods] == ["gated sum", "conv_se"]  # order 3 before conv_se's 7
     assert table.corruptions == ["none", "fog2"] and table.corruption("fog2")["family"] == "weather"
-    assert "fog2 (fog 2)" in report.format_markdown(table).splitlines()[0]
-    tex = report.format_latex(table)
+    assert "fog2 (fog 2)" in format_markdown(table).splitlines()[0]
+    tex = format_latex(table)
     assert "a gated sum" in tex and r"fog$_2$" in tex and r"\textbf{weather}" in tex
-    report.plot_grid(table, tmp_path / "grid.png")
-    assert report.family_members("misalignment") == ["trans10", "trans100", "rot1", "rot3", "trans10_rot1"]
+    plot_grid(table, tmp_path / "grid.png")
+    assert labels.family_members("misalignment") == ["trans10", "trans100", "rot1", "rot3", "trans10_rot1"]
 
 
 def test_mean_std_over_three_seeds(tmp_path):
@@ -210,16 +215,16 @@ def test_mean_std_over_three_seeds(tmp_path):
         make_job(tmp_path, seed, "ours", "none", seed=seed, mAP=m, NDS=n)
         make_job(tmp_path, 10 + seed, "conv_se", "none", seed=seed, mAP=0.40 + seed / 100, NDS=0.5)
     make_job(tmp_path, 20, "ours", "rot3", seed=0, mAP=0.45, NDS=0.55)  # one seed only
-    table = report.build_table(report.collect(tmp_path))
-    _, body = parse_md(report.format_markdown(table))
+    table = build_table(sweep.collect(tmp_path))
+    _, body = parse_md(format_markdown(table))
     assert body[("ours", "mAP")] == ["**52.00 ± 2.00**", "45.00"]
     assert body[("ours", "NDS")] == ["**61.00 ± 1.00**", "55.00"]
     assert body[("conv_se", "mAP")][0] == "<u>41.00 ± 1.00</u>"
     assert body[("conv_se", "NDS")][0] == "<u>50.00 ± 0.00</u>"
     # rot3 has a single method: nothing to rank, no marks; conv_se has no job there.
-    assert body[("conv_se", "mAP")][1] == report.MISSING
+    assert body[("conv_se", "mAP")][1] == MISSING
     assert any("conv_se / rot3: no job" in i for i in table.issues)
-    assert r"52.00 $\pm$ 2.00" in report.format_latex(table)
+    assert r"52.00 $\pm$ 2.00" in format_latex(table)
 
 
 def test_duplicate_seed_counted_once(tmp_path):
@@ -228,8 +233,8 @@ def test_duplicate_seed_counted_once(tmp_path):
     # Same choices (seed 0) again in another dir, e.g. a rerun into the same sweep.
     (job / "metrics.json").write_text(
         (job / "metrics.json").read_text().replace('"seed": 1', '"seed": 0'))
-    table = report.build_table(report.collect(tmp_path))
-    assert table.cell("ours", "none").n("mAP") == 1
+    table = build_table(sweep.collect(tmp_path))
+    assert table.cell(Method("ours"), "none").n("mAP") == 1
     assert any(i.startswith("duplicate:") for i in table.issues)
 
 
@@ -244,9 +249,9 @@ def test_failed_and_missing_cells_are_marked(tmp_path, capsys):
     out = capsys.readouterr().out
     _, body = parse_md(paths["md"].read_text())
     assert body[("conv_se", "mAP")][1] == "failed"
-    assert body[("ours", "mAP")][1] == report.MISSING
-    assert body[("ours", "NDS")][1] == report.MISSING
-    assert body[("add", "mAP")] == ["failed", report.MISSING]
+    assert body[("ours", "mAP")][1] == MISSING
+    assert body[("ours", "NDS")][1] == MISSING
+    assert body[("add", "mAP")] == ["failed", MISSING]
     md = paths["md"].read_text()
     assert "### Failed and missing cells" in md
     assert "failed: conv_se / rot3 (seed 0) in 1_" in md and "CUDA out of memory" in md
@@ -272,8 +277,8 @@ def test_missing_job_inferred_from_hydra_records(tmp_path):
         "hydra:\n  runtime:\n    choices:\n      fusion: ours\n      corruption: trans10\n"
         "      augment: last_epoch_noise\n      hydra/launcher: basic\n")
     (job / ".hydra" / "config.yaml").write_text("seed: 2\n")
-    row = next(r for r in report.collect(tmp_path) if r["job"] == "1_custom")
-    assert (row["status"], row["method"], row["corruption"], row["seed"]) == (
+    row = next(r for r in sweep.collect(tmp_path) if r["job"] == "1_custom")
+    assert (row["status"], sweep.label(row), row["corruption"], row["seed"]) == (
         "missing", "ours + aug", "trans10", 2)
 
 
@@ -291,8 +296,8 @@ def test_expected_cells_from_multirun_yaml(tmp_path):
     make_job(tmp_path, 0, "conv_se", "none")
     make_job(tmp_path, 1, "conv_se", "rot3")
     make_job(tmp_path, 2, "ours", "none")  # job 3 (ours, rot3) never started
-    table = report.build_table(report.collect(tmp_path),
-                               expected=report._expected_cells(tmp_path, report.collect(tmp_path)))
+    table = build_table(sweep.collect(tmp_path),
+                               expected=sweep.expected_cells(tmp_path, sweep.collect(tmp_path)))
     assert table.corruptions == ["none", "rot3"]
     assert "missing: ours / rot3: no job in the sweep" in table.issues
 
@@ -316,15 +321,15 @@ def test_method_overrides_as_in_the_grid_configs(tmp_path):
     make_job(tmp_path, 3, "ours", "rot3", "last_epoch_noise", method="ours_aug",
              write_metrics=False)
     make_job(tmp_path, 4, "conv_se", "rot3", method="ours", write_metrics=False)
-    rows = report.collect(tmp_path)
-    assert [r["method"] for r in rows] == ["conv_se", "conv_se", "ours + aug", "ours + aug",
+    rows = sweep.collect(tmp_path)
+    assert [sweep.label(r) for r in rows] == ["conv_se", "conv_se", "ours + aug", "ours + aug",
                                            "ours"]
     assert rows[4]["fusion"] == "ours" and rows[4]["augment"] == "none"
-    table = report.build_table(rows, expected=report._expected_cells(tmp_path, rows))
-    assert table.methods == ["conv_se", "ours", "ours + aug"]
-    _, body = parse_md(report.format_markdown(table))
-    assert body[("ours + aug", "mAP")] == ["<u>56.00</u>", report.MISSING]
-    assert body[("ours", "mAP")] == [report.MISSING, report.MISSING]
+    table = build_table(rows, expected=sweep.expected_cells(tmp_path, rows))
+    assert [table.label(m) for m in table.methods] == ["conv_se", "ours", "ours + aug"]
+    _, body = parse_md(format_markdown(table))
+    assert body[("ours + aug", "mAP")] == ["<u>56.00</u>", MISSING]
+    assert body[("ours", "mAP")] == [MISSING, MISSING]
     assert "missing: ours / none: no job in the sweep" in table.issues
 
 
@@ -333,20 +338,20 @@ def test_varying_extra_override_splits_methods(tmp_path):
         job = make_job(tmp_path, num, "ours", "none", mAP=0.5 + num / 10)
         ov = job / ".hydra" / "overrides.yaml"
         ov.write_text(ov.read_text() + f"- schedule.lr={lr}\n")
-    methods = report.build_table(report.collect(tmp_path)).methods
-    assert methods == ["ours [schedule.lr=0.001]", "ours [schedule.lr=0.01]"]
+    table = build_table(sweep.collect(tmp_path))
+    assert [table.label(m) for m in table.methods] == ["ours [schedule.lr=0.001]", "ours [schedule.lr=0.01]"]
 
 
 def test_delta_row(tmp_path):
     make_job(tmp_path, 0, "conv_se", "none", mAP=0.5400)
     make_job(tmp_path, 1, "conv_se", "layers16", mAP=0.4752)
     make_job(tmp_path, 2, "conv_se", "points90", mAP=0.5400)
-    table = report.build_table(report.collect(tmp_path))
+    table = build_table(sweep.collect(tmp_path))
     assert table.corruptions == ["none", "layers16", "points90"]
-    assert table.delta("conv_se", "layers16") == pytest.approx(-12.0)
-    _, body = parse_md(report.format_markdown(table, delta=True))
+    assert table.delta(Method("conv_se"), "layers16") == pytest.approx(-12.0)
+    _, body = parse_md(format_markdown(table, delta=True))
     assert body[("conv_se", "ΔmAP")] == ["", "-12.0%", "0.0%"]
-    assert ("conv_se", "ΔmAP") not in parse_md(report.format_markdown(table))[1]
+    assert ("conv_se", "ΔmAP") not in parse_md(format_markdown(table))[1]
 
 
 def test_grid_csv_columns(tmp_path):
@@ -373,13 +378,14 @@ def test_cli_writes_all_four_files(tmp_path):
     paper_sweep(tmp_path / "sweep")
     env = dict(os.environ, OMP_NUM_THREADS="1", MPLBACKEND="Agg")
     proc = subprocess.run(
-        [sys.executable, "-m", "fusionlab.report", str(tmp_path / "sweep"), "--delta"],
+        [sys.executable, "-m", "fusionlab.analysis", "report", str(tmp_path / "sweep"), "--delta"],
         capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
     assert proc.returncode == 0, proc.stderr
     for name in ("grid.csv", "grid.md", "grid.tex", "grid.png"):
         assert (tmp_path / "sweep" / name).stat().st_size > 0, name
     assert (tmp_path / "sweep" / "grid.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| conv_se | mAP | **57.20** |" in proc.stdout and "ΔmAP" in proc.stdout
+    # the DESIGN.md command, a shim for the same command line
     empty = subprocess.run([sys.executable, "-m", "fusionlab.report", str(tmp_path / "nope")],
                            capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
     assert empty.returncode == 2 and "sweep directory not found" in empty.stderr
@@ -400,9 +406,10 @@ def test_callback_in_a_real_hydra_multirun(tmp_path):
     """Hydra calls on_multirun_end with ``${now:}`` in sweep.dir: the callback finds the dir."""
     app = tmp_path / "app.py"
     app.write_text(textwrap.dedent("""\
-        import json
         import hydra
         from hydra.core.hydra_config import HydraConfig
+
+        from fusionlab.records import JobRecord
 
         @hydra.main(version_base=None, config_path=None)
         def main(cfg):
@@ -410,14 +417,13 @@ def test_callback_in_a_real_hydra_multirun(tmp_path):
             choices = {"data": "synthetic", "backbone": "small", "fusion": cfg.fusion,
                        "corruption": cfg.corruption, "augment": "none", "seed": 0}
             m = {"mAP": 0.5 if cfg.fusion == "ours" else 0.4, "NDS": 0.5}
-            with open(out + "/metrics.json", "w") as f:
-                json.dump({"status": "ok", "choices": choices, "metrics": m}, f)
+            JobRecord("ok", choices, "abc123", {}, metrics=m).write(out)
 
         main()
         """))
     args = [sys.executable, str(app), "-m", "+fusion=ours,conv_se", "+corruption=none,rot3",
             f"hydra.sweep.dir={tmp_path}/sweeps/${{now:%H-%M-%S-%f}}",
-            "+hydra.callbacks.report._target_=fusionlab.sweep_callback.ReportCallback"]
+            "+hydra.callbacks.report._target_=fusionlab.analysis.callback.ReportCallback"]
     env = dict(os.environ, OMP_NUM_THREADS="1", MPLBACKEND="Agg", PYTHONPATH=str(REPO))
     proc = subprocess.run(args, capture_output=True, text=True, cwd=tmp_path, env=env,
                           timeout=120)
@@ -434,10 +440,40 @@ def test_no_jobs_is_a_clear_error(tmp_path):
         report.write_report(tmp_path)
 
 
-def test_running_status_counts_as_missing_and_extra_scalars_kept(tmp_path):
-    make_job(tmp_path, 0, "ours", "none", extra={"trained": True, "checkpoint": "/c/model.ckpt"})
+def test_rows_hold_what_the_record_schema_reads(tmp_path):
+    make_job(tmp_path, 0, "ours", "none", extra={"trained": ["ours-1"], "checkpoint": "/c/model.ckpt",
+                                                 "not_in_schema": 7})
     make_job(tmp_path, 1, "ours", "rot3", status="running")
-    rows = report.collect(tmp_path)
-    assert rows[0]["trained"] is True and rows[0]["checkpoint"] == "/c/model.ckpt"
+    make_job(tmp_path, 2, "ours", "trans10", extra={"num_val_samples": "eight"})
+    rows = sweep.collect(tmp_path)
+    assert rows[0]["checkpoint"] == "/c/model.ckpt" and "not_in_schema" not in rows[0]
+    assert "trained" not in rows[0]  # a list: in the record, not a grid.csv column
     assert rows[1]["status"] == "missing" and "running" in rows[1]["error"]
     assert "config" not in rows[0] and "traceback" not in rows[1]
+    assert rows[2]["status"] == "failed" and "num_val_samples" in rows[2]["error"]
+
+
+def test_range_and_choice_sweeps_expand_as_hydra_does(tmp_path):
+    (tmp_path / "multirun.yaml").write_text(textwrap.dedent("""\
+        hydra:
+          sweeper:
+            params:
+              fusion: choice(conv_se,ours)
+              seed: range(0,2)
+          overrides:
+            task:
+            - corruption=none,rot3
+        """))
+    make_job(tmp_path, 0, "conv_se", "none")
+    rows = sweep.collect(tmp_path)
+    assert sweep.expected_cells(tmp_path, rows) == {
+        (Method(f), c) for f in ("conv_se", "ours") for c in ("none", "rot3")}
+    assert sweep.load_sweep(tmp_path).expected_jobs == 8  # 4 cells x 2 seeds
+    assert sweep.parse_override("+schedule.lr=1e-3") == ("schedule.lr", "1e-3")  # as typed
+    assert sweep.parse_override("~seed") is None and sweep.parse_override("a=(") is None
+
+
+def test_a_conf_method_without_a_finished_job_is_read_from_its_yaml(tmp_path):
+    make_job(tmp_path, 0, "ours", "none", method="ours_aug", write_metrics=False)
+    (row,) = sweep.collect(tmp_path)
+    assert row["method"] == Method("ours", "last_epoch_noise") and sweep.label(row) == "ours + aug"

@@ -1,0 +1,4 @@
+"""``python -m fusionlab.analysis {report,results} ...``."""
+from .cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,419 @@
+"""The sensor checks (issue 8) and the paper's four claims, each decided by a stated rule.
+
+A verdict names its test: a decisive margin against twice the pooled seed std of the cells that
+decide it, or a fixed threshold when only one seed exists (``RULES_TEXT`` says it in words).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..train.cache import STREAMS
+from .labels import CLEAN, Method, family_members, method_label
+from .sweep import Sweep, finite, load_sweeps, sorted_seeds
+from .table import Stat, Table, build_table, pooled_std, sample_std
+
+SIMPLE_STEPS = ("add", "concat", "fc", "conv")
+PAPER_STEPS = (*SIMPLE_STEPS, "conv_encdec", "conv_se", "ours")  # the steps a claim ranks
+AUGMENTED = "last_epoch_noise"
+
+# Verdict words (sensor checks, then paper claims).
+PASS, FAIL, INCONCLUSIVE = "PASS", "FAIL", "INCONCLUSIVE"
+REPRODUCED, NOT_REPRODUCED, UNCLEAR = "reproduced", "not reproduced", "inconclusive"
+AUG_WORDS = {REPRODUCED: "helps", NOT_REPRODUCED: "hurts", UNCLEAR: "within noise"}
+
+SENSOR_MARGIN = 3.0
+"""mAP points that issue 8 asks for (fusion gain, misalignment loss)."""
+LAYERS1_KEEP = 0.25
+"""Largest fraction of its clean mAP that lidar_only may keep with one LiDAR layer."""
+ONE_SEED_TOLERANCE = 0.5
+"""Monotonicity slack in mAP points when only one seed exists (no std to go by)."""
+ONE_SEED_CLAIM_MARGIN = 1.0
+"""A claim's decisive margin must reach this many mAP points when only one seed exists."""
+
+RULES_TEXT = f"""\
+All numbers are mAP in points (percent), mean over the seeds of a cell. The *seed std* of a
+comparison is the pooled sample std of the two cells compared, sqrt((s1² + s2²) / 2), with
+n = the smaller of their seed counts.
+
+**Sensor checks** (issue 8, item 1):
+
+- (a) *fusion helps*: conv_se clean mAP minus lidar_only and minus camera_only (robustness grid,
+  corruption none) must each be >= {SENSOR_MARGIN:g} points **and** > 2 x seed std. With one
+  seed the std is unknown: INCONCLUSIVE if the {SENSOR_MARGIN:g}-point margins hold, FAIL if not.
+- (b) *misalignment hurts*: conv_se loses >= {SENSOR_MARGIN:g} points (clean minus corrupted
+  mean) at rot3 and at trans100 (misalignment grid), and the loss grows with severity:
+  loss(trans10) <= loss(trans100) + tol and loss(rot1) <= loss(rot3) + tol, where tol = 2 x
+  seed std of the two corrupted cells, or {ONE_SEED_TOLERANCE:g} points with one seed.
+- (c) *LiDAR degradation hurts LiDAR*: lidar_only at layers1 keeps <= {LAYERS1_KEEP:.0%} of its
+  clean mAP, and a fusion model keeps a larger fraction than lidar_only (conv_se and ours are
+  each reported; PASS needs at least one of them).
+
+A check whose cells are missing is INCONCLUSIVE.
+
+**Paper claims**: each claim is decided by one *decisive margin* in its favour (positive) or
+against it (negative). The claim is *inconclusive at this seed count* when |margin| < 2 x the
+pooled seed std of the cells that decide it, or, when only one seed exists, when |margin| <
+{ONE_SEED_CLAIM_MARGIN:g} mAP point; otherwise it is *reproduced* (margin > 0) or *not reproduced*
+(margin < 0). Relative drops are in percent of the clean mAP; their seed std is taken over the
+per-seed drops, and with one seed the {ONE_SEED_CLAIM_MARGIN:g}-point threshold is converted to
+the relative scale of the claim's subject (100 x {ONE_SEED_CLAIM_MARGIN:g} / its clean mAP).
+"""
+
+
+@dataclass
+class Grid:
+    """The sweeps of one kind pooled: their rows and one ``Table``, seeds as mean ± std."""
+
+    kind: str
+    sweeps: list[Sweep]
+    rows: list[dict[str, Any]]
+    table: Table | None
+
+    @property
+    def seeds(self) -> list[Any]:
+        return sorted_seeds(s for sw in self.sweeps for s in sw.seeds)
+
+    def method(self, fusion: str, augment: str = "none") -> Method | None:
+        """The row of (fusion, augment), or None if the grid lacks it."""
+        return None if self.table is None else self.table.find(fusion, augment)
+
+    def label(self, method: Method) -> str:
+        return self.table.label(method) if self.table is not None else method_label(method)
+
+    def stat(self, method: Method | None, corruption: str) -> Stat | None:
+        """mAP points of a cell, None when it holds no finished seed."""
+        return None if self.table is None else self.table.stat(method, corruption)
+
+    def per_seed(self, method: Method | None, corruption: str) -> dict[Any, float]:
+        """seed -> mAP points, first finished job per seed (build_table's duplicate rule)."""
+        out: dict[Any, float] = {}
+        for r in self.rows:
+            if (r["method"] == method and str(r.get("corruption")) == corruption
+                    and r["status"] == "ok" and finite(r.get("mAP"))):
+                out.setdefault(r.get("seed"), 100.0 * float(r["mAP"]))
+        return out
+
+
+def load_grid(kind: str, sweep_dirs: Sequence[str | Path]) -> Grid | None:
+    """Pool the sweeps of one kind (None when none given)."""
+    if not sweep_dirs:
+        return None
+    sweeps = load_sweeps(sweep_dirs)
+    rows = [r for sw in sweeps for r in sw.rows]
+    if not rows:
+        return Grid(kind, sweeps, rows, None)
+    expected = set().union(*(sw.expected for sw in sweeps))
+    return Grid(kind, sweeps, rows, build_table(rows, ("mAP", "NDS"), expected=expected))
+
+
+
+@dataclass
+class Verdict:
+    """One check or claim: its verdict word, a one-line summary and the numbers behind it."""
+
+    key: str
+    title: str
+    verdict: str
+    summary: str
+    lines: list[str] = field(default_factory=list)
+
+
+def _missing(grid: Grid | None, what: str) -> str:
+    if grid is None:
+        return f"no {what} sweep was given"
+    return f"missing in the {what} grid"
+
+
+def _fmt(x: float) -> str:
+    return f"{x:+.2f}" if math.isfinite(x) else "n/a"
+
+
+def check_fusion_helps(rob: Grid | None) -> Verdict:
+    """Issue 8 (a): conv_se clean beats both single-sensor references by >= 3 and > 2 std."""
+    title = "(a) Fusion helps: conv_se clean mAP vs lidar_only and camera_only"
+    if rob is None:
+        return Verdict("a", title, INCONCLUSIVE, "no robustness sweep was given")
+    fused = rob.stat(rob.method("conv_se"), CLEAN)
+    refs = {f: rob.stat(rob.method(f), CLEAN) for f in STREAMS}
+    absent = [n for n, s in [("conv_se", fused)] + list(refs.items()) if s is None]
+    if absent:
+        return Verdict("a", title, INCONCLUSIVE,
+                       f"clean cell {', '.join(absent)} {_missing(rob, 'robustness')}")
+    lines, ok_margin, ok_noise, one_seed = [], True, True, False
+    for name, ref in refs.items():
+        margin = fused.mean - ref.mean
+        n = min(fused.n, ref.n)
+        sigma = pooled_std(fused.std, ref.std)
+        if n < 2:
+            one_seed = True
+            noise = "seed std unknown (one seed)"
+        else:
+            noise = f"2 x seed std = {2 * sigma:.2f}"
+            ok_noise &= margin > 2 * sigma
+        ok_margin &= margin >= SENSOR_MARGIN
+        lines.append(f"conv_se {fused.text()} − {name} {ref.text()} = {_fmt(margin)} points "
+                     f"(needs >= {SENSOR_MARGIN:g}; {noise})")
+    if not ok_margin:
+        verdict = FAIL
+    elif one_seed:
+        verdict = INCONCLUSIVE
+    else:
+        verdict = PASS if ok_noise else FAIL
+    summary = {PASS: "both margins >= 3 points and > 2 x seed std",
+               INCONCLUSIVE: "both margins >= 3 points, but one seed gives no std",
+               FAIL: "a margin is below 3 points" if not ok_margin
+               else "a margin is within 2 x seed std"}[verdict]
+    return Verdict("a", title, verdict, summary, lines)
+
+
+def check_misalignment_hurts(mis: Grid | None) -> Verdict:
+    """Issue 8 (b): conv_se loses >= 3 at rot3 and trans100; losses grow with severity."""
+    title = "(b) Misalignment hurts: conv_se mAP loss against its clean mAP"
+    if mis is None:
+        return Verdict("b", title, INCONCLUSIVE, "no misalignment sweep was given")
+    m = mis.method("conv_se")
+    need = (CLEAN, "trans10", "trans100", "rot1", "rot3")
+    stats = {c: mis.stat(m, c) for c in need}
+    absent = [c for c, s in stats.items() if s is None]
+    if absent:
+        return Verdict("b", title, INCONCLUSIVE,
+                       f"conv_se / {', '.join(absent)} {_missing(mis, 'misalignment')}")
+    clean = stats[CLEAN]
+    loss = {c: clean.mean - stats[c].mean for c in need[1:]}
+    lines, fails = [f"conv_se clean {clean.text()}"], []
+    for c in ("rot3", "trans100"):
+        ok = loss[c] >= SENSOR_MARGIN
+        fails += [] if ok else [f"loss at {c} < {SENSOR_MARGIN:g}"]
+        lines.append(f"loss at {c}: {clean.mean:.2f} − {stats[c].mean:.2f} = {loss[c]:.2f} points "
+                     f"(needs >= {SENSOR_MARGIN:g}): {'ok' if ok else 'too small'}")
+    for mild, severe in (("trans10", "trans100"), ("rot1", "rot3")):
+        a, b = stats[mild], stats[severe]
+        if min(a.n, b.n) < 2:
+            tol, how = ONE_SEED_TOLERANCE, "one seed"
+        else:
+            tol, how = 2 * pooled_std(a.std, b.std), "2 x seed std"
+        ok = loss[mild] <= loss[severe] + tol
+        fails += [] if ok else [f"loss({mild}) > loss({severe}) + tol"]
+        lines.append(f"loss({mild}) = {loss[mild]:.2f} <= loss({severe}) = {loss[severe]:.2f} "
+                     f"+ tol {tol:.2f} ({how}): {'ok' if ok else 'violated'}")
+    verdict = FAIL if fails else PASS
+    summary = "; ".join(fails) if fails else (
+        f"loses {loss['rot3']:.2f} at rot3 and {loss['trans100']:.2f} at trans100; "
+        "losses grow with severity within tolerance")
+    return Verdict("b", title, verdict, summary, lines)
+
+
+def check_lidar_degradation(rob: Grid | None) -> Verdict:
+    """Issue 8 (c): lidar_only keeps <= 25 % at layers1, a fusion model keeps more."""
+    title = "(c) LiDAR degradation hurts LiDAR: fraction of clean mAP kept at layers1"
+    if rob is None:
+        return Verdict("c", title, INCONCLUSIVE, "no robustness sweep was given")
+
+    def kept(fusion: str) -> tuple[float, str] | None:
+        m = rob.method(fusion)
+        clean, worst = rob.stat(m, CLEAN), rob.stat(m, "layers1")
+        if clean is None or worst is None or clean.mean <= 0:
+            return None
+        frac = worst.mean / clean.mean
+        return frac, f"{fusion}: {worst.mean:.2f} / {clean.mean:.2f} = {frac:.1%} kept"
+
+    lidar = kept("lidar_only")
+    if lidar is None:
+        return Verdict("c", title, INCONCLUSIVE,
+                       f"lidar_only clean or layers1 {_missing(rob, 'robustness')}")
+    lines = [lidar[1] + f" (needs <= {LAYERS1_KEEP:.0%}): "
+             + ("ok" if lidar[0] <= LAYERS1_KEEP else "too much")]
+    better = []
+    for fusion in ("conv_se", "ours"):
+        k = kept(fusion)
+        if k is None:
+            lines.append(f"{fusion}: clean or layers1 {_missing(rob, 'robustness')}")
+            continue
+        more = k[0] > lidar[0]
+        better += [fusion] if more else []
+        lines.append(k[1] + (" > lidar_only" if more else " <= lidar_only"))
+    fused_known = any(kept(f) for f in ("conv_se", "ours"))
+    if lidar[0] > LAYERS1_KEEP:
+        verdict, summary = FAIL, f"lidar_only keeps {lidar[0]:.1%} > {LAYERS1_KEEP:.0%}"
+    elif better:
+        verdict, summary = PASS, (f"lidar_only keeps {lidar[0]:.1%}; "
+                                  f"{' and '.join(better)} keep more")
+    elif fused_known:
+        verdict, summary = FAIL, "no fusion model keeps more than lidar_only"
+    else:
+        verdict, summary = INCONCLUSIVE, "no fusion model has clean and layers1 cells"
+    return Verdict("c", title, verdict, summary, lines)
+
+
+def sensor_checks(mis: Grid | None, rob: Grid | None) -> list[Verdict]:
+    """Issue 8 item 1, checks (a)-(c)."""
+    return [check_fusion_helps(rob), check_misalignment_hurts(mis), check_lidar_degradation(rob)]
+
+
+def _decide(margin: float, sigma: float, n: int, one_seed_thr: float) -> tuple[str, str]:
+    """The stated rule: |margin| below 2 x pooled std (or the one-seed threshold) is unclear."""
+    if n < 2:
+        thr, how = one_seed_thr, "one seed"
+    else:
+        thr, how = 2 * sigma, f"2 x pooled seed std, n={n}"
+    rule = f"threshold {thr:.2f} ({how})"
+    if not math.isfinite(margin) or abs(margin) < thr:
+        return UNCLEAR, rule
+    return (REPRODUCED if margin > 0 else NOT_REPRODUCED), rule
+
+
+def _steps(grid: Grid, augment: str = "none") -> list[Method]:
+    """Fusion-step methods of a grid (single-sensor references left out) with that augment."""
+    if grid.table is None:
+        return []
+    return [m for m in grid.table.methods if m.augment == augment and m.fusion not in STREAMS]
+
+
+def _rank_claim(grid: Grid | None, key: str, title: str, subject: str, pool: Sequence[str] | None,
+                highest: bool) -> Verdict:
+    """``subject`` has the highest (or lowest) clean mAP among ``pool`` (None: all steps)."""
+    if grid is None or grid.table is None:
+        return Verdict(key, title, UNCLEAR, "no misalignment sweep was given" if grid is None
+                       else "the misalignment sweep holds no jobs")
+    methods = _steps(grid) if pool is None else [grid.method(f) for f in pool]
+    stats = {m: grid.stat(m, CLEAN) for m in methods if m is not None}
+    target = grid.method(subject)
+    lines = [f"{grid.label(m)}: {s.text() if s else 'missing'}" for m, s in stats.items()]
+    absent = [f for f in (pool or PAPER_STEPS)
+              if grid.method(f) is None or stats.get(grid.method(f)) is None]
+    if target not in stats or stats[target] is None:
+        return Verdict(key, title, UNCLEAR, f"{subject} clean cell is missing", lines)
+    rivals = {m: s for m, s in stats.items() if m != target and s is not None}
+    if not rivals:
+        return Verdict(key, title, UNCLEAR, "no other step to compare with", lines)
+    me = stats[target]
+    pick = max if highest else min
+    rival = pick(rivals, key=lambda m: rivals[m].mean)
+    margin = (me.mean - rivals[rival].mean) * (1 if highest else -1)
+    verdict, rule = _decide(margin, pooled_std(me.std, rivals[rival].std),
+                            min(me.n, rivals[rival].n), ONE_SEED_CLAIM_MARGIN)
+    summary = (f"margin {_fmt(margin)} points: {subject} {me.mean:.2f} vs "
+               f"{'next best' if highest else 'next worst'} {grid.label(rival)} {rivals[rival].mean:.2f}; "
+               f"{rule}")
+    if absent:
+        summary += f"; not in the grid: {', '.join(absent)}"
+        if verdict == REPRODUCED:
+            verdict = UNCLEAR  # an absent rival could still beat it
+    return Verdict(key, title, verdict, summary, lines)
+
+
+def claim_conv_se_best_clean(mis: Grid | None) -> Verdict:
+    return _rank_claim(mis, "clean", "conv_se is the best fusion step on clean data",
+                       "conv_se", None, highest=True)
+
+
+def claim_concat_worst(mis: Grid | None) -> Verdict:
+    return _rank_claim(mis, "concat", "Concatenation is the worst of the simple steps "
+                       f"({', '.join(SIMPLE_STEPS)}) on clean data", "concat", SIMPLE_STEPS,
+                       highest=False)
+
+
+def claim_ours_most_robust(mis: Grid | None) -> Verdict:
+    """Smallest mean relative mAP drop over the 5 misalignment corruptions, non-augmented."""
+    title = "ours is the most robust to misalignment (smallest mean relative mAP drop)"
+    if mis is None or mis.table is None:
+        return Verdict("robust", title, UNCLEAR, "no misalignment sweep was given" if mis is None
+                       else "the misalignment sweep holds no jobs")
+    corrs = family_members("misalignment")
+    drops: dict[str, float] = {}
+    spread: dict[str, tuple[float, int]] = {}
+    lines, skipped = [], []
+    for m in _steps(mis):
+        deltas = [mis.table.delta(m, c) for c in corrs]
+        if not all(math.isfinite(d) for d in deltas):
+            skipped.append(mis.label(m))
+            lines.append(f"{mis.label(m)}: left out (clean or a misalignment cell missing)")
+            continue
+        drops[m] = -sum(deltas) / len(deltas)
+        clean = mis.per_seed(m, CLEAN)
+        per = []
+        for seed, c0 in clean.items():
+            vals = [mis.per_seed(m, c).get(seed) for c in corrs]
+            if c0 > 0 and all(v is not None for v in vals):
+                per.append(100.0 * sum((c0 - v) / c0 for v in vals) / len(vals))
+        std = sample_std(per)
+        spread[m] = (std, len(per))
+        lines.append(f"{mis.label(m)}: mean drop {drops[m]:.2f} %"
+                     + (f" (per-seed std {std:.2f}, n={len(per)})" if len(per) > 1
+                        else f" (n={len(per)})"))
+    target = mis.method("ours")
+    if target not in drops:
+        return Verdict("robust", title, UNCLEAR, "ours lacks clean or misalignment cells", lines)
+    rivals = {m: d for m, d in drops.items() if m != target}
+    if not rivals:
+        return Verdict("robust", title, UNCLEAR, "no other step to compare with", lines)
+    rival = min(rivals, key=rivals.get)
+    margin = rivals[rival] - drops[target]
+    clean_ours = mis.stat(target, CLEAN).mean
+    one_seed_thr = 100.0 * ONE_SEED_CLAIM_MARGIN / clean_ours if clean_ours > 0 else math.inf
+    verdict, rule = _decide(margin, pooled_std(spread[target][0], spread[rival][0]),
+                            min(spread[target][1], spread[rival][1]), one_seed_thr)
+    summary = (f"margin {_fmt(margin)} points of relative drop: ours drops "
+               f"{drops[target]:.2f} % of its clean mAP, "
+               f"the least-dropping other step {mis.label(rival)} {rivals[rival]:.2f} %; {rule}")
+    if skipped and verdict == REPRODUCED:
+        verdict = UNCLEAR
+        summary += f"; left out: {', '.join(skipped)}"
+    return Verdict("robust", title, verdict, summary, lines)
+
+
+def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
+    """ours + aug >= ours in every corruption column of both grids."""
+    title = "Last-epoch augmentation helps in every setting (ours + aug vs ours, every column)"
+    lines: list[str] = []
+    decided: list[str] = []
+    worst: tuple[float, str] | None = None
+    gaps = []
+    for grid, name in ((mis, "misalignment"), (rob, "robustness")):
+        if grid is None or grid.table is None:
+            gaps.append(f"no {name} grid")
+            continue
+        plain, aug = grid.method("ours"), grid.method("ours", AUGMENTED)
+        if plain is None or aug is None:
+            gaps.append(f"{name} grid lacks ours or ours + aug")
+            continue
+        for c in grid.table.corruptions:
+            a, b = grid.stat(aug, c), grid.stat(plain, c)
+            if a is None or b is None:
+                gaps.append(f"{name}/{c} missing")
+                continue
+            diff = a.mean - b.mean
+            verdict, rule = _decide(diff, pooled_std(a.std, b.std), min(a.n, b.n),
+                                    ONE_SEED_CLAIM_MARGIN)
+            decided.append(verdict)
+            if worst is None or diff < worst[0]:
+                worst = (diff, f"{name}/{c}")
+            lines.append(f"{name} / {c}: ours + aug {a.mean:.2f} − ours {b.mean:.2f} = "
+                         f"{_fmt(diff)}: {AUG_WORDS[verdict]} ({rule})")
+    if not decided:
+        return Verdict("aug", title, UNCLEAR, "; ".join(gaps) or "no columns", lines)
+    if NOT_REPRODUCED in decided:
+        verdict = NOT_REPRODUCED
+    elif all(v == REPRODUCED for v in decided) and not gaps:
+        verdict = REPRODUCED
+    else:
+        verdict = UNCLEAR
+    counts = Counter(decided)
+    summary = (f"{len(decided)} columns: {counts[REPRODUCED]} helped, "
+               f"{counts[NOT_REPRODUCED]} hurt, {counts[UNCLEAR]} within noise; "
+               f"smallest gain {_fmt(worst[0])} points at {worst[1]}")
+    if gaps:
+        summary += f"; not judged: {', '.join(gaps)}"
+    return Verdict("aug", title, verdict, summary, lines)
+
+
+def paper_claims(mis: Grid | None, rob: Grid | None) -> list[Verdict]:
+    """The paper's four findings, each with its verdict at this seed count."""
+    return [claim_conv_se_best_clean(mis), claim_ours_most_robust(mis),
+            claim_augmentation_helps(mis, rob), claim_concat_worst(mis)]

@@ -1,0 +1,197 @@
+"""Real sweeps -> docs/results.md: provenance, the paper's grids and plots, checks and claims.
+
+The sweeps of each kind (one per seed, say) are pooled into one grid with mean ± std over seeds.
+Missing sweeps or cells are reported in the document instead of stopping it.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import math
+import os
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+
+from ..records import this_machine
+from .claims import RULES_TEXT, Grid, Verdict, load_grid, paper_claims, sensor_checks
+from .plot import plot_grid
+from .render import format_markdown
+
+KIND_TITLES = {
+    "misalignment": "Camera-LiDAR misalignment grid (the paper's Table III)",
+    "robustness": "LiDAR degradation grid (the paper's Tables I and IV)",
+}
+
+
+def _when(ts: float | None) -> str:
+    if ts is None:
+        return "n/a"
+    return dt.datetime.fromtimestamp(ts, dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+
+
+def _hours(seconds: float | None) -> str:
+    if seconds is None or not math.isfinite(seconds):
+        return "n/a"
+    return f"{seconds / 3600:.2f} h ({seconds:.0f} s)"
+
+
+def _provenance(grids: dict[str, Grid | None]) -> list[str]:
+    out = ["## How these numbers were made", ""]
+    sweeps = [(k, sw) for k, g in grids.items() if g for sw in g.sweeps]
+    if not sweeps:
+        return out + ["No sweep was given.", ""]
+    out += ["### Commands", "",
+            "Each sweep was launched as below (from its multirun.yaml), in the directory shown:", ""]
+    for kind, sw in sweeps:
+        where = f" (cwd {sw.cwd})" if sw.cwd else ""
+        out.append(f"- {kind}, `{sw.path}`{where}:")
+        out.append("")
+        out.append("  ```")
+        out.append(f"  {sw.command or '(unknown: no readable multirun.yaml in the sweep)'}")
+        out.append("  ```")
+        if sw.sweeper_params:
+            params = "; ".join(f"{k}: {v}" for k, v in sw.sweeper_params.items())
+            out.append(f"  Swept: {params}.")
+        out.append("")
+    commits: Counter = Counter()
+    for _, sw in sweeps:
+        for r in sw.rows:
+            if r["status"] == "ok":
+                commits[str(r.get("git_commit") or "(not recorded)")] += 1
+    out += ["### Code", ""]
+    if commits:
+        out += [f"- `{c}`: {n} finished job{'s' * (n != 1)}" for c, n in commits.most_common()]
+        if any(c.endswith("-dirty") for c in commits):
+            out.append("")
+            out.append("A `-dirty` commit means the working tree had uncommitted changes when the "
+                       "job ran.")
+    else:
+        out.append("No finished job, so no commit recorded.")
+    out += ["", "### Machine", ""]
+    recorded = [m for _, sw in sweeps for m in sw.machines]
+    if recorded:
+        kinds = Counter(json.dumps(m, sort_keys=True) for m in recorded)
+        out.append("Recorded by the jobs themselves (metrics.json `machine`):")
+        out.append("")
+        for text, n in kinds.most_common():
+            m = json.loads(text)
+            out.append(f"- {n} job{'s' * (n != 1)}: "
+                       + ", ".join(f"{k} {v}" for k, v in m.items()))
+    else:
+        out.append("The jobs did not record their machine. **Machine that generated this "
+                   "report** (the process running `fusionlab.analysis results`, which may differ from the "
+                   "one that ran the sweeps):")
+        out.append("")
+        m = this_machine()
+        out.append(f"- platform: {m['platform']}; CPU: {m['cpu']}, {m['cpu_count']} logical "
+                   f"CPUs; Python {m['python']}")
+        out.append(f"- torch {m['torch']}, torch threads {m.get('torch_threads', 'n/a')} "
+                   f"(OMP_NUM_THREADS={m['OMP_NUM_THREADS']})")
+    out += ["", "### Seeds, jobs and time", "",
+            "| Kind | Sweep | Seeds | Jobs ok / failed / not finished (of asked) | Σ train_s "
+            "| Σ eval_s "
+            "| metrics.json first → last | sweep start → last metrics.json |",
+            "|---|---|---|---:|---:|---:|---:|---:|"]
+    totals = {"train_s": 0.0, "eval_s": 0.0}
+    for kind, sw in sweeps:
+        span = (sw.last_done - sw.first_done) if sw.first_done is not None else None
+        since = (sw.last_done - sw.started) if sw.started and sw.last_done else None
+        for key in totals:
+            totals[key] += sw.seconds(key)
+        seeds = ", ".join(str(s) for s in sw.seeds) or "none"
+        ok, failed = sw.count("ok"), sw.count("failed")
+        if sw.expected_jobs is not None and sw.expected_jobs >= len(sw.rows):
+            jobs = f"{ok} / {failed} / {sw.expected_jobs - ok - failed} (of {sw.expected_jobs})"
+        else:
+            jobs = f"{ok} / {failed} / {sw.count('missing')} (of ?)"
+        out.append(f"| {kind} | `{sw.label}` | {seeds} | {jobs} | {_hours(sw.seconds('train_s'))} | "
+                   f"{_hours(sw.seconds('eval_s'))} | {_hours(span)} | {_hours(since)} |")
+    out += ["", f"Total over all jobs: training {_hours(totals['train_s'])}, evaluation "
+            f"{_hours(totals['eval_s'])}, together {_hours(sum(totals.values()))}. "
+            "`train_s` counts only models a job trained itself (models are cached and shared "
+            "across a sweep's corruptions, so most jobs train nothing); the wall-time columns "
+            "run from the earliest to the latest finished job of the sweep, and from the "
+            "sweep's first job start to its last finish (times recorded in metrics.json; "
+            "records without them fall back to file mtimes, which a git checkout resets). "
+            f"Last metrics.json: {_when(max((sw.last_done or 0) for _, sw in sweeps) or None)}.",
+            ""]
+    for kind, g in grids.items():
+        if g is not None:
+            out.append(f"Seeds in the {kind} grid: {', '.join(map(str, g.seeds)) or 'none'}.")
+    out.append("")
+    return out
+
+
+def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path) -> list[str]:
+    out = [f"## {KIND_TITLES[kind]}", ""]
+    if grid is None:
+        return out + [f"No {kind} sweep was given (`--{kind}`), so this grid is not shown.", ""]
+    if grid.table is None:
+        return out + [f"The {kind} sweep{'s' * (len(grid.sweeps) > 1)} "
+                      f"({', '.join(f'`{s.path}`' for s in grid.sweeps)}) hold no job yet.", ""]
+    out.append(format_markdown(grid.table, delta=True, issues=False))  # issues: their own section
+    img_dir.mkdir(parents=True, exist_ok=True)
+    names = {str(r.get("data")) for r in grid.rows}
+    png = plot_grid(grid.table, img_dir / f"{kind}.png",
+                           names.pop() if len(names) == 1 else None)
+    rel = Path(os.path.relpath(png.resolve(), out_dir.resolve())).as_posix()
+    out += [f"![{kind} grid: mAP and NDS against severity]({rel})", ""]
+    return out
+
+
+def _verdict_section(title: str, verdicts: list[Verdict]) -> list[str]:
+    out = [title, ""]
+    for v in verdicts:
+        out.append(f"- **{v.verdict}**: {v.title} — {v.summary}.")
+        out += [f"  - {line}" for line in v.lines]
+    out.append("")
+    return out
+
+
+def render(mis: Grid | None, rob: Grid | None, img_dir: Path, out_path: Path,
+           command: str | None = None) -> str:
+    """The whole Markdown document (writes the plot PNGs into ``img_dir``)."""
+    grids = {"misalignment": mis, "robustness": rob}
+    out = ["# Results", "",
+           "Generated by `fusionlab.analysis results` from the sweep directories below; regenerate "
+           "with:",
+           "", "```", command or "python -m fusionlab.analysis results ...", "```", ""]
+    out += _provenance(grids)
+    for kind, grid in grids.items():
+        out += _grid_section(kind, grid, img_dir, out_path.parent)
+    out += ["## Rules used below", "", RULES_TEXT]
+    out += _verdict_section("## Sensor checks (issue 8)", sensor_checks(mis, rob))
+    out += _verdict_section("## The paper's claims at this seed count", paper_claims(mis, rob))
+    out += ["## Failed and missing cells", ""]
+    listed = False
+    for kind, grid in grids.items():
+        if grid is None:
+            out.append(f"- {kind}: no sweep given")
+            listed = True
+        elif grid.table is None:
+            out.append(f"- {kind}: no job found")
+            listed = True
+        else:
+            for issue in grid.table.issues:
+                out.append(f"- {kind}: {issue}")
+                listed = True
+    if not listed:
+        out.append("None: every expected cell has a finished job for every seed found.")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def write_results(misalignment: Sequence[str | Path] = (), robustness: Sequence[str | Path] = (),
+                  out: str | Path = "docs/results.md", img_dir: str | Path | None = None,
+                  command: str | None = None) -> Path:
+    """Pool the sweeps, write ``out`` and the plots (``img_dir``, default ``<out dir>/img``)."""
+    if not misalignment and not robustness:
+        raise ValueError("give at least one sweep (--misalignment and/or --robustness)")
+    out = Path(out)
+    img = Path(img_dir) if img_dir is not None else out.parent / "img"
+    mis, rob = load_grid("misalignment", misalignment), load_grid("robustness", robustness)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    text = render(mis, rob, img, out, command)
+    out.write_text(text)
+    return out

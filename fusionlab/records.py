@@ -1,0 +1,134 @@
+"""The job record (``metrics.json``): written by ``experiment``, read by ``analysis``.
+
+One schema for both sides, so a field the reports read is one a job writes. The file is strict
+JSON (NaN and infinities as ``null``) and written atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .utils import write_json
+
+STATUSES = ("running", "ok", "failed", "interrupted")
+"""``running`` is written first and replaced; a record still saying it was killed."""
+
+TIMING_KEYS = ("train_s", "eval_s", "total_s", "started_at", "finished_at")
+"""Seconds, then UNIX times of the job's start and end (they survive a git checkout; mtimes do not)."""
+
+FILENAME = "metrics.json"
+
+
+class RecordError(ValueError):
+    """A metrics.json that is not a job record (unreadable, not an object, a field of the wrong type)."""
+
+
+@dataclass
+class JobRecord:
+    """What one job leaves behind; optional fields are None until the job gets that far."""
+
+    status: str
+    choices: dict
+    """Option names of the config groups (data, backbone, fusion, corruption, augment, ...) and the seed."""
+    git_commit: str
+    config: dict
+    """The resolved config: the reports read each group's labels from it."""
+    metrics: dict | None = None
+    """Evaluator output: mAP, NDS, mTP errors, per_class {cls: {AP, ...}}, errors, ..."""
+    applied: dict | None = None
+    """The corruption actually applied (``corrupt.summarize_applied``)."""
+    num_val_samples: int | None = None
+    checkpoint: str | None = None
+    trained: list | None = None
+    """Cache keys of the models this job trained itself."""
+    timing: dict | None = None
+    """``TIMING_KEYS``."""
+    machine: dict | None = None
+    """Where the job ran (``this_machine``)."""
+    error: str | None = None
+    traceback: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise RecordError(f"status must be one of {', '.join(STATUSES)}, got {self.status!r}")
+        for f in dataclasses.fields(self):
+            value, kind = getattr(self, f.name), _KINDS[f.name]
+            if value is not None and not (isinstance(value, kind) and not isinstance(value, bool)):
+                raise RecordError(f"field {f.name!r} must be {kind.__name__}, got {type(value).__name__}")
+
+    def to_json(self) -> dict:
+        """The record as written: fields a job did not reach are left out."""
+        return {f.name: v for f in dataclasses.fields(self) if (v := getattr(self, f.name)) is not None}
+
+    def write(self, job_dir: Path) -> Path:
+        path = Path(job_dir) / FILENAME
+        write_json(path, self.to_json())
+        return path
+
+    @classmethod
+    def from_json(cls, doc: Any) -> JobRecord:
+        """A record from a parsed metrics.json; keys outside the schema are ignored."""
+        if not isinstance(doc, dict):
+            raise RecordError("top level is not an object")
+        names = {f.name for f in dataclasses.fields(cls)}
+        missing = [k for k in ("status", "choices", "git_commit", "config") if k not in doc]
+        if missing:
+            raise RecordError(f"no {', '.join(missing)}")
+        return cls(**{k: v for k, v in doc.items() if k in names})
+
+    @classmethod
+    def read(cls, job_dir: Path) -> JobRecord:
+        """``job_dir/metrics.json``; RecordError says why it is not a record."""
+        path = Path(job_dir) / FILENAME
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise RecordError(str(exc)) from None
+        return cls.from_json(doc)
+
+    def metric_values(self) -> dict[str, Any]:
+        """The evaluator's scalar metrics (per_class and other nested results left out)."""
+        return {k: v for k, v in (self.metrics or {}).items() if not isinstance(v, (dict, list))}
+
+    def class_ap(self) -> dict[str, Any]:
+        """Per-class AP (``per_class.<cls>.AP``)."""
+        per_class = (self.metrics or {}).get("per_class") or {}
+        return {c: v["AP"] for c, v in per_class.items() if isinstance(v, dict) and "AP" in v}
+
+
+_KINDS = {"status": str, "choices": dict, "git_commit": str, "config": dict, "metrics": dict,
+          "applied": dict, "num_val_samples": int, "checkpoint": str, "trained": list,
+          "timing": dict, "machine": dict, "error": str, "traceback": str}
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def this_machine() -> dict[str, Any]:
+    """The running process's machine: platform, CPUs, Python, torch version and threads."""
+    info: dict[str, Any] = {
+        "platform": platform.platform(), "cpu": _cpu_model(), "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "(unset)"),
+    }
+    try:
+        import torch
+
+        info["torch"] = torch.__version__
+        info["torch_threads"] = torch.get_num_threads()
+    except ImportError:
+        info["torch"] = "not installed"
+    return info
