@@ -132,60 +132,23 @@ def export_nuscenes(reader, splits: dict[str, list[str]], out, version: str = "v
     """
     from .data.nuscenes import DETECTION_TO_CATEGORY, LIDAR, SPLITS, VELOCITY_FIELD
 
-    if version != "v1.0-mini":
-        raise ValueError(f"export: only v1.0-mini is written (its mini_train/mini_val scene names "
-                         f"define the splits), got {version!r}")
+    classes = _nuscenes_classes(reader, splits, version)
     from nuscenes.utils.splits import create_splits_scenes
 
     out = Path(out)
     scene_names = create_splits_scenes()
-    unknown = [s for s in splits if s not in SPLITS[version]]
-    if unknown:
-        raise ValueError(f"export: nuScenes {version} has splits {sorted(SPLITS[version])}, "
-                         f"not {unknown}")
-    classes = _class_names(reader)
-    missing = [c for c in classes if c not in DETECTION_TO_CATEGORY]
-    if missing:
-        raise ValueError(f"export: classes {missing} have no nuScenes category "
-                         f"(known: {sorted(DETECTION_TO_CATEGORY)})")
     _prepare_out(out, overwrite, [version, "samples", "sweeps", "maps"])
 
-    t = {name: [] for name in ("scene", "sample", "sample_data", "ego_pose", "calibrated_sensor",
-                               "sensor", "sample_annotation", "instance", "log")}
+    tables = _NuScenesTables()
+    t, calibrated, ego_pose = tables.t, tables.calibrated, tables.ego_pose
     cat_token = {c: _token("category", DETECTION_TO_CATEGORY[c]) for c in classes}
     category = [{"token": cat_token[c], "name": DETECTION_TO_CATEGORY[c],
                  "description": f"fusionlab class {c}"} for c in classes]
     attr_names = list(ATTRIBUTES)
-    sensors: dict[str, str] = {}
-    calib_seen: dict[tuple, str] = {}
     map_token = _token("map", "fusionlab")
     manifest = {"format": "nuscenes", "version": version, "classes": classes, "keys": {},
                 "scenes": {}, "cameras": None, "num_sweeps": 0,
                 "source": {"reader": type(reader).__name__, "fingerprint": reader.fingerprint()}}
-
-    def sensor(channel: str, modality: str) -> str:
-        if channel not in sensors:
-            sensors[channel] = _token("sensor", channel)
-            t["sensor"].append({"token": sensors[channel], "channel": channel,
-                                "modality": modality})
-        return sensors[channel]
-
-    def calibrated(channel: str, modality: str, T: np.ndarray, K=None) -> str:
-        R = _orthonormal(T[:3, :3])
-        rec = {"sensor_token": sensor(channel, modality),
-               "translation": [float(v) for v in T[:3, 3]], "rotation": matrix_to_quat(R),
-               "camera_intrinsic": [] if K is None else [[float(v) for v in row] for row in K]}
-        sig = (channel, json.dumps(rec, sort_keys=True))
-        if sig not in calib_seen:
-            calib_seen[sig] = _token("calibrated_sensor", len(calib_seen), channel)
-            t["calibrated_sensor"].append({"token": calib_seen[sig], **rec})
-        return calib_seen[sig]
-
-    def ego_pose(token: str, timestamp: int, T: np.ndarray) -> str:
-        t["ego_pose"].append({"token": token, "timestamp": int(timestamp),
-                              "rotation": matrix_to_quat(_orthonormal(T[:3, :3])),
-                              "translation": [float(v) for v in T[:3, 3]]})
-        return token
 
     t_lidar = np.asarray(LIDAR_TRANSLATION)
     scene_index = 0
@@ -225,27 +188,86 @@ def export_nuscenes(reader, splits: dict[str, list[str]], out, version: str = "v
                                "last_sample_token": chunk[-1], "name": name,
                                "description": f"fusionlab export ({split})"})
 
-    vdir = out / version
-    attribute = [{"token": _token("attribute", a), "name": a, "description": a}
-                 for a in attr_names]
-    visibility = [{"token": tok, "level": lvl, "description": f"visibility {lvl}"}
-                  for tok, lvl in VISIBILITY]
-    (out / "maps").mkdir(parents=True, exist_ok=True)
-    from PIL import Image
-
-    Image.fromarray(np.zeros((8, 8), np.uint8)).save(out / "maps" / f"{map_token}.png")
-    maps = [{"category": "semantic_prior", "token": map_token,
-             "filename": f"maps/{map_token}.png", "log_tokens": [r["token"] for r in t["log"]]}]
-    tables = {**t, "category": category, "attribute": attribute, "visibility": visibility,
-              "map": maps}
-    for name, rows in tables.items():
-        _write_json(vdir / f"{name}.json", rows)
+    _write_nuscenes_tables(out / version, out / "maps", t, category, attr_names, map_token)
     manifest["config"] = {"version": version, "reader.cameras": manifest["cameras"],
                           "reader.image_scale": 1.0}
     if bev_range is not None:
         manifest["config"]["bev_range"] = [float(v) for v in bev_range]
     _write_json(out / MANIFEST, manifest)
     return manifest
+
+
+class _NuScenesTables:
+    """The tables filled per sample, and the sensor and calibration records shared by samples."""
+
+    def __init__(self):
+        self.t = {name: [] for name in ("scene", "sample", "sample_data", "ego_pose", "calibrated_sensor",
+                                        "sensor", "sample_annotation", "instance", "log")}
+        self.sensors: dict[str, str] = {}
+        self.calib_seen: dict[tuple, str] = {}
+
+    def sensor(self, channel: str, modality: str) -> str:
+        if channel not in self.sensors:
+            self.sensors[channel] = _token("sensor", channel)
+            self.t["sensor"].append({"token": self.sensors[channel], "channel": channel,
+                                     "modality": modality})
+        return self.sensors[channel]
+
+    def calibrated(self, channel: str, modality: str, T: np.ndarray, K=None) -> str:
+        R = _orthonormal(T[:3, :3])
+        rec = {"sensor_token": self.sensor(channel, modality),
+               "translation": [float(v) for v in T[:3, 3]], "rotation": matrix_to_quat(R),
+               "camera_intrinsic": [] if K is None else [[float(v) for v in row] for row in K]}
+        sig = (channel, json.dumps(rec, sort_keys=True))
+        if sig not in self.calib_seen:
+            self.calib_seen[sig] = _token("calibrated_sensor", len(self.calib_seen), channel)
+            self.t["calibrated_sensor"].append({"token": self.calib_seen[sig], **rec})
+        return self.calib_seen[sig]
+
+    def ego_pose(self, token: str, timestamp: int, T: np.ndarray) -> str:
+        self.t["ego_pose"].append({"token": token, "timestamp": int(timestamp),
+                                   "rotation": matrix_to_quat(_orthonormal(T[:3, :3])),
+                                   "translation": [float(v) for v in T[:3, 3]]})
+        return token
+
+
+def _nuscenes_classes(reader, splits: dict[str, list[str]], version: str) -> list[str]:
+    """The reader's classes, once the version, the splits and the class names are known to fit."""
+    from .data.nuscenes import DETECTION_TO_CATEGORY, SPLITS
+
+    if version != "v1.0-mini":
+        raise ValueError(f"export: only v1.0-mini is written (its mini_train/mini_val scene names "
+                         f"define the splits), got {version!r}")
+    unknown = [s for s in splits if s not in SPLITS[version]]
+    if unknown:
+        raise ValueError(f"export: nuScenes {version} has splits {sorted(SPLITS[version])}, "
+                         f"not {unknown}")
+    classes = _class_names(reader)
+    missing = [c for c in classes if c not in DETECTION_TO_CATEGORY]
+    if missing:
+        raise ValueError(f"export: classes {missing} have no nuScenes category "
+                         f"(known: {sorted(DETECTION_TO_CATEGORY)})")
+    return classes
+
+
+def _write_nuscenes_tables(vdir: Path, maps_dir: Path, t: dict, category: list, attr_names: list,
+                           map_token: str) -> None:
+    """The version's JSON tables: those filled per sample, plus categories, attributes,
+    visibilities and a blank map (the devkit needs one per log)."""
+    from PIL import Image
+
+    attribute = [{"token": _token("attribute", a), "name": a, "description": a}
+                 for a in attr_names]
+    visibility = [{"token": tok, "level": lvl, "description": f"visibility {lvl}"}
+                  for tok, lvl in VISIBILITY]
+    maps_dir.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(np.zeros((8, 8), np.uint8)).save(maps_dir / f"{map_token}.png")
+    maps = [{"category": "semantic_prior", "token": map_token,
+             "filename": f"maps/{map_token}.png", "log_tokens": [r["token"] for r in t["log"]]}]
+    tables = {**t, "category": category, "attribute": attribute, "visibility": visibility,
+              "map": maps}
+    for name, rows in tables.items():
+        _write_json(vdir / f"{name}.json", rows)
 
 
 def _export_nuscenes_sample(s: Sample, out: Path, t: dict, sample_toks: list[str], i: int,
