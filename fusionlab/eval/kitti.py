@@ -312,16 +312,7 @@ def evaluate_kitti(gt: Mapping, pred: Mapping, classes=("Car", "Pedestrian", "Cy
     Returns ``{class: {"iou": {metric: thr}, metric: {difficulty: {"AP_R40", "AP_R11"}},
     "num_gt": {difficulty: n}}}`` plus ``"summary"`` {"Car_3d_moderate_R40": ..} as plain floats.
     """
-    if not isinstance(gt, Mapping) or not isinstance(pred, Mapping):
-        raise ValueError("kitti: gt and pred must be dicts {sample_key: {field: array}}")
-    if set(gt) != set(pred):
-        missing = sorted(map(str, set(gt) - set(pred)))[:5]
-        extra = sorted(map(str, set(pred) - set(gt)))[:5]
-        raise ValueError(f"kitti: gt and pred sample sets differ (missing predictions e.g. {missing}, "
-                         f"predictions without ground truth e.g. {extra})")
-    for m in metrics:
-        if m not in METRICS:
-            raise ValueError(f"kitti: unknown metric {m!r}; known: {METRICS}")
+    _check_inputs(gt, pred, metrics)
     table = IOU_STRICT if iou == "strict" else IOU_LOOSE if iou == "loose" else \
         {str(k).lower(): tuple(v) for k, v in dict(iou).items()}
     keys = list(gt)
@@ -389,15 +380,7 @@ def evaluate_kitti(gt: Mapping, pred: Mapping, classes=("Car", "Pedestrian", "Cy
                 for ch in chunks:
                     if len(thresholds):
                         pr += _second_pass(ch, min_ov, thresholds, dontcare=(m == "bbox"))
-                prec = np.zeros(N_SAMPLE_PTS)
-                aos = np.zeros(N_SAMPLE_PTS)
-                n_t = len(thresholds)
-                with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    prec[:n_t] = pr[:, 0] / (pr[:, 0] + pr[:, 1])
-                    aos[:n_t] = pr[:, 3] / (pr[:, 0] + pr[:, 1])
-                    prec = _envelope(prec, n_t)
-                    aos = _envelope(aos, n_t)
+                prec, aos = _curves(pr)
                 r40, r11 = _ap(prec)
                 cres[m][diff] = {"AP_R40": r40, "AP_R11": r11}
                 summary[f"{cls}_{m}_{diff}_R40"] = r40
@@ -410,6 +393,35 @@ def evaluate_kitti(gt: Mapping, pred: Mapping, classes=("Car", "Pedestrian", "Cy
         result[str(cls)] = cres
     result["summary"] = summary
     return result
+
+
+def _check_inputs(gt: Mapping, pred: Mapping, metrics) -> None:
+    """ValueError unless gt and pred are dicts over the same samples and the metrics are known."""
+    if not isinstance(gt, Mapping) or not isinstance(pred, Mapping):
+        raise ValueError("kitti: gt and pred must be dicts {sample_key: {field: array}}")
+    if set(gt) != set(pred):
+        missing = sorted(map(str, set(gt) - set(pred)))[:5]
+        extra = sorted(map(str, set(pred) - set(gt)))[:5]
+        raise ValueError(f"kitti: gt and pred sample sets differ (missing predictions e.g. {missing}, "
+                         f"predictions without ground truth e.g. {extra})")
+    for m in metrics:
+        if m not in METRICS:
+            raise ValueError(f"kitti: unknown metric {m!r}; known: {METRICS}")
+
+
+def _curves(pr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Precision and orientation similarity at the sample points from the (tp, fp, fn, similarity)
+    counts per threshold, each made non-increasing as the tool does."""
+    prec = np.zeros(N_SAMPLE_PTS)
+    aos = np.zeros(N_SAMPLE_PTS)
+    n_t = len(pr)
+    with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        prec[:n_t] = pr[:, 0] / (pr[:, 0] + pr[:, 1])
+        aos[:n_t] = pr[:, 3] / (pr[:, 0] + pr[:, 1])
+        prec = _envelope(prec, n_t)
+        aos = _envelope(aos, n_t)
+    return prec, aos
 
 
 def _chunks(d, g, ig_dt, ig_gt, n_s, ov_sorted, pair_key, n_g, budget) -> list[_Chunk]:
