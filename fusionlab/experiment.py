@@ -333,7 +333,7 @@ def config_from_checkpoint(cfg: DictConfig, path: Path, explicit: list[str]) -> 
         if key == "fusion":
             same = mine.get("name") == theirs.get("name")
         elif key == "augment":  # its label is what the reports show, not what trains
-            same = {k: v for k, v in mine.items() if k != "label"} == {k: v for k, v in theirs.items() if k != "label"}
+            same = _without(mine, "label") == _without(theirs, "label")
         else:
             same = mine == theirs
         given = any(k == key or k.startswith(f"{key}.") or (k == "method" and key in ("fusion", "augment"))
@@ -349,6 +349,10 @@ def config_from_checkpoint(cfg: DictConfig, path: Path, explicit: list[str]) -> 
         with open_dict(cfg):
             cfg[key] = theirs
     return cfg
+
+
+def _without(node: dict, key: str) -> dict:
+    return {k: v for k, v in node.items() if k != key}
 
 
 def make_context(cfg: DictConfig, out_dir: Path) -> Context:

@@ -18,6 +18,7 @@ import pytest
 from conftest import REPO, run_cli
 from filelock import FileLock
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 from test_analysis_report import make_job
 
 from fusionlab import experiment
@@ -274,6 +275,19 @@ def test_eval_mode_reads_the_fusion_step_from_the_checkpoint(trained, tmp_path):
     assert rec["status"] == "ok", rec.get("error")
     assert rec["choices"]["fusion"] == "lidar_only" and rec["trained"] == []
     assert rec["config"]["fusion"]["name"] == "lidar_only"
+
+
+def test_eval_mode_compares_the_augment_without_its_label(tmp_path, monkeypatch):
+    """A checkpoint from before conf/augment held labels still matches ``augment=`` given."""
+    cfg = compose_in(tmp_path, "augment=last_epoch_noise", "mode=eval", "ckpt=x")
+    node = {k: v for k, v in OmegaConf.to_container(cfg.augment, resolve=True).items() if k != "label"}
+    hp = {"training_config": {"augment": node}, "fusion": "lidar_only"}
+    monkeypatch.setattr(experiment, "load_checkpoint", lambda path: {"hyper_parameters": hp})
+    out = experiment.config_from_checkpoint(cfg, Path("x"), ["augment"])
+    assert out.augment.name == "last_epoch_noise"
+    hp["training_config"]["augment"] = {**node, "epochs": 2}
+    with pytest.raises(ValueError, match="other settings"):
+        experiment.config_from_checkpoint(cfg, Path("x"), ["augment"])
 
 
 # ---------------------------------------------------------------------------------------------
