@@ -15,4 +15,7 @@ label: 'Beams ${.severity}'
 tex: 'Beams ${.severity}'
 tick: 'S${.severity}'
 family: beams_reducing
+family_title: 'LiDAR beams reducing'  # the family's figure panel title
+family_tex: 'Beams reducing'  # its LaTeX column group
+family_order: 10  # column group order: the suite's families after the paper's
 clean_tick: 'clean'

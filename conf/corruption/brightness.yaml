@@ -15,4 +15,7 @@ label: 'Brightness ${.severity}'
 tex: 'Brightness ${.severity}'
 tick: 'S${.severity}'
 family: brightness
+family_title: 'Brightness'  # the family's figure panel title
+family_tex: 'Brightness'  # its LaTeX column group
+family_order: 15  # column group order: the suite's families after the paper's
 clean_tick: 'clean'

@@ -15,4 +15,7 @@ label: 'Crosstalk ${.severity}'
 tex: 'Crosstalk ${.severity}'
 tick: 'S${.severity}'
 family: crosstalk
+family_title: 'LiDAR crosstalk'  # the family's figure panel title
+family_tex: 'Crosstalk'  # its LaTeX column group
+family_order: 20  # column group order: the suite's families after the paper's
 clean_tick: 'clean'

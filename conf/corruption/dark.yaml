@@ -15,4 +15,7 @@ label: 'Dark ${.severity}'
 tex: 'Dark ${.severity}'
 tick: 'S${.severity}'
 family: dark
+family_title: 'Darkness'  # the family's figure panel title
+family_tex: 'Dark'  # its LaTeX column group
+family_order: 16  # column group order: the suite's families after the paper's
 clean_tick: 'clean'

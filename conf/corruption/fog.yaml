@@ -16,4 +16,7 @@ label: 'Fog ${.severity}'
 tex: 'Fog ${.severity}'
 tick: 'S${.severity}'
 family: fog
+family_title: 'Fog'  # the family's figure panel title
+family_tex: 'Fog'  # its LaTeX column group
+family_order: 12  # column group order: the suite's families after the paper's
 clean_tick: 'clean'

@@ -15,4 +15,7 @@ label: 'FOV loss ${.severity}'
 tex: 'FOV loss ${.severity}'
 tick: 'S${.severity}'
 family: fov_loss
+family_title: 'LiDAR field-of-view loss'  # the family's figure panel title
+family_tex: 'FOV loss'  # its LaTeX column group
+family_order: 21  # column group order: the suite's families after the paper's
 clean_tick: 'clean'

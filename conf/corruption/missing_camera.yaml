@@ -15,4 +15,7 @@ label: 'Missing camera ${.severity}'
 tex: 'Missing camera ${.severity}'
 tick: 'S${.severity}'
 family: missing_camera
+family_title: 'Missing camera'  # the family's figure panel title
+family_tex: 'Missing camera'  # its LaTeX column group
+family_order: 17  # column group order: the suite's families after the paper's
 clean_tick: 'clean'

@@ -15,4 +15,7 @@ label: 'Motion blur ${.severity}'
 tex: 'Motion blur ${.severity}'
 tick: 'S${.severity}'
 family: motion_blur
+family_title: 'Motion blur'  # the family's figure panel title
+family_tex: 'Motion blur'  # its LaTeX column group
+family_order: 14  # column group order: the suite's families after the paper's
 clean_tick: 'clean'

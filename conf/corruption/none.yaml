@@ -8,3 +8,6 @@ severity: null   # the families' severity (1 | 2 | 3); clean has none, so a suit
 label: 'None'
 tex: 'None'
 family: clean
+family_title: 'Clean'  # the family's figure panel title
+family_tex: 'Clean'  # its LaTeX column group
+family_order: 0  # column group order (lower first; families without one come last)

@@ -15,4 +15,7 @@ label: 'Object failure ${.severity}'
 tex: 'Object failure ${.severity}'
 tick: 'S${.severity}'
 family: object_failure
+family_title: 'LiDAR object failure'  # the family's figure panel title
+family_tex: 'Object failure'  # its LaTeX column group
+family_order: 22  # column group order: the suite's families after the paper's
 clean_tick: 'clean'

@@ -15,4 +15,7 @@ label: 'Points ${.severity}'
 tex: 'Points ${.severity}'
 tick: 'S${.severity}'
 family: points_reducing
+family_title: 'LiDAR points reducing'  # the family's figure panel title
+family_tex: 'Points reducing'  # its LaTeX column group
+family_order: 11  # column group order: the suite's families after the paper's
 clean_tick: 'clean'

@@ -15,4 +15,7 @@ label: 'Snow ${.severity}'
 tex: 'Snow ${.severity}'
 tick: 'S${.severity}'
 family: snow
+family_title: 'Snow'  # the family's figure panel title
+family_tex: 'Snow'  # its LaTeX column group
+family_order: 13  # column group order: the suite's families after the paper's
 clean_tick: 'clean'

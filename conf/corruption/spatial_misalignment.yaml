@@ -15,4 +15,7 @@ label: 'Spatial misalignment ${.severity}'
 tex: 'Spatial misalignment ${.severity}'
 tick: 'S${.severity}'
 family: spatial_misalignment
+family_title: 'Spatial misalignment'  # the family's figure panel title
+family_tex: 'Spatial'  # its LaTeX column group
+family_order: 19  # column group order: the suite's families after the paper's
 clean_tick: 'clean'

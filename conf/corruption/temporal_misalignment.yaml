@@ -17,4 +17,7 @@ label: 'Temporal misalignment ${.severity}'
 tex: 'Temporal misalignment ${.severity}'
 tick: 'S${.severity}'
 family: temporal_misalignment
+family_title: 'Temporal misalignment'  # the family's figure panel title
+family_tex: 'Temporal'  # its LaTeX column group
+family_order: 18  # column group order: the suite's families after the paper's
 clean_tick: 'clean'
