@@ -220,12 +220,20 @@ def test_fov_loss_keeps_the_forward_wedge_of_every_sweep(world):
     ({"effects.missing_camera.params.q": 1}, "corruption.effects.missing_camera.params.q"),
     ({"effects.missing_camera.fn": "os.path.join"}, "corruption.effects.missing_camera.fn"),
     ({"effects.missing_camera.fn": "nowhere.at_all"}, "corruption.effects.missing_camera.fn"),
+    ({"effects.missing_camera.params.p": 0.5}, "corruption.effects.missing_camera.params.p: also in"),
 ])
 def test_bad_values_give_one_line_naming_the_key(over, key):
     cfg = family_cfg("missing_camera", **over)
     with pytest.raises(ValueError, match=key.replace(".", r"\.").replace("[", r"\[")) as err:
         validate_corruption(cfg)
     assert "\n" not in str(err.value)
+
+
+def test_a_parameter_without_default_given_nowhere_is_named():
+    cfg = family_cfg("missing_camera")
+    del cfg.effects.missing_camera.ladder["p"]
+    with pytest.raises(ValueError, match=r"corruption\.effects\.missing_camera\.ladder\.p is required"):
+        validate_corruption(cfg)
 
 
 @pytest.mark.parametrize("name, over, key", [

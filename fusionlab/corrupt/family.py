@@ -143,6 +143,12 @@ def build_effect(name: str, node: dict, severity: int, where: str) -> Effect:
             if p not in accepted:
                 raise ValueError(f"{where}.{key}.{p}: not a parameter of {node['fn']} "
                                  f"(parameters: {accepted})")
+    required = [p for p, par in inspect.signature(fn).parameters.items()
+                if p in accepted and par.default is inspect.Parameter.empty]
+    missing = [p for p in required if p not in ladder and p not in params]
+    if missing:
+        raise ValueError(f"{where}.ladder.{missing[0]} is required: {node['fn']} has no default for "
+                         f"{', '.join(missing)} (give one value per severity, or one in {where}.params)")
     for p, steps in ladder.items():
         if not isinstance(steps, (list, tuple)) or len(steps) != len(SEVERITIES):
             raise ValueError(f"{where}.ladder.{p}: expected one value per severity 1, 2, 3, got {steps!r}")
