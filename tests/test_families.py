@@ -406,3 +406,19 @@ def test_fog_blends_by_depth_where_the_sample_carries_it(tmp_path):
     assert 0 < gaps[0] < gaps[1] < gaps[2]  # near pixels fade more as visibility drops
     plain = corrupt("fog", dataclasses.replace(sample, depth=None), 2)
     assert plain.applied["fog"]["camera_model"] == "image_space"
+
+
+def test_brightness_is_the_hsv_value_shift():
+    import colorsys
+
+    from fusionlab.corrupt import brightness
+
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (1, 8, 8, 3), dtype=np.uint8)
+    img[0, 0, 0] = 0  # a black pixel becomes grey
+    sample = READER.load(READER.keys("val")[0])
+    out = brightness(dataclasses.replace(sample, images=img), 0.6).images[0].astype(int)
+    for y, x in np.ndindex(8, 8):
+        h, s, v = colorsys.rgb_to_hsv(*(img[0, y, x] / 255))
+        want = np.array(colorsys.hsv_to_rgb(h, s, min(v + 0.6, 1.0))) * 255
+        assert np.abs(out[y, x] - want).max() <= 0.5 + 1e-9, (y, x)

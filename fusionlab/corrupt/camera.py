@@ -7,7 +7,7 @@ import numpy as np
 
 from ..data.sample import Sample
 from ..seeding import rng_for
-from .common import camera_rng, from_unit, map_sweeps, sweep_rng, to_unit, with_images
+from .common import camera_rng, from_unit, map_sweeps, sweep_rng, with_images
 from .family import family, nonnegative, positive, probability
 
 NUSCENES_WIDTH = 1600  # motion_blur's sigma is given at nuScenes' image width
@@ -18,13 +18,15 @@ def brightness(sample: Sample, delta: float) -> Sample:
     """HSV value + ``delta`` (clipped to 1), hue and saturation kept, as ImageNet-C does.
 
     With H and S fixed, RGB scales linearly with V = max(R, G, B), so the new pixel is
-    rgb * V' / V (a black pixel, V = 0, becomes the grey V')."""
-    x = to_unit(sample.images)
-    v = x.max(-1, keepdims=True)
-    v_new = np.clip(v + delta, 0, 1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        y = np.where(v > 0, x * (v_new / v), v_new)
-    return with_images(sample, "brightness", from_unit(y), delta=float(delta))
+    rgb * V' / V (a black pixel, V = 0, becomes the grey V'). Exact as a table over the
+    (V, channel) pairs of uint8 pixels."""
+    v = np.arange(256, dtype=np.float64)[:, None]
+    c = np.arange(256, dtype=np.float64)[None, :]
+    v_new = np.minimum(v / 255 + delta, 1.0) * 255
+    table = np.where(v > 0, c * v_new / np.maximum(v, 1), v_new)
+    table = np.clip(np.rint(table), 0, 255).astype(np.uint8)
+    images = table[sample.images.max(-1, keepdims=True), sample.images]
+    return with_images(sample, "brightness", images, delta=float(delta))
 
 
 @family(("camera",), max_value=lambda v: probability(v) or (None if v > 0 else f"must be > 0, got {v!r}"),
@@ -35,9 +37,9 @@ def dark(sample: Sample, max_value: float, poisson: float, gauss: float, gamma: 
     out = []
     for c, img in enumerate(sample.images):
         rng = camera_rng(sample.key, "dark", c)
-        x = max_value * to_unit(img) ** gamma
-        x = rng.poisson(x * poisson) / poisson
-        out.append(from_unit(x + rng.normal(0.0, gauss, x.shape)))
+        x = (max_value * (np.arange(256) / 255.0) ** gamma)[img]  # a table over the 256 values
+        x = rng.poisson(x * poisson).astype(np.float32) / np.float32(poisson)
+        out.append(from_unit(x + np.float32(gauss) * rng.standard_normal(x.shape, dtype=np.float32)))
     images = np.stack(out) if out else sample.images
     return with_images(sample, "dark", images, max_value=float(max_value))
 
@@ -63,14 +65,17 @@ def line_kernel(sigma: float, angle: float) -> list[tuple[int, int, float]]:
 
 
 def blur_image(img: np.ndarray, sigma: float, angle: float) -> np.ndarray:
-    """Smear one (H, W, 3) image along ``line_kernel`` (edge pixels repeated)."""
-    x = img.astype(np.float64)
+    """Smear one (H, W, 3) image along ``line_kernel`` (edge pixels repeated; taps that round to
+    the same pixel are merged)."""
     h, w = img.shape[:2]
     r = int(np.ceil(3 * sigma)) + 1
-    xp = np.pad(x, ((r, r), (r, r), (0, 0)), mode="edge")
-    out = np.zeros_like(x)
+    xp = np.pad(img.astype(np.float32), ((r, r), (r, r), (0, 0)), mode="edge")
+    taps: dict[tuple[int, int], float] = {}
     for dy, dx, wt in line_kernel(sigma, angle):
-        out += wt * xp[r - dy:r - dy + h, r - dx:r - dx + w]
+        taps[(dy, dx)] = taps.get((dy, dx), 0.0) + wt
+    out = np.zeros((h, w, 3), np.float32)
+    for (dy, dx), wt in taps.items():
+        out += np.float32(wt) * xp[r - dy:r - dy + h, r - dx:r - dx + w]
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 

@@ -72,11 +72,12 @@ def intensity_scale(points: np.ndarray) -> float:
 
 
 def to_unit(images: np.ndarray) -> np.ndarray:
-    return images.astype(np.float64) / 255.0
+    """uint8 -> float32 in [0, 1] (float32: six 1600 x 900 images stay fast)."""
+    return images.astype(np.float32) * np.float32(1 / 255)
 
 
 def from_unit(x: np.ndarray) -> np.ndarray:
-    return np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
+    return np.clip(np.rint(x * np.float32(255)), 0, 255).astype(np.uint8)
 
 
 def camera_record(before: np.ndarray, after: np.ndarray, **extra) -> dict:

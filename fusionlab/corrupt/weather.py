@@ -73,7 +73,7 @@ def gaussian_blur(x: np.ndarray, sigma: float) -> np.ndarray:
     """Separable Gaussian blur of a 2-D field (edges padded by reflection)."""
     r = max(1, int(np.ceil(3 * sigma)))
     k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
-    k /= k.sum()
+    k = (k / k.sum()).astype(np.float32)
     for axis in (0, 1):
         pad = [(0, 0), (0, 0)]
         pad[axis] = (r, r)
@@ -107,7 +107,7 @@ def fog_image(img: np.ndarray, rng, thickness: float, decay: float) -> np.ndarra
     """ImageNet-C / MultiCorrupt fog on one (H, W, 3) uint8 image: a plasma-fractal veil."""
     x = to_unit(img)
     top = x.max()
-    veil = _resize(plasma_fractal(rng, 256, decay), img.shape[:2])
+    veil = _resize(plasma_fractal(rng, 256, decay), img.shape[:2]).astype(np.float32)
     x = x + thickness * veil[..., None]
     return from_unit(x * top / (top + thickness))
 
@@ -115,7 +115,7 @@ def fog_image(img: np.ndarray, rng, thickness: float, decay: float) -> np.ndarra
 def fog_depth_image(img: np.ndarray, depth: np.ndarray, alpha: float, airlight: float) -> np.ndarray:
     """Koschmieder's law on one image with per-pixel depth d (m, inf for sky):
     x' = x t + airlight (1 - t), t = exp(-alpha d)."""
-    t = np.exp(-alpha * depth.astype(np.float64))[..., None]
+    t = np.exp(-alpha * depth.astype(np.float32))[..., None]
     return from_unit(to_unit(img) * t + airlight * (1 - t))
 
 
@@ -174,7 +174,7 @@ def snow_image(img: np.ndarray, rng, density: float, flakes: float) -> np.ndarra
     h, w = img.shape[:2]
     sigma = max(0.7, w / 800)
     n = rng.poisson(flakes * density * h * w / 1e4)
-    spots = np.zeros((h, w))
+    spots = np.zeros((h, w), np.float32)
     np.add.at(spots, (rng.integers(0, h, n), rng.integers(0, w, n)),
               rng.uniform(0.5, 1.0, n) * 2 * np.pi * sigma ** 2)
     a = np.clip(gaussian_blur(spots, sigma), 0, 1)[..., None]
