@@ -89,3 +89,13 @@ def test_bad_rows_are_refused():
         robustness_scores(data + data[1:2])
     with pytest.raises(ValueError, match="no clean value"):
         robustness_scores(data[1:])
+
+
+def test_scores_on_nds_and_map_at_once():
+    from fusionlab.eval.robustness import robustness_by_metric
+
+    data = [{**r, "NDS": r["value"], "mAP": r["value"] / 2} for r in rows("ours", 0, MODEL) + rows("conv_se", 0, BASE)]
+    out = robustness_by_metric(data)
+    assert out["NDS"]["ours"]["fog"]["RA"]["mean"] == pytest.approx(2 / 3)
+    assert out["mAP"]["ours"]["fog"]["RA"]["mean"] == pytest.approx(2 / 3)  # ratios do not scale
+    assert out["mAP"]["ours"]["fog"]["CE"]["mean"] == pytest.approx((0.75 + 0.8 + 0.85) / (0.775 + 0.85 + 0.925))

@@ -134,3 +134,11 @@ def robustness_scores(rows: Iterable[Mapping], baseline: str = DEFAULT_BASELINE)
         out[method] = {fam: {k: _mean_std([r[fam][k] for r in runs if fam in r]) for k in runs[0][fam]}
                        for fam in runs[0]}
     return out
+
+
+def robustness_by_metric(rows: Iterable[Mapping], metrics: Sequence[str] = ("NDS", "mAP"),
+                         baseline: str = DEFAULT_BASELINE) -> dict:
+    """``{metric: robustness_scores(...)}`` from rows holding each metric under its own key
+    (``{"method", "seed", "family", "severity", "NDS": ..., "mAP": ...}``)."""
+    rows = list(rows)
+    return {m: robustness_scores([{**r, "value": r[m]} for r in rows], baseline) for m in metrics}
