@@ -342,6 +342,16 @@ def test_varying_extra_override_splits_methods(tmp_path):
     assert [table.label(m) for m in table.methods] == ["ours [schedule.lr=0.001]", "ours [schedule.lr=0.01]"]
 
 
+def test_swept_severity_does_not_split_methods(tmp_path):
+    """The suite sweeps corruption.severity; the severity is part of the corruption (fog_s1)."""
+    for num, sev in enumerate(["1", "2"]):
+        job = make_job(tmp_path, num, "ours", f"fog_s{sev}", mAP=0.5 + num / 10)
+        ov = job / ".hydra" / "overrides.yaml"
+        ov.write_text(ov.read_text() + f"- corruption.severity={sev}\n")
+    table = build_table(sweep.collect(tmp_path))
+    assert [table.label(m) for m in table.methods] == ["ours"]
+
+
 def test_delta_row(tmp_path):
     make_job(tmp_path, 0, "conv_se", "none", mAP=0.5400)
     make_job(tmp_path, 1, "conv_se", "layers16", mAP=0.4752)

@@ -171,3 +171,15 @@ def test_stream_cache_key_holds_its_own_epochs_only(compose_cfg):
     assert fus["lidar_only"] == base["lidar_only"] and fus["camera_only"] == base["camera_only"]
     assert fus["conv_se"] != base["conv_se"]
     assert key("lidar_only", "schedule.lr=0.002") != base["lidar_only"]
+
+
+def test_what_no_model_reads_is_not_in_the_cache_key(compose_cfg):
+    """The camera fog's per-pixel depth is data no model reads: asking for it retrains nothing."""
+    from fusionlab.train.cache import config_hash, training_payload
+
+    def key(*overrides):
+        cfg = compose_cfg("experiment=smoke", *overrides)
+        return config_hash(training_payload(cfg, "conv_se", {"name": "none"}))
+
+    assert key("+data.reader.depth=true") == key()
+    assert key("data.reader.num_sweeps=2") != key()

@@ -278,7 +278,8 @@ def _method_extras(rows: list[dict[str, Any]]) -> list[str]:
     for r in rows:
         for key, value in r["_overrides"].items():
             keys.setdefault(key, set()).add(value)
-    skip = set(CHOICE_KEYS) | {"experiment", "method"}  # method = fusion + augment
+    # method = fusion + augment; a swept severity is part of the corruption's name (fog_s1)
+    skip = set(CHOICE_KEYS) | {"experiment", "method", "corruption.severity"}
     return sorted(k for k, values in keys.items() if k not in skip and not k.startswith("hydra")
                   and (len(values) > 1 or not all(k in r["_overrides"] for r in rows)))
 

@@ -34,8 +34,11 @@ BEFORE_FINAL = "before_final.ckpt"
 INFO = "train.json"
 SUMS = "checksums.json"
 STREAMS = ("lidar_only", "camera_only")  # the single-sensor models a fusion model starts from
-# how samples are fetched or shown, not what they are: not part of a model's key
-NOT_TRAINING_DATA_KEYS = ("num_workers", "progress", "verbose", "index_dir", "lidar_sensor")
+# how samples are fetched or shown, not what they are, or what no model reads (``depth``, the
+# camera fog's per-pixel depth): not part of a model's key
+NOT_TRAINING_DATA_KEYS = (
+    "num_workers", "progress", "verbose", "index_dir", "lidar_sensor", "depth",
+)
 # what tempfile.mkdtemp(prefix=f".{key}.") leaves behind when its training is killed
 _LEFTOVER = re.compile(r"^\.(?P<key>.+-[0-9a-f]{16})\.[a-z0-9_]+$")
 
