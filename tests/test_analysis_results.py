@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from fusionlab.analysis import claims as judge
-from fusionlab.analysis import document, report
+from fusionlab.analysis import document, report, stats
 from fusionlab.analysis.claims import FAIL, INCONCLUSIVE, NOT_REPRODUCED, PASS, REPRODUCED, UNCLEAR
 from fusionlab.analysis.sweep import sweep_command
 
@@ -67,10 +67,11 @@ def bad_world() -> dict[str, dict[tuple[str, str], float]]:
 
 
 def make_sweep(root: Path, kind: str, values: dict[tuple[str, str], float], seed: int,
-               offset: float = 0.0, skip: tuple = (), fail: tuple = (),
+               offset: float = 0.0, skip: tuple = (), fail: tuple = (), extra: dict | None = None,
                commit: str = "abc123", machine: dict | None = None,
                train_s: float = 100.0) -> Path:
-    """A sweep dir as ``python -m fusionlab -m experiment=<kind>_grid seed=S`` leaves it."""
+    """A sweep dir as ``python -m fusionlab -m experiment=<kind>_grid seed=S`` leaves it;
+    ``extra`` adds points to single (method, corruption) cells of this seed."""
     methods, corrs = GRID_OF[kind]
     root.mkdir(parents=True)
     (root / "multirun.yaml").write_text(json.dumps({"hydra": {
@@ -102,20 +103,23 @@ def make_sweep(root: Path, kind: str, values: dict[tuple[str, str], float], seed
             if (method, corruption) in fail:
                 doc.update(status="failed", error="RuntimeError: boom")
             else:
-                mAP = (values[(method, corruption)] + offset) / 100.0
+                mAP = (values[(method, corruption)] + offset
+                       + (extra or {}).get((method, corruption), 0.0)) / 100.0
                 doc["metrics"] = {"mAP": mAP, "NDS": mAP}
             (job / "metrics.json").write_text(json.dumps(doc))
     return root
 
 
 def make_world(tmp: Path, world, offsets=(-0.5, 0.0, 0.5), kinds=("misalignment", "robustness"),
-               **kw) -> dict[str, list[Path]]:
-    """One sweep per kind and seed; seed s adds offsets[s] points everywhere."""
+               extras=None, **kw) -> dict[str, list[Path]]:
+    """One sweep per kind and seed; seed s adds offsets[s] points everywhere (seed noise shared by
+    every method, as shared pretrained streams give) and ``extras[s]`` to single cells."""
     dirs: dict[str, list[Path]] = {}
     for kind in kinds:
         for seed, off in enumerate(offsets):
+            extra = extras[seed] if extras else None
             dirs.setdefault(kind, []).append(
-                make_sweep(tmp / f"{kind}_seed{seed}", kind, world[kind], seed, off, **kw))
+                make_sweep(tmp / f"{kind}_seed{seed}", kind, world[kind], seed, off, extra=extra, **kw))
     return dirs
 
 
@@ -149,7 +153,8 @@ def test_bad_world_fails_everything(tmp_path):
     assert {k: v.verdict for k, v in checks.items()} == {"a": FAIL, "b": FAIL, "c": FAIL}
     b = "\n".join(checks["b"].lines)
     assert "loss at trans100: 55.00 − 53.00 = 2.00 points" in b and "too small" in b
-    assert "loss(trans10) = 4.00 <= loss(trans100) = 2.00 + tol 1.00 (2 x seed std)" in b
+    assert ("loss(trans10) = 4.00 vs loss(trans100) = 2.00, not decisively larger (paired over 3 "
+            "seeds: mean difference +2.00, std 0.00, 95% t-interval [+2.00, +2.00]") in b
     assert "violated" in b and "loss(rot1)" in b and b.count("violated") == 1
     assert "lidar_only: 18.00 / 45.00 = 40.0% kept" in checks["c"].lines[0]
     claims = {v.key: v for v in judge.paper_claims(mis, rob)}
@@ -170,11 +175,12 @@ def test_one_seed_rules(tmp_path):
     checks = {v.key: v for v in judge.sensor_checks(mis, rob)}
     assert checks["a"].verdict == INCONCLUSIVE and "one seed" in checks["a"].summary
     assert checks["b"].verdict == PASS
-    assert "+ tol 0.50 (one seed): ok" in "\n".join(checks["b"].lines)
+    assert "one seed: no interval (difference +0.40); tolerance 0.5): ok" in "\n".join(checks["b"].lines)
     claims = {v.key: v for v in judge.paper_claims(mis, rob)}
-    assert claims["clean"].verdict == UNCLEAR
-    assert "threshold 1.00 (one seed)" in claims["clean"].summary
-    assert claims["concat"].verdict == REPRODUCED  # 3 points > 1
+    # one shared seed: no interval, so even concat's 3-point gap decides nothing
+    assert {v.verdict for v in claims.values()} == {UNCLEAR}
+    assert "paired, one seed: no interval (difference +0.50)" in claims["clean"].summary
+    assert "no interval (difference +3.00)" in claims["concat"].summary
 
     worse = good_world()
     worse["robustness"][("conv_se", "none")] = 47.0  # 2 points over lidar_only
@@ -184,20 +190,59 @@ def test_one_seed_rules(tmp_path):
     assert verdicts(judge.sensor_checks(mis, rob))["b"] == FAIL
 
 
-def test_seed_noise_decides(tmp_path):
-    # offsets -3, 0, 3: every cell has std 3, so margins below 6 points are noise.
+def test_unpaired_rule_only_for_cells_without_a_shared_seed(tmp_path):
+    # conv_se ran at seed 1 only, every other step at seed 0 only: nothing to pair
+    w = good_world()["misalignment"]
+    conv_se = [("conv_se", c) for c in MIS_CORRS]
+    others = [(m, c) for m in MIS_METHODS if m != "conv_se" for c in MIS_CORRS]
+    dirs = [make_sweep(tmp_path / "s0", "misalignment", w, 0, skip=conv_se),
+            make_sweep(tmp_path / "s1", "misalignment", w, 1, skip=others)]
+    clean = judge.claim_conv_se_best_clean(judge.load_grid("misalignment", dirs))
+    assert clean.verdict == REPRODUCED  # 5 points > the one-seed threshold of 1 point
+    assert "unpaired (no shared seed): threshold 1.00 (one seed)" in clean.summary
+
+
+def test_shared_seed_noise_cancels_in_pairs(tmp_path):
+    # offsets -3, 0, 3 shared by every method: each cell's std is 3, so the unpaired rule
+    # (2 x pooled std = 6) would call margins of 2-4 points noise; the per-seed differences do not
+    # move, so the paired rule decides them.
     w = good_world()
-    w["robustness"][("lidar_only", "none")] = 51.0  # conv_se only 4 ahead: >= 3 but < 2 std
+    w["robustness"][("lidar_only", "none")] = 51.0  # conv_se 4 ahead at every seed
     mis, rob = grids(make_world(tmp_path, w, offsets=(-3.0, 0.0, 3.0)))
     a = judge.check_fusion_helps(rob)
-    assert a.verdict == FAIL and "within 2 x seed std" in a.summary
-    assert "2 x seed std = 6.00" in a.lines[0]
+    assert a.verdict == PASS and "paired over 3 seeds: mean difference +4.00" in a.lines[0]
     claims = {v.key: v for v in judge.paper_claims(mis, rob)}
-    assert claims["clean"].verdict == UNCLEAR  # 2 points < 6
-    assert "threshold 6.00 (2 x pooled seed std, n=3)" in claims["clean"].summary
-    assert claims["aug"].verdict == UNCLEAR and claims["concat"].verdict == UNCLEAR
-    # Relative drops barely move with a uniform offset, so robustness is still decided.
-    assert claims["robust"].verdict == REPRODUCED
+    assert claims["clean"].verdict == REPRODUCED  # 2 points at every seed
+    assert claims["concat"].verdict == REPRODUCED and claims["aug"].verdict == REPRODUCED
+    lead = [55.0 + o for o in (-3.0, 0.0, 3.0)], [50.0 + o for o in (-3.0, 0.0, 3.0)]
+    assert stats.unpaired(*lead, one_seed_threshold=1.0).side == 0  # 5 points < 6: inconclusive
+
+
+def test_issue_example_paired_decisive_unpaired_inconclusive(tmp_path):
+    # the issue's records: conv_se beat ours at every seed by +1.30, +2.41, +1.67 clean mAP, on
+    # top of seed noise of ±3 points that both share
+    w = good_world()
+    w["misalignment"][("ours", "none")] = 55.0
+    extras = [{("ours", "none"): -d} for d in (1.30, 2.41, 1.67)]
+    mis, _ = grids(make_world(tmp_path, w, offsets=(-3.0, 0.0, 3.0), kinds=("misalignment",),
+                              extras=extras))
+    clean = judge.claim_conv_se_best_clean(mis)
+    assert clean.verdict == REPRODUCED
+    assert "mean difference +1.79, std 0.57, 95% t-interval [+0.39, +3.20]" in clean.summary
+    assert "exact sign-flip test p = 0.25 (smallest possible with 3 seeds: 0.25)" in clean.summary
+    seeds = {m: list(mis.per_seed(mis.method(m), "none").values()) for m in ("conv_se", "ours")}
+    unp = stats.unpaired(seeds["conv_se"], seeds["ours"], one_seed_threshold=1.0)
+    assert unp.side == 0 and "threshold 5.87" in unp.test  # about 6 points, as the issue says
+
+
+def test_independent_noise_leaves_a_claim_inconclusive(tmp_path):
+    # conv_se ahead of ours at two seeds, behind at the third: the interval holds zero
+    w = good_world()
+    w["misalignment"][("ours", "none")] = 55.0
+    extras = [{("ours", "none"): -d} for d in (2.0, 1.5, -2.5)]
+    mis, _ = grids(make_world(tmp_path, w, kinds=("misalignment",), extras=extras))
+    clean = judge.claim_conv_se_best_clean(mis)
+    assert clean.verdict == UNCLEAR and "t-interval [-" in clean.summary
 
 
 def test_check_c_reports_each_fusion_model(tmp_path):

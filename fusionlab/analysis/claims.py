@@ -1,7 +1,8 @@
 """The sensor checks (issue 8) and the paper's four claims, each decided by a stated rule.
 
-A verdict names its test: a decisive margin against twice the pooled seed std of the cells that
-decide it, or a fixed threshold when only one seed exists (``RULES_TEXT`` says it in words).
+A verdict names its test: cells that share seeds are compared by their per-seed differences (a
+paired t-interval, with the exact sign-flip p beside it); only cells sharing no seed fall back to
+twice the pooled seed std (``stats``; ``RULES_TEXT`` says it in words).
 """
 
 from __future__ import annotations
@@ -15,8 +16,9 @@ from typing import Any
 
 from ..train.cache import STREAMS
 from .labels import CLEAN, Method, family_members, method_label
+from .stats import CONFIDENCE, Comparison, compare, sample_std
 from .sweep import Sweep, finite, load_sweeps, sorted_seeds
-from .table import Stat, Table, build_table, pooled_std, sample_std
+from .table import Stat, Table, build_table
 
 SIMPLE_STEPS = ("add", "concat", "fc", "conv")
 PAPER_STEPS = (*SIMPLE_STEPS, "conv_encdec", "conv_se", "ours")  # the steps a claim ranks
@@ -32,37 +34,50 @@ SENSOR_MARGIN = 3.0
 LAYERS1_KEEP = 0.25
 """Largest fraction of its clean mAP that lidar_only may keep with one LiDAR layer."""
 ONE_SEED_TOLERANCE = 0.5
-"""Monotonicity slack in mAP points when only one seed exists (no std to go by)."""
+"""Monotonicity slack in mAP points when only one seed exists (no interval to go by)."""
 ONE_SEED_CLAIM_MARGIN = 1.0
-"""A claim's decisive margin must reach this many mAP points when only one seed exists."""
+"""Unpaired cells of one seed each (no seed shared): the margin must reach this many mAP points."""
 
 RULES_TEXT = f"""\
-All numbers are mAP in points (percent), mean over the seeds of a cell. The *seed std* of a
-comparison is the pooled sample std of the two cells compared, sqrt((s1² + s2²) / 2), with
-n = the smaller of their seed counts.
+All numbers are mAP in points (percent), mean over the seeds of a cell.
+
+**Comparisons.** Every comparison of two cells that share seeds (at a seed, the fusion models
+start from the same pretrained streams) uses the per-seed differences over the shared seeds:
+their mean, their std and a {CONFIDENCE:.0%} t-interval (*paired t-interval*), which decides;
+beside it the two-sided *exact sign-flip permutation test* over the same differences (its
+smallest possible p is 2 / 2^n: 0.25 at 3 seeds, so below 6 seeds it cannot reach 0.05 on its
+own). With one shared seed there is no interval and the comparison decides nothing. Only cells
+that share no seed are compared *unpaired*: the difference of their means against 2 x their
+pooled seed std sqrt((s1² + s2²) / 2), or against {ONE_SEED_CLAIM_MARGIN:g} point when either has
+one seed.
 
 **Sensor checks** (issue 8, item 1):
 
 - (a) *fusion helps*: conv_se clean mAP minus lidar_only and minus camera_only (robustness grid,
-  corruption none) must each be >= {SENSOR_MARGIN:g} points **and** > 2 x seed std. With one
-  seed the std is unknown: INCONCLUSIVE if the {SENSOR_MARGIN:g}-point margins hold, FAIL if not.
+  corruption none) must each be >= {SENSOR_MARGIN:g} points **and** decisively positive (the
+  comparison's interval above zero). With one seed: INCONCLUSIVE if the
+  {SENSOR_MARGIN:g}-point margins hold, FAIL if not.
 - (b) *misalignment hurts*: conv_se loses >= {SENSOR_MARGIN:g} points (clean minus corrupted
-  mean) at rot3 and at trans100 (misalignment grid), and the loss grows with severity:
-  loss(trans10) <= loss(trans100) + tol and loss(rot1) <= loss(rot3) + tol, where tol = 2 x
-  seed std of the two corrupted cells, or {ONE_SEED_TOLERANCE:g} points with one seed.
+  mean) at rot3 and at trans100 (misalignment grid), and the loss grows with severity: the
+  milder corruption's loss (trans10, rot1) is not decisively larger than the severer one's
+  (trans100, rot3), by the paired comparison of the two corrupted cells; with one seed, not
+  larger by more than {ONE_SEED_TOLERANCE:g} points.
 - (c) *LiDAR degradation hurts LiDAR*: lidar_only at layers1 keeps <= {LAYERS1_KEEP:.0%} of its
   clean mAP, and a fusion model keeps a larger fraction than lidar_only (conv_se and ours are
   each reported; PASS needs at least one of them).
 
 A check whose cells are missing is INCONCLUSIVE.
 
-**Paper claims**: each claim is decided by one *decisive margin* in its favour (positive) or
-against it (negative). The claim is *inconclusive at this seed count* when |margin| < 2 x the
-pooled seed std of the cells that decide it, or, when only one seed exists, when |margin| <
-{ONE_SEED_CLAIM_MARGIN:g} mAP point; otherwise it is *reproduced* (margin > 0) or *not reproduced*
-(margin < 0). Relative drops are in percent of the clean mAP; their seed std is taken over the
-per-seed drops, and with one seed the {ONE_SEED_CLAIM_MARGIN:g}-point threshold is converted to
-the relative scale of the claim's subject (100 x {ONE_SEED_CLAIM_MARGIN:g} / its clean mAP).
+**Paper claims**: each claim is decided by one comparison in its favour (positive) or against
+it (negative): *reproduced* when the interval lies above zero, *not reproduced* when it lies
+below, *inconclusive at this seed count* otherwise (and always with one seed). Relative drops
+are in percent of the clean mAP, compared per seed; for the unpaired one-seed case the
+{ONE_SEED_CLAIM_MARGIN:g}-point threshold is converted to the relative scale of the claim's subject
+(100 x {ONE_SEED_CLAIM_MARGIN:g} / its clean mAP).
+
+**Evaluation noise**: each cell's {CONFIDENCE:.0%} interval over val samples is a percentile bootstrap
+(the val sample keys drawn with replacement, the same draw for every seed of the cell, re-scored
+by `fusionlab.eval` from the saved predictions); it is not part of the rules above.
 """
 
 
@@ -147,28 +162,23 @@ def check_fusion_helps(rob: Grid | None) -> Verdict:
                        f"clean cell {', '.join(absent)} {_missing(rob, 'robustness')}")
     lines, ok_margin, ok_noise, one_seed = [], True, True, False
     for name, ref in refs.items():
-        margin = fused.mean - ref.mean
-        n = min(fused.n, ref.n)
-        sigma = pooled_std(fused.std, ref.std)
-        if n < 2:
-            one_seed = True
-            noise = "seed std unknown (one seed)"
-        else:
-            noise = f"2 x seed std = {2 * sigma:.2f}"
-            ok_noise &= margin > 2 * sigma
-        ok_margin &= margin >= SENSOR_MARGIN
-        lines.append(f"conv_se {fused.text()} − {name} {ref.text()} = {_fmt(margin)} points "
-                     f"(needs >= {SENSOR_MARGIN:g}; {noise})")
+        c = compare(rob.per_seed(rob.method("conv_se"), CLEAN), rob.per_seed(rob.method(name), CLEAN),
+                    math.inf)
+        one_seed |= c.n < 2
+        ok_noise &= c.side > 0
+        ok_margin &= c.margin >= SENSOR_MARGIN
+        lines.append(f"conv_se {fused.text()} − {name} {ref.text()}: {_fmt(c.margin)} points "
+                     f"(needs >= {SENSOR_MARGIN:g}); {c.test}")
     if not ok_margin:
         verdict = FAIL
     elif one_seed:
         verdict = INCONCLUSIVE
     else:
         verdict = PASS if ok_noise else FAIL
-    summary = {PASS: "both margins >= 3 points and > 2 x seed std",
-               INCONCLUSIVE: "both margins >= 3 points, but one seed gives no std",
+    summary = {PASS: "both margins >= 3 points and decisively positive",
+               INCONCLUSIVE: "both margins >= 3 points, but one seed gives no interval",
                FAIL: "a margin is below 3 points" if not ok_margin
-               else "a margin is within 2 x seed std"}[verdict]
+               else "a margin is not decisively positive"}[verdict]
     return Verdict("a", title, verdict, summary, lines)
 
 
@@ -193,15 +203,16 @@ def check_misalignment_hurts(mis: Grid | None) -> Verdict:
         lines.append(f"loss at {c}: {clean.mean:.2f} − {stats[c].mean:.2f} = {loss[c]:.2f} points "
                      f"(needs >= {SENSOR_MARGIN:g}): {'ok' if ok else 'too small'}")
     for mild, severe in (("trans10", "trans100"), ("rot1", "rot3")):
-        a, b = stats[mild], stats[severe]
-        if min(a.n, b.n) < 2:
-            tol, how = ONE_SEED_TOLERANCE, "one seed"
+        # loss(mild) - loss(severe) = mAP(severe) - mAP(mild), seed by seed
+        c = compare(mis.per_seed(m, severe), mis.per_seed(m, mild), ONE_SEED_TOLERANCE)
+        if c.n < 2:
+            ok = loss[mild] <= loss[severe] + ONE_SEED_TOLERANCE
+            how = f"{c.test}; tolerance {ONE_SEED_TOLERANCE:g}"
         else:
-            tol, how = 2 * pooled_std(a.std, b.std), "2 x seed std"
-        ok = loss[mild] <= loss[severe] + tol
-        fails += [] if ok else [f"loss({mild}) > loss({severe}) + tol"]
-        lines.append(f"loss({mild}) = {loss[mild]:.2f} <= loss({severe}) = {loss[severe]:.2f} "
-                     f"+ tol {tol:.2f} ({how}): {'ok' if ok else 'violated'}")
+            ok, how = c.side <= 0, c.test
+        fails += [] if ok else [f"loss({mild}) > loss({severe})"]
+        lines.append(f"loss({mild}) = {loss[mild]:.2f} vs loss({severe}) = {loss[severe]:.2f}, "
+                     f"not decisively larger ({how}): {'ok' if ok else 'violated'}")
     verdict = FAIL if fails else PASS
     summary = "; ".join(fails) if fails else (
         f"loses {loss['rot3']:.2f} at rot3 and {loss['trans100']:.2f} at trans100; "
@@ -256,16 +267,9 @@ def sensor_checks(mis: Grid | None, rob: Grid | None) -> list[Verdict]:
     return [check_fusion_helps(rob), check_misalignment_hurts(mis), check_lidar_degradation(rob)]
 
 
-def _decide(margin: float, sigma: float, n: int, one_seed_thr: float) -> tuple[str, str]:
-    """The stated rule: |margin| below 2 x pooled std (or the one-seed threshold) is unclear."""
-    if n < 2:
-        thr, how = one_seed_thr, "one seed"
-    else:
-        thr, how = 2 * sigma, f"2 x pooled seed std, n={n}"
-    rule = f"threshold {thr:.2f} ({how})"
-    if not math.isfinite(margin) or abs(margin) < thr:
-        return UNCLEAR, rule
-    return (REPRODUCED if margin > 0 else NOT_REPRODUCED), rule
+def _decide(c: Comparison) -> str:
+    """The stated rule: the comparison's side of zero, inconclusive when it has none."""
+    return {1: REPRODUCED, -1: NOT_REPRODUCED}.get(c.side, UNCLEAR)
 
 
 def _steps(grid: Grid, augment: str = "none") -> list[Method]:
@@ -295,12 +299,13 @@ def _rank_claim(grid: Grid | None, key: str, title: str, subject: str, pool: Seq
     me = stats[target]
     pick = max if highest else min
     rival = pick(rivals, key=lambda m: rivals[m].mean)
-    margin = (me.mean - rivals[rival].mean) * (1 if highest else -1)
-    verdict, rule = _decide(margin, pooled_std(me.std, rivals[rival].std),
-                            min(me.n, rivals[rival].n), ONE_SEED_CLAIM_MARGIN)
-    summary = (f"margin {_fmt(margin)} points: {subject} {me.mean:.2f} vs "
+    mine, theirs = grid.per_seed(target, CLEAN), grid.per_seed(rival, CLEAN)
+    c = compare(mine, theirs, ONE_SEED_CLAIM_MARGIN) if highest else \
+        compare(theirs, mine, ONE_SEED_CLAIM_MARGIN)
+    verdict = _decide(c)
+    summary = (f"margin {_fmt(c.margin)} points: {subject} {me.mean:.2f} vs "
                f"{'next best' if highest else 'next worst'} {grid.label(rival)} {rivals[rival].mean:.2f}; "
-               f"{rule}")
+               f"{c.test}")
     if absent:
         summary += f"; not in the grid: {', '.join(absent)}"
         if verdict == REPRODUCED:
@@ -327,7 +332,7 @@ def claim_ours_most_robust(mis: Grid | None) -> Verdict:
                        else "the misalignment sweep holds no jobs")
     corrs = family_members("misalignment")
     drops: dict[str, float] = {}
-    spread: dict[str, tuple[float, int]] = {}
+    per_seed: dict[Method, dict[Any, float]] = {}
     lines, skipped = [], []
     for m in _steps(mis):
         deltas = [mis.table.delta(m, c) for c in corrs]
@@ -336,17 +341,15 @@ def claim_ours_most_robust(mis: Grid | None) -> Verdict:
             lines.append(f"{mis.label(m)}: left out (clean or a misalignment cell missing)")
             continue
         drops[m] = -sum(deltas) / len(deltas)
-        clean = mis.per_seed(m, CLEAN)
-        per = []
-        for seed, c0 in clean.items():
+        per = {}
+        for seed, c0 in mis.per_seed(m, CLEAN).items():
             vals = [mis.per_seed(m, c).get(seed) for c in corrs]
             if c0 > 0 and all(v is not None for v in vals):
-                per.append(100.0 * sum((c0 - v) / c0 for v in vals) / len(vals))
-        std = sample_std(per)
-        spread[m] = (std, len(per))
+                per[seed] = 100.0 * sum((c0 - v) / c0 for v in vals) / len(vals)
+        per_seed[m] = per
         lines.append(f"{mis.label(m)}: mean drop {drops[m]:.2f} %"
-                     + (f" (per-seed std {std:.2f}, n={len(per)})" if len(per) > 1
-                        else f" (n={len(per)})"))
+                     + (f" (per-seed std {sample_std(list(per.values())):.2f}, n={len(per)})"
+                        if len(per) > 1 else f" (n={len(per)})"))
     target = mis.method("ours")
     if target not in drops:
         return Verdict("robust", title, UNCLEAR, "ours lacks clean or misalignment cells", lines)
@@ -354,14 +357,13 @@ def claim_ours_most_robust(mis: Grid | None) -> Verdict:
     if not rivals:
         return Verdict("robust", title, UNCLEAR, "no other step to compare with", lines)
     rival = min(rivals, key=rivals.get)
-    margin = rivals[rival] - drops[target]
     clean_ours = mis.stat(target, CLEAN).mean
     one_seed_thr = 100.0 * ONE_SEED_CLAIM_MARGIN / clean_ours if clean_ours > 0 else math.inf
-    verdict, rule = _decide(margin, pooled_std(spread[target][0], spread[rival][0]),
-                            min(spread[target][1], spread[rival][1]), one_seed_thr)
-    summary = (f"margin {_fmt(margin)} points of relative drop: ours drops "
+    c = compare(per_seed[rival], per_seed[target], one_seed_thr)
+    verdict = _decide(c)
+    summary = (f"margin {_fmt(c.margin)} points of relative drop: ours drops "
                f"{drops[target]:.2f} % of its clean mAP, "
-               f"the least-dropping other step {mis.label(rival)} {rivals[rival]:.2f} %; {rule}")
+               f"the least-dropping other step {mis.label(rival)} {rivals[rival]:.2f} %; {c.test}")
     if skipped and verdict == REPRODUCED:
         verdict = UNCLEAR
         summary += f"; left out: {', '.join(skipped)}"
@@ -389,13 +391,13 @@ def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
                 gaps.append(f"{name}/{c} missing")
                 continue
             diff = a.mean - b.mean
-            verdict, rule = _decide(diff, pooled_std(a.std, b.std), min(a.n, b.n),
-                                    ONE_SEED_CLAIM_MARGIN)
+            comp = compare(grid.per_seed(aug, c), grid.per_seed(plain, c), ONE_SEED_CLAIM_MARGIN)
+            verdict = _decide(comp)
             decided.append(verdict)
             if worst is None or diff < worst[0]:
                 worst = (diff, f"{name}/{c}")
             lines.append(f"{name} / {c}: ours + aug {a.mean:.2f} − ours {b.mean:.2f} = "
-                         f"{_fmt(diff)}: {AUG_WORDS[verdict]} ({rule})")
+                         f"{_fmt(diff)}: {AUG_WORDS[verdict]} ({comp.test})")
     if not decided:
         return Verdict("aug", title, UNCLEAR, "; ".join(gaps) or "no columns", lines)
     if NOT_REPRODUCED in decided:

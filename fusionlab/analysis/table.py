@@ -1,7 +1,7 @@
 """Job rows -> the grid: (method, corruption) cells pooled over seeds, best and second marked.
 
-Statistics are over seeds: a cell's mean and sample std; a comparison's noise is the pooled std of
-the cells compared. Renderers and claims read only the ``Table``.
+A cell holds its values per seed, their mean and sample std (``stats``); comparisons between cells
+are made in ``stats`` and ``claims``. Renderers and claims read only the ``Table``.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from .labels import (
     method_label,
     method_order,
 )
+from .stats import sample_std
 from .sweep import describe, finite
 
 MISSING = "—"
@@ -45,19 +46,6 @@ class Cell:
     def std(self, metric: str) -> float:
         """Sample standard deviation (ddof 1) over seeds; 0 for a single run."""
         return sample_std(self.values.get(metric, []))
-
-
-def sample_std(values: Sequence[float]) -> float:
-    """ddof 1; 0 for fewer than two values."""
-    if len(values) < 2:
-        return 0.0
-    mu = sum(values) / len(values)
-    return math.sqrt(sum((v - mu) ** 2 for v in values) / (len(values) - 1))
-
-
-def pooled_std(*stds: float) -> float:
-    """sqrt(mean of variances): the noise of a comparison between cells."""
-    return math.sqrt(sum(s * s for s in stds) / len(stds)) if stds else 0.0
 
 
 @dataclass

@@ -1,0 +1,208 @@
+"""The analysis's one statistics module: seed statistics, paired and unpaired comparisons, and the
+bootstrap over val samples.
+
+Methods that share seeds share pretrained streams, so much of their seed noise is common: they are
+compared by their per-seed differences. Only cells that share no seed fall back to the unpaired
+rule (twice the pooled between-seed std). Evaluation noise is a bootstrap over the val samples of
+the saved predictions, re-scored by the project's own evaluator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+CONFIDENCE = 0.95
+EXACT_SIGN_FLIP_MAX = 20
+"""Up to this many seeds the sign-flip test enumerates all 2^n flips; above, 2^16 seeded draws."""
+
+
+def sample_std(values: Sequence[float]) -> float:
+    """ddof 1; 0 for fewer than two values."""
+    if len(values) < 2:
+        return 0.0
+    mu = sum(values) / len(values)
+    return math.sqrt(sum((v - mu) ** 2 for v in values) / (len(values) - 1))
+
+
+def pooled_std(*stds: float) -> float:
+    """sqrt(mean of variances): the noise of an unpaired comparison between cells."""
+    return math.sqrt(sum(s * s for s in stds) / len(stds)) if stds else 0.0
+
+
+def _t_central(t: float, df: int) -> float:
+    """P(|T| < t) for Student's t with integer ``df`` (Abramowitz & Stegun 26.7.3-4, exact sums)."""
+    theta = math.atan(t / math.sqrt(df))
+    c2, s = math.cos(theta) ** 2, math.sin(theta)
+    if df % 2 == 0:
+        term = total = 1.0
+        for k in range(1, df // 2):
+            term *= c2 * (2 * k - 1) / (2 * k)
+            total += term
+        return s * total
+    if df == 1:
+        return 2 * theta / math.pi
+    term = total = 1.0
+    for k in range(1, (df - 1) // 2):
+        term *= c2 * (2 * k) / (2 * k + 1)
+        total += term
+    return 2 / math.pi * (theta + s * math.cos(theta) * total)
+
+
+def t_quantile(confidence: float, df: int) -> float:
+    """The two-sided critical value: P(|T| < t) = confidence (bisection; no scipy needed)."""
+    if df < 1:
+        raise ValueError(f"t_quantile needs df >= 1, got {df}")
+    lo, hi = 0.0, 1.0
+    while _t_central(hi, df) < confidence:
+        hi *= 2
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if _t_central(mid, df) < confidence else (lo, mid)
+    return (lo + hi) / 2
+
+
+def sign_flip_p(diffs: Sequence[float], seed: int = 0) -> float:
+    """Two-sided p of the sign-flip permutation test of mean(diffs) = 0: the share of sign
+    patterns whose |mean| reaches the observed one (exact: all 2^n patterns, the observed included).
+
+    Its smallest possible value is 2 / 2^n (0.25 at 3 seeds), so few seeds cannot reach 0.05.
+    """
+    d = np.asarray(diffs, dtype=np.float64)
+    n = len(d)
+    if n == 0:
+        return math.nan
+    if n <= EXACT_SIGN_FLIP_MAX:
+        signs = ((np.arange(2 ** n)[:, None] >> np.arange(n)) & 1) * 2 - 1
+    else:
+        signs = np.random.default_rng(seed).choice([-1, 1], size=(2 ** 16, n))
+    observed = abs(d.mean())
+    means = np.abs(signs @ d) / n
+    return float(np.mean(means >= observed - 1e-12 * max(1.0, observed)))
+
+
+@dataclass(frozen=True)
+class Interval:
+    low: float
+    high: float
+
+    @property
+    def side(self) -> int:
+        """+1 above zero, -1 below, 0 when it holds zero."""
+        return 1 if self.low > 0 else -1 if self.high < 0 else 0
+
+    def text(self, signed: bool = True) -> str:
+        f = "{:+.2f}" if signed else "{:.2f}"
+        return f"[{f.format(self.low)}, {f.format(self.high)}]"
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """a − b, decided by one named test: ``side`` +1 (a decisively larger), -1, or 0 (undecided)."""
+
+    margin: float
+    side: int
+    n: int
+    """Seeds behind it: the shared seeds (paired), else the smaller cell's count."""
+    paired: bool
+    test: str
+    """The test and its numbers, in words (what a verdict shows)."""
+    interval: Interval | None = None
+    p_sign_flip: float | None = None
+
+
+def paired(diffs: Sequence[float], confidence: float = CONFIDENCE) -> Comparison:
+    """The paired comparison of per-seed differences: their mean and std, a t-interval (n >= 2,
+    which decides) and the exact sign-flip p beside it; one seed has no interval and decides nothing."""
+    d = [float(x) for x in diffs]
+    n = len(d)
+    if n == 0:
+        return Comparison(math.nan, 0, 0, True, "paired: no shared seed")
+    mean = sum(d) / n
+    if n == 1:
+        return Comparison(mean, 0, 1, True, f"paired, one seed: no interval (difference {mean:+.2f})")
+    std = sample_std(d)
+    half = t_quantile(confidence, n - 1) * std / math.sqrt(n)
+    interval = Interval(mean - half, mean + half)
+    p = sign_flip_p(d)
+    floor = 2.0 / 2 ** n
+    test = (f"paired over {n} seeds: mean difference {mean:+.2f}, std {std:.2f}, "
+            f"{confidence:.0%} t-interval {interval.text()}; exact sign-flip test p = {p:.3g}"
+            + (f" (smallest possible with {n} seeds: {floor:.3g})" if floor > 1 - confidence else ""))
+    return Comparison(mean, interval.side, n, True, test, interval, p)
+
+
+def unpaired(a: Sequence[float], b: Sequence[float], one_seed_threshold: float) -> Comparison:
+    """Cells without a shared seed: mean(a) − mean(b) against 2 x their pooled seed std, or against
+    ``one_seed_threshold`` when either has a single seed."""
+    if not a or not b:
+        return Comparison(math.nan, 0, 0, False, "a cell is empty")
+    margin = sum(a) / len(a) - sum(b) / len(b)
+    n = min(len(a), len(b))
+    if n < 2:
+        thr, how = one_seed_threshold, "one seed"
+    else:
+        thr, how = 2 * pooled_std(sample_std(a), sample_std(b)), f"2 x pooled seed std, n={n}"
+    side = 0 if not math.isfinite(margin) or abs(margin) < thr else (1 if margin > 0 else -1)
+    return Comparison(margin, side, n, False, f"unpaired (no shared seed): threshold {thr:.2f} ({how})")
+
+
+def compare(a: Mapping[Any, float], b: Mapping[Any, float], one_seed_threshold: float,
+            confidence: float = CONFIDENCE) -> Comparison:
+    """a − b from seed -> value maps: paired over the shared seeds when there are any, unpaired
+    otherwise (the only case the pooled-std rule is left for)."""
+    shared = [s for s in a if s in b]
+    if shared:
+        return paired([a[s] - b[s] for s in shared], confidence)
+    return unpaired(list(a.values()), list(b.values()), one_seed_threshold)
+
+
+# ------------------------------------------------------------------------------------------------
+# evaluation noise
+
+
+@dataclass(frozen=True)
+class Bootstrap:
+    """A percentile bootstrap over val samples: the statistic on the samples as they are, and its
+    interval over ``resamples`` draws of ``samples`` keys with replacement."""
+
+    value: float
+    interval: Interval
+    resamples: int
+    samples: int
+
+    @property
+    def half_width(self) -> float:
+        return (self.interval.high - self.interval.low) / 2
+
+
+def resample(boxes: Mapping[str, Any], keys: Sequence[str], picks: np.ndarray) -> dict[str, Any]:
+    """``boxes`` at the drawn keys; a key drawn twice becomes two samples (``key#i`` suffixes)."""
+    return {f"{keys[j]}#{i}": boxes[keys[j]] for i, j in enumerate(picks)}
+
+
+def bootstrap(jobs: Sequence[tuple[Mapping, Mapping]], score: Callable[[Mapping, Mapping], float],
+              resamples: int = 1000, seed: int = 0, confidence: float = CONFIDENCE) -> Bootstrap:
+    """Percentile bootstrap of the mean of ``score(gt, pred)`` over ``jobs`` (the seeds of a cell):
+    each draw picks the same val samples for every job, so the interval is the evaluation noise of
+    the cell's mean. Deterministic for a given ``seed``."""
+    if not jobs:
+        raise ValueError("bootstrap needs at least one (gt, pred) pair")
+    keys = sorted(jobs[0][0])
+    for gt, pred in jobs:
+        if sorted(gt) != keys or sorted(pred) != keys:
+            raise ValueError("bootstrap: the jobs of a cell must hold the same val sample keys")
+    rng = np.random.default_rng(seed)
+    value = float(np.mean([score(gt, pred) for gt, pred in jobs]))
+    draws = np.empty(resamples)
+    for r in range(resamples):
+        picks = rng.integers(0, len(keys), len(keys))
+        draws[r] = np.mean([score(resample(gt, keys, picks), resample(pred, keys, picks))
+                            for gt, pred in jobs])
+    alpha = (1 - confidence) / 2
+    low, high = np.quantile(draws, [alpha, 1 - alpha])
+    return Bootstrap(value, Interval(float(low), float(high)), resamples, len(keys))
