@@ -36,7 +36,7 @@ from .data.cache import SampleCache
 from .data.realdata import register_resolver
 from .grid import BEVGrid
 from .model import step_class
-from .records import JobRecord, RecordError, this_machine
+from .records import JobRecord, RecordError, save_predictions, this_machine
 from .train.builders import (
     Context,
     build_datamodule,
@@ -156,10 +156,10 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
             if cfg.mode == "train":
                 ckpt = obtain_model(ctx, str(cfg.fusion.name), cfg.augment) / MODEL
             t_eval = time.perf_counter()
-            metrics, applied, n_val = evaluate(ctx, ckpt)
+            metrics, applied, n_val, saved = evaluate(ctx, ckpt)
             record = dataclasses.replace(
                 record, status="ok", metrics=metrics, applied=applied, num_val_samples=n_val,
-                checkpoint=str(ckpt), trained=ctx.trained,
+                checkpoint=str(ckpt), trained=ctx.trained, predictions=saved,
                 timing=timing(train_s=ctx.train_s, eval_s=time.perf_counter() - t_eval),
             )
         except Interrupted as err:
@@ -527,8 +527,9 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
 # evaluation
 
 
-def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int]:
-    """Evaluate a checkpoint on the val split under ``cfg.corruption``; logs to the job's tb/."""
+def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int, dict | None]:
+    """Evaluate a checkpoint on the val split under ``cfg.corruption``; logs to the job's tb/ and
+    saves the val boxes beside metrics.json (the record's ``predictions``; None on other ranks)."""
     from lightning.pytorch.loggers import TensorBoardLogger
 
     from .train.images import log_eval_images
@@ -547,12 +548,16 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int]:
     trainer.validate(module, datamodule=dm, verbose=False)
     metrics = module.val_metrics
     applied = summarize_applied(module.applied)
+    saved = None
     if trainer.is_global_zero:
+        gt, pred = module.val_boxes
+        ev = module.evaluator
+        saved = save_predictions(ctx.out_dir, ev.box_gt(gt), pred, ev.config.to_dict(), ev.box_mAP_key)
         hparams = {**choices_of(ctx.cfg), "corruption": str(ctx.cfg.corruption.name)}
         logger.log_hyperparams(hparams, {"hp/mAP": metrics["mAP"], "hp/NDS": metrics["NDS"]})
         log_eval_images(logger.experiment, module.detector, dm, ctx.grid)
         logger.experiment.flush()
-    return metrics, applied, len(ctx.val_keys)
+    return metrics, applied, len(ctx.val_keys), saved
 
 
 # --------------------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .eval.io import load_boxes, save_boxes
 from .utils import write_json
 
 STATUSES = ("running", "ok", "failed", "interrupted")
@@ -23,6 +24,9 @@ TIMING_KEYS = ("train_s", "eval_s", "total_s", "started_at", "finished_at")
 """Seconds, then UNIX times of the job's start and end (they survive a git checkout; mtimes do not)."""
 
 FILENAME = "metrics.json"
+PREDICTIONS, GROUND_TRUTH = "predictions.json.gz", "gt.json.gz"
+"""Beside metrics.json: the val boxes in ``fusionlab.eval.io``'s format, so a job re-scores without
+its model (``python -m fusionlab.eval --gt JOB/gt.json.gz --pred JOB/predictions.json.gz``)."""
 
 
 class RecordError(ValueError):
@@ -51,6 +55,9 @@ class JobRecord:
     """``TIMING_KEYS``."""
     machine: dict | None = None
     """Where the job ran (``this_machine``)."""
+    predictions: dict | None = None
+    """The saved boxes (``save_predictions``): file names, bytes, the metric config that re-scores
+    them (``metric``) and the metrics key that reproduces (``mAP_key``)."""
     error: str | None = None
     traceback: str | None = None
 
@@ -92,6 +99,14 @@ class JobRecord:
             raise RecordError(str(exc)) from None
         return cls.from_json(doc)
 
+    def boxes(self, job_dir: Path) -> tuple[dict, dict] | None:
+        """The saved (gt, pred) of this job, None when it saved none (records from before)."""
+        saved = self.predictions or {}
+        paths = [Path(job_dir) / str(saved.get(k, "")) for k in ("gt", "pred")]
+        if not saved or not all(p.is_file() for p in paths):
+            return None
+        return load_boxes(paths[0]), load_boxes(paths[1])
+
     def metric_values(self) -> dict[str, Any]:
         """The evaluator's scalar metrics (per_class and other nested results left out)."""
         return {k: v for k, v in (self.metrics or {}).items() if not isinstance(v, (dict, list))}
@@ -104,7 +119,16 @@ class JobRecord:
 
 _KINDS = {"status": str, "choices": dict, "git_commit": str, "config": dict, "metrics": dict,
           "applied": dict, "num_val_samples": int, "checkpoint": str, "trained": list,
-          "timing": dict, "machine": dict, "error": str, "traceback": str}
+          "timing": dict, "machine": dict, "predictions": dict, "error": str, "traceback": str}
+
+
+def save_predictions(job_dir: Path, gt: dict, pred: dict, metric: dict, mAP_key: str = "mAP") -> dict:
+    """Write the val boxes beside metrics.json (gzip JSON); returns the record's ``predictions``."""
+    job_dir = Path(job_dir)
+    save_boxes(job_dir / GROUND_TRUTH, gt)
+    save_boxes(job_dir / PREDICTIONS, pred)
+    size = sum((job_dir / name).stat().st_size for name in (GROUND_TRUTH, PREDICTIONS))
+    return {"gt": GROUND_TRUTH, "pred": PREDICTIONS, "bytes": size, "metric": metric, "mAP_key": mAP_key}
 
 
 def _cpu_model() -> str:

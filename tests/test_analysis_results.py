@@ -415,3 +415,37 @@ def test_best_step_is_not_claimed_when_paper_steps_are_missing(tmp_path):
     clean = judge.claim_conv_se_best_clean(mis)
     assert clean.verdict == UNCLEAR
     assert "not in the grid: add, concat, fc, conv, conv_encdec" in clean.summary
+
+
+def test_bootstrap_per_cell_from_saved_predictions(tmp_path):
+    import numpy as np
+    from test_stats import _boxes
+
+    from fusionlab.eval.nuscenes import PRESETS, evaluate
+    from fusionlab.records import JobRecord, save_predictions
+
+    dirs = make_world(tmp_path, good_world(), offsets=(0.0,), kinds=("robustness",))
+    rob = judge.load_grid("robustness", dirs["robustness"])
+    text = document.render(None, rob, tmp_path / "img", tmp_path / "results.md", resamples=50)
+    assert "Bootstrap over val samples unavailable: no job of this grid saved" in text
+    # conv_se's jobs saved their boxes (hand-made, fewer found under heavier corruption)
+    rng = np.random.default_rng(3)
+    for row in rob.rows:
+        if row["method"].fusion == "conv_se" and row["method"].augment == "none":
+            job = Path(row["job_dir"])
+            gt, pred = _boxes(rng, 12, miss=0.3)
+            rec = JobRecord.read(job)
+            rec.metrics["mAP"] = evaluate(gt, pred, "synthetic")["mAP"]
+            rec.predictions = save_predictions(job, gt, pred, PRESETS["synthetic"].to_dict())
+            rec.write(job)
+    rob = judge.load_grid("robustness", dirs["robustness"])
+    text = document.render(None, rob, tmp_path / "img", tmp_path / "results.md", resamples=50)
+    section = text.split("### Evaluation noise (robustness)")[1].split("## ")[0]
+    row = next(line for line in section.splitlines() if line.startswith("| conv_se |"))
+    assert "n/a" not in row and row.count("[") == len(ROB_CORRS)
+    assert "percentile bootstrap interval over the 12 val samples (50 resamples" in section
+    assert "n/a (28 cells): no saved predictions." in section
+    job = next(Path(r["job_dir"]) for r in rob.rows if r["method"].fusion == "conv_se")
+    cached = json.loads((job / "bootstrap.json").read_text())
+    assert [len(v) for v in cached.values()] == [50]
+    assert document.render(None, rob, tmp_path / "img", tmp_path / "results.md", resamples=50) == text

@@ -348,3 +348,26 @@ def test_save_load_roundtrip_and_cli(tmp_path):
                            "--pred", str(tmp_path / "pred.json"), "--preset", "synthetic"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "unknown class" in proc.stderr
+
+
+def test_gzip_boxes_roundtrip_and_class_ranges(tmp_path):
+    from fusionlab.eval.io import load_boxes, save_boxes
+    from fusionlab.eval.nuscenes import with_ranges
+
+    gt, pred = random_case(7, n_samples=10)
+    save_boxes(tmp_path / "gt.json.gz", gt)
+    save_boxes(tmp_path / "pred.json.gz", pred)
+    assert (tmp_path / "pred.json.gz").read_bytes()[:2] == b"\x1f\x8b"  # gzip
+    gt2, pred2 = load_boxes(tmp_path / "gt.json.gz"), load_boxes(tmp_path / "pred.json.gz")
+    assert evaluate(gt2, pred2) == evaluate(gt, pred)  # bit for bit through the file
+    cut = tmp_path / "cut.json.gz"
+    cut.write_bytes((tmp_path / "pred.json.gz").read_bytes()[:50])
+    with pytest.raises(ValueError, match="cut.json.gz: cannot be read"):
+        load_boxes(cut)
+    near = with_ranges("detection_cvpr_2019", ["car=10"])
+    assert near.class_range["car"] == 10 and near.class_range["truck"] == 50
+    assert evaluate(gt, pred, near)["num_gt"] < evaluate(gt, pred)["num_gt"]
+    for bad, msg in (["bus"], "expected CLASS=METRES"), (["plane=3"], "expected CLASS"), \
+                    (["car=x"], "not a number"), (["car=0"], "positive"):
+        with pytest.raises(ValueError, match=msg):
+            with_ranges("detection_cvpr_2019", bad)

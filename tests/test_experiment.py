@@ -101,3 +101,40 @@ def test_eval_mode_and_refusal(all_fusions, tmp_path):
     assert failed["status"] == "failed" and "fusion" in failed["error"]
     assert failed["timing"]["started_at"] <= failed["timing"]["finished_at"]
     assert proc.returncode == 0
+
+
+def test_saved_predictions_rescore_to_the_record_exactly(all_fusions, tmp_path):
+    """The boxes beside metrics.json give its numbers again without the model, bit for bit, by
+    Python and by python -m fusionlab.eval; another class range scores them differently."""
+    import subprocess
+    import sys
+
+    from fusionlab.analysis.rescore import rescore
+    from fusionlab.utils import strict_json
+
+    rec, job = all_fusions["conv_se"]
+    saved = rec["predictions"]
+    assert saved["gt"] == "gt.json.gz" and saved["pred"] == "predictions.json.gz"
+    assert saved["bytes"] == sum((job / saved[k]).stat().st_size for k in ("gt", "pred"))
+    assert saved["metric"]["name"] == "synthetic" and saved["mAP_key"] == "mAP"
+    again = json.loads(json.dumps(strict_json(rescore(job))))
+    assert again == rec["metrics"]  # every number, per class and the error breakdown included
+    out = tmp_path / "m.json"
+    proc = subprocess.run([sys.executable, "-m", "fusionlab.eval", "--gt", str(job / "gt.json.gz"),
+                           "--pred", str(job / "predictions.json.gz"), "--preset", "synthetic",
+                           "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    cli = json.loads(out.read_text())
+    assert (cli["mAP"], cli["NDS"], cli["per_class"]) == (rec["metrics"]["mAP"], rec["metrics"]["NDS"],
+                                                         rec["metrics"]["per_class"])
+    near = rescore(job, ranges=["car=5", "truck=5", "pedestrian=5", "bicycle=5", "traffic_cone=5",
+                                "barrier=5"])
+    assert near["num_gt"] < again["num_gt"]
+
+
+def test_eval_mode_saves_predictions(all_fusions, tmp_path):
+    rec, _ = all_fusions["lidar_only"]
+    run_cli(["experiment=smoke", "mode=eval", f"ckpt={rec['checkpoint']}", "corruption=points50",
+             f"hydra.run.dir={tmp_path / 'eval'}"], tmp_path)
+    out = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert out["status"] == "ok" and (tmp_path / "eval" / out["predictions"]["pred"]).is_file()

@@ -171,3 +171,18 @@ def test_stream_cache_key_holds_its_own_epochs_only(compose_cfg):
     assert fus["lidar_only"] == base["lidar_only"] and fus["camera_only"] == base["camera_only"]
     assert fus["conv_se"] != base["conv_se"]
     assert key("lidar_only", "schedule.lr=0.002") != base["lidar_only"]
+
+
+def test_val_split_size_is_not_in_the_cache_key(compose_cfg):
+    """The val split trains nothing: its size (or cut) leaves every key as it was at the default,
+    so models trained before keep their keys; the train split still counts."""
+    from fusionlab.train.cache import model_key
+
+    def key(*overrides):
+        cfg = compose_cfg(*overrides, "fusion=conv_se")
+        return model_key(cfg, "conv_se", cfg.augment)
+
+    base = key()
+    assert key("data.splits.val=400") == key("data.splits.val=37") == base
+    assert key("data.max_samples.val=10") == base
+    assert key("data.splits.train=300") != base

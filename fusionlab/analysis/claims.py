@@ -27,7 +27,7 @@ AUGMENTED = "last_epoch_noise"
 # Verdict words (sensor checks, then paper claims).
 PASS, FAIL, INCONCLUSIVE = "PASS", "FAIL", "INCONCLUSIVE"
 REPRODUCED, NOT_REPRODUCED, UNCLEAR = "reproduced", "not reproduced", "inconclusive"
-AUG_WORDS = {REPRODUCED: "helps", NOT_REPRODUCED: "hurts", UNCLEAR: "within noise"}
+AUG_WORDS = {REPRODUCED: "helps", NOT_REPRODUCED: "hurts", UNCLEAR: "undecided"}
 
 SENSOR_MARGIN = 3.0
 """mAP points that issue 8 asks for (fusion gain, misalignment loss)."""
@@ -408,7 +408,7 @@ def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
         verdict = UNCLEAR
     counts = Counter(decided)
     summary = (f"{len(decided)} columns: {counts[REPRODUCED]} helped, "
-               f"{counts[NOT_REPRODUCED]} hurt, {counts[UNCLEAR]} within noise; "
+               f"{counts[NOT_REPRODUCED]} hurt, {counts[UNCLEAR]} undecided; "
                f"smallest gain {_fmt(worst[0])} points at {worst[1]}")
     if gaps:
         summary += f"; not judged: {', '.join(gaps)}"

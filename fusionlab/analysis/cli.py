@@ -1,5 +1,6 @@
-"""The command line of the analysis: ``report SWEEP_DIR`` (grid files) and ``results --misalignment
-... --robustness ... --out docs/results.md`` (the results document)."""
+"""The command line of the analysis: ``report SWEEP_DIR`` (grid files), ``results --misalignment
+... --robustness ... --out docs/results.md`` (the results document) and ``rescore JOB_DIR...`` (a
+job's saved predictions scored again, with a bootstrap interval)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 
 from .document import write_results
 from .report import write_report
+from .rescore import RESAMPLES, cell_bootstrap, metric_config, rescore
 
 PROG = "python -m fusionlab.analysis"
 
@@ -39,6 +41,40 @@ def _results_args(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("docs/results.md"),
                    help="Markdown file to write (default docs/results.md)")
     p.add_argument("--img-dir", type=Path, default=None, help="where the plots go (default: img/ beside --out)")
+    p.add_argument("--bootstrap", type=int, default=RESAMPLES, metavar="N",
+                   help=f"bootstrap resamples per cell over val samples (default {RESAMPLES}; 0: none)")
+
+
+def _rescore_args(sub) -> None:
+    p = sub.add_parser("rescore", help="score a job's saved predictions again, without the model",
+                       description="Scores the predictions.json.gz saved beside a job's metrics.json "
+                                   "(its own metric config unless --preset), prints the table and a "
+                                   "bootstrap interval of mAP over the val samples.")
+    p.add_argument("job_dirs", nargs="+", type=Path, metavar="JOB_DIR",
+                   help="job directories; several (the seeds of one cell) give one interval of their mean")
+    p.add_argument("--preset", default=None, help="another metric preset (fusionlab.eval.PRESETS)")
+    p.add_argument("--class-range", nargs="+", default=[], metavar="CLASS=METRES",
+                   help="replace these classes' ranges (e.g. car=20)")
+    p.add_argument("--bootstrap", type=int, default=RESAMPLES, metavar="N",
+                   help=f"bootstrap resamples of mAP (default {RESAMPLES}; 0: none)")
+
+
+def _print_rescore(args) -> None:
+    from ..eval import format_table
+
+    config = None
+    for job in args.job_dirs:
+        metrics = rescore(job, args.preset, args.class_range)
+        print(f"{job}:")
+        print(format_table(metrics))
+        config = metric_config(job, args.preset, args.class_range) \
+            if args.preset or args.class_range else None
+    if args.bootstrap > 0:
+        b = cell_bootstrap(args.job_dirs, args.bootstrap, config=config)
+        if isinstance(b, str):
+            raise ValueError(f"bootstrap unavailable: {b}")
+        print(f"mAP {b.value:.2f} %, 95 % bootstrap interval {b.interval.text(signed=False)} "
+              f"(±{b.half_width:.2f}) over {b.samples} val samples, {b.resamples} resamples")
 
 
 def _results_command(args) -> str:
@@ -47,7 +83,8 @@ def _results_command(args) -> str:
     for flag, dirs in (("--misalignment", args.misalignment), ("--robustness", args.robustness)):
         if dirs:
             words += [flag] + [str(d) for d in dirs]
-    return shlex.join(words + ["--out", str(args.out)] + (["--img-dir", str(args.img_dir)] if args.img_dir else []))
+    words += ["--out", str(args.out)] + (["--img-dir", str(args.img_dir)] if args.img_dir else [])
+    return shlex.join(words + (["--bootstrap", str(args.bootstrap)] if args.bootstrap != RESAMPLES else []))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -55,14 +92,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     _report_args(sub)
     _results_args(sub)
+    _rescore_args(sub)
     args = parser.parse_args(argv)
     try:
         if args.command == "report":
             write_report(args.sweep_dir, metrics=args.metrics, delta=args.delta, plot=not args.no_plot,
                          echo=not args.quiet, force=args.force)
+        elif args.command == "rescore":
+            _print_rescore(args)
         else:
             path = write_results(args.misalignment, args.robustness, args.out, args.img_dir,
-                                 command=_results_command(args))
+                                 command=_results_command(args), resamples=args.bootstrap)
             print(f"wrote {path}")
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -17,7 +17,8 @@ from pathlib import Path
 from ..records import this_machine
 from .claims import RULES_TEXT, Grid, Verdict, load_grid, paper_claims, sensor_checks
 from .plot import plot_grid
-from .render import format_markdown
+from .render import format_markdown, format_noise
+from .rescore import RESAMPLES, grid_noise
 
 KIND_TITLES = {
     "misalignment": "Camera-LiDAR misalignment grid (the paper's Table III)",
@@ -124,7 +125,8 @@ def _provenance(grids: dict[str, Grid | None]) -> list[str]:
     return out
 
 
-def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path) -> list[str]:
+def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path,
+                  resamples: int = RESAMPLES) -> list[str]:
     out = [f"## {KIND_TITLES[kind]}", ""]
     if grid is None:
         return out + [f"No {kind} sweep was given (`--{kind}`), so this grid is not shown.", ""]
@@ -138,6 +140,15 @@ def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path) ->
                            names.pop() if len(names) == 1 else None)
     rel = Path(os.path.relpath(png.resolve(), out_dir.resolve())).as_posix()
     out += [f"![{kind} grid: mAP and NDS against severity]({rel})", ""]
+    out += [f"### Evaluation noise ({kind})", ""]
+    noise = grid_noise(grid.rows, resamples) if resamples > 0 else {}
+    if resamples <= 0:
+        out += ["Not computed (`--bootstrap 0`).", ""]
+    elif not any(not isinstance(b, str) for b in noise.values()):
+        out += ["Bootstrap over val samples unavailable: no job of this grid saved its predictions "
+                "(records from before jobs saved `predictions.json.gz`).", ""]
+    else:
+        out += [format_noise(grid.table, noise)]
     return out
 
 
@@ -151,7 +162,7 @@ def _verdict_section(title: str, verdicts: list[Verdict]) -> list[str]:
 
 
 def render(mis: Grid | None, rob: Grid | None, img_dir: Path, out_path: Path,
-           command: str | None = None) -> str:
+           command: str | None = None, resamples: int = RESAMPLES) -> str:
     """The whole Markdown document (writes the plot PNGs into ``img_dir``)."""
     grids = {"misalignment": mis, "robustness": rob}
     out = ["# Results", "",
@@ -160,7 +171,7 @@ def render(mis: Grid | None, rob: Grid | None, img_dir: Path, out_path: Path,
            "", "```", command or "python -m fusionlab.analysis results ...", "```", ""]
     out += _provenance(grids)
     for kind, grid in grids.items():
-        out += _grid_section(kind, grid, img_dir, out_path.parent)
+        out += _grid_section(kind, grid, img_dir, out_path.parent, resamples)
     out += ["## Rules used below", "", RULES_TEXT]
     out += _verdict_section("## Sensor checks (issue 8)", sensor_checks(mis, rob))
     out += _verdict_section("## The paper's claims at this seed count", paper_claims(mis, rob))
@@ -184,14 +195,15 @@ def render(mis: Grid | None, rob: Grid | None, img_dir: Path, out_path: Path,
 
 def write_results(misalignment: Sequence[str | Path] = (), robustness: Sequence[str | Path] = (),
                   out: str | Path = "docs/results.md", img_dir: str | Path | None = None,
-                  command: str | None = None) -> Path:
-    """Pool the sweeps, write ``out`` and the plots (``img_dir``, default ``<out dir>/img``)."""
+                  command: str | None = None, resamples: int = RESAMPLES) -> Path:
+    """Pool the sweeps, write ``out`` and the plots (``img_dir``, default ``<out dir>/img``);
+    ``resamples`` bootstrap draws per cell with saved predictions (0: none)."""
     if not misalignment and not robustness:
         raise ValueError("give at least one sweep (--misalignment and/or --robustness)")
     out = Path(out)
     img = Path(img_dir) if img_dir is not None else out.parent / "img"
     mis, rob = load_grid("misalignment", misalignment), load_grid("robustness", robustness)
     out.parent.mkdir(parents=True, exist_ok=True)
-    text = render(mis, rob, img, out, command)
+    text = render(mis, rob, img, out, command, resamples)
     out.write_text(text)
     return out

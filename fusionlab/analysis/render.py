@@ -10,6 +10,7 @@ from typing import Any
 
 from ..records import TIMING_KEYS
 from .labels import CLEAN, tex_escape
+from .stats import CONFIDENCE
 from .sweep import CHOICE_KEYS, label
 from .table import FAILED, MISSING, Cell, Table
 
@@ -63,6 +64,34 @@ def format_markdown(table: Table, delta: bool = False, issues: bool = True) -> s
     if issues and table.issues:
         out += "\n### Failed and missing cells\n\n" + "".join(f"- {i}\n" for i in table.issues)
     return out
+
+
+def format_noise(table: Table, noise: dict) -> str:
+    """Markdown: each cell's mAP with its bootstrap interval over val samples (``rescore``), or
+    n/a with the reason listed below the table."""
+    head = ["Method"] + list(table.corruptions)
+    lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * len(table.corruptions)]
+    reasons: dict[str, int] = {}
+    for method in table.methods:
+        cells = []
+        for corruption in table.corruptions:
+            b = noise.get((method, corruption), "no finished job")
+            if isinstance(b, str):
+                reasons[b] = reasons.get(b, 0) + 1
+                cells.append("n/a")
+            else:
+                cells.append(f"{b.value:.2f} {b.interval.text(signed=False)}")
+        lines.append("| " + " | ".join([table.label(method)] + cells) + " |")
+    shown = [b for b in noise.values() if not isinstance(b, str)]
+    notes = [""]
+    if shown:
+        widths = [b.half_width for b in shown]
+        notes.append(f"mAP in %, with its {CONFIDENCE:.0%} percentile bootstrap interval over the "
+                     f"{shown[0].samples} val samples ({shown[0].resamples} resamples; a cell of "
+                     f"several seeds: the interval of their mean, the same draws for every seed). "
+                     f"Half-widths {min(widths):.2f} to {max(widths):.2f} points.")
+    notes += [f"n/a ({n} cell{'s' * (n != 1)}): {why}." for why, n in sorted(reasons.items())]
+    return "\n".join(lines + notes) + "\n"
 
 
 def _latex_header(table: Table) -> list[str]:

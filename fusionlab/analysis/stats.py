@@ -185,6 +185,31 @@ def resample(boxes: Mapping[str, Any], keys: Sequence[str], picks: np.ndarray) -
     return {f"{keys[j]}#{i}": boxes[keys[j]] for i, j in enumerate(picks)}
 
 
+def bootstrap_draws(gt: Mapping, pred: Mapping, score: Callable[[Mapping, Mapping], float],
+                    resamples: int = 1000, seed: int = 0) -> np.ndarray:
+    """``score`` on ``resamples`` draws of the val sample keys with replacement. The draws depend
+    only on ``seed`` and the sorted keys, so the jobs of a cell (same val split) get the same ones
+    and can be computed, and cached, one job at a time."""
+    keys = sorted(gt)
+    if sorted(pred) != keys:
+        raise ValueError("bootstrap: gt and pred hold different sample keys")
+    rng = np.random.default_rng(seed)
+    out = np.empty(resamples)
+    for r in range(resamples):
+        picks = rng.integers(0, len(keys), len(keys))
+        out[r] = score(resample(gt, keys, picks), resample(pred, keys, picks))
+    return out
+
+
+def bootstrap_interval(values: Sequence[float], draws: Sequence[np.ndarray], samples: int,
+                       confidence: float = CONFIDENCE) -> Bootstrap:
+    """The percentile interval of the mean over jobs (``values`` as scored, ``draws`` per job)."""
+    mean = np.mean(np.stack([np.asarray(d, dtype=np.float64) for d in draws]), axis=0)
+    alpha = (1 - confidence) / 2
+    low, high = np.quantile(mean, [alpha, 1 - alpha])
+    return Bootstrap(float(np.mean(values)), Interval(float(low), float(high)), len(mean), samples)
+
+
 def bootstrap(jobs: Sequence[tuple[Mapping, Mapping]], score: Callable[[Mapping, Mapping], float],
               resamples: int = 1000, seed: int = 0, confidence: float = CONFIDENCE) -> Bootstrap:
     """Percentile bootstrap of the mean of ``score(gt, pred)`` over ``jobs`` (the seeds of a cell):
@@ -193,16 +218,8 @@ def bootstrap(jobs: Sequence[tuple[Mapping, Mapping]], score: Callable[[Mapping,
     if not jobs:
         raise ValueError("bootstrap needs at least one (gt, pred) pair")
     keys = sorted(jobs[0][0])
-    for gt, pred in jobs:
-        if sorted(gt) != keys or sorted(pred) != keys:
-            raise ValueError("bootstrap: the jobs of a cell must hold the same val sample keys")
-    rng = np.random.default_rng(seed)
-    value = float(np.mean([score(gt, pred) for gt, pred in jobs]))
-    draws = np.empty(resamples)
-    for r in range(resamples):
-        picks = rng.integers(0, len(keys), len(keys))
-        draws[r] = np.mean([score(resample(gt, keys, picks), resample(pred, keys, picks))
-                            for gt, pred in jobs])
-    alpha = (1 - confidence) / 2
-    low, high = np.quantile(draws, [alpha, 1 - alpha])
-    return Bootstrap(value, Interval(float(low), float(high)), resamples, len(keys))
+    if any(sorted(gt) != keys for gt, _ in jobs):
+        raise ValueError("bootstrap: the jobs of a cell must hold the same val sample keys")
+    return bootstrap_interval([score(gt, pred) for gt, pred in jobs],
+                              [bootstrap_draws(gt, pred, score, resamples, seed) for gt, pred in jobs],
+                              len(keys), confidence)

@@ -1,4 +1,7 @@
-"""``python -m fusionlab.eval --gt GT.json --pred PRED.json [--preset synthetic]``: print metrics."""
+"""``python -m fusionlab.eval --gt GT.json --pred PRED.json [--preset synthetic]``: print metrics.
+
+A job's saved ``gt.json.gz`` and ``predictions.json.gz`` are read as they are (gzip by the name).
+"""
 
 from __future__ import annotations
 
@@ -10,7 +13,7 @@ import sys
 from pathlib import Path
 
 from .io import load_boxes
-from .nuscenes import PRESETS, evaluate, format_table
+from .nuscenes import PRESETS, evaluate, format_table, with_ranges
 
 
 def _strict(obj):
@@ -38,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pred", required=True, help="predicted boxes (same format, with 'score')")
     ap.add_argument("--preset", default="detection_cvpr_2019",
                     help=f"nuScenes metric preset: {', '.join(PRESETS)} (default detection_cvpr_2019)")
+    ap.add_argument("--class-range", nargs="+", default=[], metavar="CLASS=METRES",
+                    help="replace the preset's range of these classes (e.g. car=20 pedestrian=15)")
     ap.add_argument("--kitti", action="store_true",
                     help="KITTI AP_R40/AP_R11 instead (boxes in the KITTI camera-frame fields)")
     ap.add_argument("--truncate", action="store_true",
@@ -51,12 +56,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.kitti:
             from .kitti import evaluate_kitti, format_kitti_table
 
+            if args.class_range:
+                raise ValueError("--class-range changes the nuScenes-style metrics, not --kitti")
             metrics = evaluate_kitti(gt, pred)
             text = format_kitti_table(metrics)
         else:
             if args.preset not in PRESETS:
                 raise ValueError(f"unknown preset {args.preset!r}; known: {', '.join(PRESETS)}")
-            metrics = evaluate(gt, pred, PRESETS[args.preset], truncate=args.truncate)
+            config = with_ranges(PRESETS[args.preset], args.class_range)
+            metrics = evaluate(gt, pred, config, truncate=args.truncate)
             text = format_table(metrics)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -1,12 +1,14 @@
 """Boxes on disk: one JSON file ``{sample_key: {field: list}}`` in the evaluator's format.
 
 Arrays become (nested) lists; NaN (e.g. an unknown velocity) is written as ``null`` so the file
-is strict JSON, and read back as NaN. Text fields (``name``, ``attribute``) load as object
+is strict JSON, and read back as NaN. A name ending in ``.gz`` is gzip-compressed (a job's saved
+predictions); floats are written as Python's shortest repr, so a file reads back bit for bit. Text fields (``name``, ``attribute``) load as object
 arrays, integer fields (``num_pts``, ``occluded``) as int64, everything else as float64.
 """
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import os
@@ -74,7 +76,11 @@ def save_boxes(path: str | Path, boxes: Mapping) -> None:
                 row[name] = _to_json(arr.tolist())
         out[str(key)] = row
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(out, allow_nan=False))
+    text = json.dumps(out, allow_nan=False)
+    if path.suffix == ".gz":
+        tmp.write_bytes(gzip.compress(text.encode(), compresslevel=6, mtime=0))
+    else:
+        tmp.write_text(text)
     os.replace(tmp, path)
 
 
@@ -82,15 +88,16 @@ def load_boxes(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     """Read a file written by ``save_boxes`` (or by hand in the same format)."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        raw = path.read_bytes()
+        data = json.loads((gzip.decompress(raw) if path.suffix == ".gz" else raw).decode("utf-8"))
     except FileNotFoundError:
         raise ValueError(f"{path}: no such file") from None
     except IsADirectoryError:
         raise ValueError(f"{path}: is a folder, not a boxes file") from None
     except UnicodeDecodeError as err:
         raise ValueError(f"{path}: not UTF-8 text (byte {err.start}), so not a JSON boxes file") from None
-    except OSError as err:
-        raise ValueError(f"{path}: cannot be read ({err.strerror or type(err).__name__})") from None
+    except (OSError, EOFError) as err:  # gzip's BadGzipFile is an OSError; a truncated one EOFError
+        raise ValueError(f"{path}: cannot be read ({getattr(err, 'strerror', None) or err})") from None
     except json.JSONDecodeError as err:
         raise ValueError(f"{path}: not valid JSON ({err})") from None
     if not isinstance(data, dict):

@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -135,6 +135,25 @@ def get_config(config: DetectionConfig | str | Mapping | None) -> DetectionConfi
     if isinstance(config, Mapping):
         return DetectionConfig.from_dict(config)
     raise ValueError(f"config must be a DetectionConfig, preset name or mapping, got {type(config)}")
+
+
+def with_ranges(config: DetectionConfig | str | Mapping | None, ranges: Sequence[str]) -> DetectionConfig:
+    """``config`` with some class ranges replaced, from ``CLASS=METRES`` words (the CLIs'
+    ``--class-range``), to re-score saved predictions over another area."""
+    config = get_config(config)
+    new = dict(config.class_range)
+    for word in ranges:
+        cls, sep, value = str(word).partition("=")
+        if not sep or cls not in new:
+            raise ValueError(f"--class-range {word!r}: expected CLASS=METRES with CLASS one of "
+                             f"{', '.join(config.classes)}")
+        try:
+            new[cls] = float(value)
+        except ValueError:
+            raise ValueError(f"--class-range {word!r}: {value!r} is not a number") from None
+        if not new[cls] > 0:
+            raise ValueError(f"--class-range {word!r}: the range must be positive")
+    return replace(config, class_range=new, name=f"{config.name}, ranges changed") if ranges else config
 
 
 # ------------------------------------------------------------------------------------------

@@ -36,6 +36,9 @@ SUMS = "checksums.json"
 STREAMS = ("lidar_only", "camera_only")  # the single-sensor models a fusion model starts from
 # how samples are fetched or shown, not what they are: not part of a model's key
 NOT_TRAINING_DATA_KEYS = ("num_workers", "progress", "verbose", "index_dir", "lidar_sensor")
+VAL_SPLIT_IN_KEY = 100
+"""What every key holds for ``splits.val``, whatever the config asks: the val split trains nothing,
+and models trained while it was in the key (at its default, 100) keep their keys."""
 # what tempfile.mkdtemp(prefix=f".{key}.") leaves behind when its training is killed
 _LEFTOVER = re.compile(r"^\.(?P<key>.+-[0-9a-f]{16})\.[a-z0-9_]+$")
 
@@ -62,6 +65,9 @@ def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -
         data.pop(key, None)
         data.get("reader", {}).pop(key, None)
     data.get("max_samples", {}).pop("val", None)
+    for node in (data, data.get("reader", {})):
+        if isinstance(node.get("splits"), dict) and "val" in node["splits"]:
+            node["splits"]["val"] = VAL_SPLIT_IN_KEY
     aug = build_augment(augment)
     aug = "none" if aug.is_identity else asdict(aug)
     schedule = OmegaConf.to_container(cfg.schedule, resolve=True)

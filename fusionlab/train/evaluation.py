@@ -93,6 +93,13 @@ class NuScenesStyleEvaluator:
     def pred_of(self, pred: dict) -> dict:
         return pred_boxes_of(pred, self.classes, self.max_boxes)
 
+    box_mAP_key = "mAP"
+    """The metrics.json key that re-scoring the saved boxes with ``config`` reproduces."""
+
+    def box_gt(self, gt: dict) -> dict:
+        """The ground truth in ``fusionlab.eval.io``'s box format (what a job saves)."""
+        return gt
+
     def __call__(self, gt: dict, pred: dict) -> dict:
         """The preset's metrics plus ``errors``: what kind of yaw and velocity errors the true
         positives have, per class (``fusionlab.eval.errors``)."""
@@ -181,6 +188,17 @@ class KittiEvaluator:
 
     def pred_of(self, pred: dict) -> dict:
         return self.nus.pred_of(pred)
+
+    box_mAP_key = "mAP_center"
+    """Re-scoring the saved LiDAR-frame boxes gives the nuScenes-style part, not the KITTI AP."""
+
+    @property
+    def config(self):
+        return self.nus.config
+
+    def box_gt(self, gt: dict) -> dict:
+        """The LiDAR-frame part (the KITTI labels and calibration stay with the reader)."""
+        return {k: g["lidar"] for k, g in gt.items()}
 
     def __call__(self, gt: dict, pred: dict) -> dict:
         from ..eval.kitti import evaluate_kitti

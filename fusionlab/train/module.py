@@ -39,6 +39,8 @@ class DetectorModule(pl.LightningModule):
         self.channels_last = channels_last
         self.save_hyperparameters(hparams or {}, logger=False)
         self.val_metrics: dict | None = None
+        self.val_boxes: tuple[dict, dict] | None = None
+        """(gt, pred) per sample key of the last validation, gathered over ranks (saved by a job)."""
         self._gt, self._pred = {}, {}
         self.applied: list[dict] = []
 
@@ -93,7 +95,7 @@ class DetectorModule(pl.LightningModule):
             gt = {k: v for g, _ in gathered for k, v in g.items()}
             pred = {k: v for _, p in gathered for k, v in p.items()}
         metrics = self.evaluator(gt, pred)
-        self.val_metrics = metrics
+        self.val_metrics, self.val_boxes = metrics, (gt, pred)
         scalars = {f"val/{k}": float(metrics[k]) for k in ("mAP", "NDS", "mATE", "mASE", "mAOE", "mAVE", "mAAE")}
         scalars.update({f"val_AP/{c}": float(v["AP"]) for c, v in metrics["per_class"].items()})
         self.log_dict(scalars, sync_dist=True)  # identical on every rank (gathered above)

@@ -1,0 +1,143 @@
+"""Saved predictions in, metrics out: re-score a job without its model (another preset, other class
+ranges) and the evaluation noise of a cell, a bootstrap over its val samples.
+
+A job's boxes are ``gt.json.gz`` and ``predictions.json.gz`` beside its metrics.json
+(``fusionlab.records``). Each job's bootstrap draws are cached in ``bootstrap.json`` beside them, so
+a document regenerates in seconds once they are computed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..eval.nuscenes import DetectionConfig, evaluate, get_config, with_ranges
+from ..records import PREDICTIONS, JobRecord
+from ..utils import write_json
+from .stats import CONFIDENCE, Bootstrap, bootstrap_draws, bootstrap_interval
+
+RESAMPLES = 1000
+BOOTSTRAP_SEED = 0
+CACHE = "bootstrap.json"
+
+
+@dataclass
+class SavedJob:
+    """One job's saved boxes and the metric config that reproduces its metrics.json."""
+
+    job_dir: Path
+    record: JobRecord
+    gt: dict
+    pred: dict
+
+    @property
+    def config(self) -> DetectionConfig:
+        return DetectionConfig.from_dict(self.record.predictions["metric"])
+
+    @property
+    def mAP_key(self) -> str:
+        """The metrics.json key that re-scoring reproduces (``mAP_center`` for KITTI jobs)."""
+        return str(self.record.predictions.get("mAP_key", "mAP"))
+
+
+def load_job(job_dir: str | Path) -> SavedJob:
+    """A job's record and saved boxes; ValueError when it saved none."""
+    job_dir = Path(job_dir)
+    record = JobRecord.read(job_dir)
+    boxes = record.boxes(job_dir)
+    if boxes is None:
+        raise ValueError(f"{job_dir}: no saved predictions ({PREDICTIONS}); the job ran before "
+                         "jobs saved them, or did not finish")
+    return SavedJob(job_dir, record, *boxes)
+
+
+def metric_config(job_dir: str | Path, preset: str | None = None,
+                  ranges: Sequence[str] = ()) -> DetectionConfig:
+    """The job's own metric config, or ``preset``, with the class ranges ``CLASS=METRES`` replaced."""
+    base = get_config(preset) if preset else DetectionConfig.from_dict(
+        (JobRecord.read(Path(job_dir)).predictions or {}).get("metric") or {"class_range": {}})
+    return with_ranges(base, ranges)
+
+
+def rescore(job_dir: str | Path, preset: str | None = None, ranges: Sequence[str] = ()) -> dict:
+    """The metrics of a job's saved boxes (see ``metric_config``); the job's own config reproduces
+    its metrics.json."""
+    from ..train.evaluation import NuScenesStyleEvaluator
+
+    job = load_job(job_dir)
+    config = metric_config(job_dir, preset, ranges)
+    return NuScenesStyleEvaluator(config, list(config.classes))(job.gt, job.pred)
+
+
+def _score(config: DetectionConfig):
+    def score(gt, pred) -> float:
+        return float(evaluate(gt, pred, config, truncate=True)["mAP"])
+    return score
+
+
+def job_draws(job: SavedJob, resamples: int = RESAMPLES, seed: int = BOOTSTRAP_SEED,
+              config: DetectionConfig | None = None) -> np.ndarray:
+    """The job's mAP (by ``config``, default its own) on each bootstrap draw, from its cache file
+    when computed before."""
+    config = config or job.config
+    blob = (job.job_dir / PREDICTIONS).read_bytes()
+    ident = hashlib.sha256(json.dumps(
+        {"resamples": resamples, "seed": seed, "metric": config.to_dict(),
+         "pred": hashlib.sha256(blob).hexdigest(), "keys": sorted(job.gt)}, sort_keys=True).encode()
+    ).hexdigest()[:16]
+    path = job.job_dir / CACHE
+    try:
+        cache = json.loads(path.read_text())
+    except (OSError, ValueError):
+        cache = {}
+    if isinstance(cache, dict) and isinstance(cache.get(ident), list) and len(cache[ident]) == resamples:
+        return np.asarray(cache[ident], dtype=np.float64)
+    draws = bootstrap_draws(job.gt, job.pred, _score(config), resamples, seed)
+    try:
+        write_json(path, {**(cache if isinstance(cache, dict) else {}), ident: draws.tolist()})
+    except OSError:
+        pass  # a read-only sweep: computed again next time
+    return draws
+
+
+def cell_bootstrap(job_dirs: Sequence[str | Path], resamples: int = RESAMPLES,
+                   seed: int = BOOTSTRAP_SEED, confidence: float = CONFIDENCE,
+                   config: DetectionConfig | None = None) -> Bootstrap | str:
+    """The bootstrap interval of a cell's mean mAP (points) over its jobs (one per seed), the same
+    val-sample draws for every job, by the jobs' own metric or ``config``; a string saying why
+    when it is unavailable."""
+    if not job_dirs:
+        return "no finished job"
+    jobs: list[SavedJob] = []
+    for d in job_dirs:
+        try:
+            jobs.append(load_job(d))
+        except ValueError:
+            return "no saved predictions"
+    if config is None and any(j.mAP_key != "mAP" for j in jobs):
+        return "KITTI AP is not re-scorable from the saved LiDAR-frame boxes"
+    keys = sorted(jobs[0].gt)
+    if any(sorted(j.gt) != keys for j in jobs):
+        return "its jobs were evaluated on different val samples"
+    values = [100.0 * (float(j.record.metrics["mAP"]) if config is None else _score(config)(j.gt, j.pred))
+              for j in jobs]
+    draws = [100.0 * job_draws(j, resamples, seed, config) for j in jobs]
+    return bootstrap_interval(values, draws, len(keys), confidence)
+
+
+def grid_noise(rows: Sequence[dict[str, Any]], resamples: int = RESAMPLES,
+               seed: int = BOOTSTRAP_SEED) -> dict[tuple[Any, str], Bootstrap | str]:
+    """(method, corruption) -> the cell's bootstrap (or why not), from sweep rows (first finished
+    job per seed, as the tables count them)."""
+    cells: dict[tuple[Any, str], dict[Any, str]] = {}
+    for r in rows:
+        if r["status"] == "ok":
+            cells.setdefault((r["method"], str(r.get("corruption"))), {}).setdefault(
+                r.get("seed"), r["job_dir"])
+    return {cell: cell_bootstrap(list(seeds.values()), resamples, seed) for cell, seeds in cells.items()}
