@@ -75,7 +75,8 @@ def rescore(job_dir: str | Path, preset: str | None = None, ranges: Sequence[str
     return NuScenesStyleEvaluator(config, list(config.classes))(job.gt, job.pred)
 
 
-def _score(config: DetectionConfig):
+def mAP_score(config: DetectionConfig):
+    """score(gt, pred) -> mAP (a fraction) by ``config``: what the bootstrap resamples."""
     def score(gt, pred) -> float:
         return float(evaluate(gt, pred, config, truncate=True)["mAP"])
     return score
@@ -98,7 +99,7 @@ def job_draws(job: SavedJob, resamples: int = RESAMPLES, seed: int = BOOTSTRAP_S
         cache = {}
     if isinstance(cache, dict) and isinstance(cache.get(ident), list) and len(cache[ident]) == resamples:
         return np.asarray(cache[ident], dtype=np.float64)
-    draws = bootstrap_draws(job.gt, job.pred, _score(config), resamples, seed)
+    draws = bootstrap_draws(job.gt, job.pred, mAP_score(config), resamples, seed)
     try:
         write_json(path, {**(cache if isinstance(cache, dict) else {}), ident: draws.tolist()})
     except OSError:
@@ -125,7 +126,7 @@ def cell_bootstrap(job_dirs: Sequence[str | Path], resamples: int = RESAMPLES,
     keys = sorted(jobs[0].gt)
     if any(sorted(j.gt) != keys for j in jobs):
         return "its jobs were evaluated on different val samples"
-    values = [100.0 * (float(j.record.metrics["mAP"]) if config is None else _score(config)(j.gt, j.pred))
+    values = [100.0 * (float(j.record.metrics["mAP"]) if config is None else mAP_score(config)(j.gt, j.pred))
               for j in jobs]
     draws = [100.0 * job_draws(j, resamples, seed, config) for j in jobs]
     return bootstrap_interval(values, draws, len(keys), confidence)
