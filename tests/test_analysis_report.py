@@ -477,3 +477,34 @@ def test_a_conf_method_without_a_finished_job_is_read_from_its_yaml(tmp_path):
     make_job(tmp_path, 0, "ours", "none", method="ours_aug", write_metrics=False)
     (row,) = sweep.collect(tmp_path)
     assert row["method"] == Method("ours", "last_epoch_noise") and sweep.label(row) == "ours + aug"
+
+
+def test_report_bootstrap_and_rescore_cli(tmp_path):
+    import numpy as np
+    from test_stats import _boxes
+
+    from fusionlab.eval.nuscenes import PRESETS, evaluate
+    from fusionlab.records import JobRecord, save_predictions
+
+    saved = make_job(tmp_path / "sweep", 0, "conv_se", "none")
+    make_job(tmp_path / "sweep", 1, "conv_se", "rot3")   # an old record: no predictions
+    gt, pred = _boxes(np.random.default_rng(5), 10, miss=0.2)
+    rec = JobRecord.read(saved)
+    rec.metrics["mAP"] = evaluate(gt, pred, "synthetic")["mAP"]
+    rec.predictions = save_predictions(saved, gt, pred, PRESETS["synthetic"].to_dict())
+    rec.write(saved)
+    paths = report.write_report(tmp_path / "sweep", plot=False, echo=False, bootstrap=40)
+    md = paths["md"].read_text()
+    assert "### Evaluation noise" in md and "(40 resamples" in md
+    assert f"| conv_se | {100 * rec.metrics['mAP']:.2f} [" in md and "| n/a |" in md
+    assert "n/a (1 cell): no saved predictions." in md
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, "-m", "fusionlab.analysis", "rescore", str(saved),
+                           "--bootstrap", "40"], capture_output=True, text=True, cwd=REPO, env=env,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert f"mAP {100 * rec.metrics['mAP']:.2f} %, 95 % bootstrap interval [" in proc.stdout
+    old = subprocess.run([sys.executable, "-m", "fusionlab.analysis", "rescore",
+                          str(tmp_path / "sweep" / "1_fusion=conv_se,augment=none,corruption=rot3,seed=0")],
+                         capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
+    assert old.returncode == 2 and "no saved predictions" in old.stderr

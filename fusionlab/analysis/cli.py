@@ -27,6 +27,8 @@ def _report_args(sub) -> None:
     p.add_argument("--no-plot", action="store_true", help="skip grid.png")
     p.add_argument("--quiet", action="store_true", help="do not print the Markdown table")
     p.add_argument("--force", action="store_true", help="replace grid files even when they hold more finished cells")
+    p.add_argument("--bootstrap", type=int, default=0, metavar="N",
+                   help="add each cell's bootstrap interval over val samples, N resamples (default 0: none)")
 
 
 def _results_args(sub) -> None:
@@ -97,7 +99,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "report":
             write_report(args.sweep_dir, metrics=args.metrics, delta=args.delta, plot=not args.no_plot,
-                         echo=not args.quiet, force=args.force)
+                         echo=not args.quiet, force=args.force, bootstrap=args.bootstrap)
         elif args.command == "rescore":
             _print_rescore(args)
         else:

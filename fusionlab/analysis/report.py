@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from .plot import plot_grid
-from .render import format_latex, format_markdown, write_csv
+from .render import format_latex, format_markdown, format_noise, write_csv
+from .rescore import grid_noise
 from .sweep import collect, expected_cells, label
 from .table import build_table
 
@@ -49,10 +50,13 @@ def write_report(
     plot: bool = True,
     echo: bool = True,
     force: bool = False,
+    bootstrap: int = 0,
 ) -> dict[str, Path]:
     """Write grid.csv, grid.md, grid.tex (and grid.png) into ``sweep_dir``; return their paths.
 
-    ``delta`` adds a ΔmAP row per method; ``echo`` prints the Markdown table to stdout. Refuses
+    ``delta`` adds a ΔmAP row per method; ``bootstrap`` > 0 adds each cell's bootstrap interval
+    over val samples to grid.md (0 by default: a sweep's end stays quick); ``echo`` prints the
+    Markdown table to stdout. Refuses
     (ValueError) a metric no finished job records, and to replace grid files that hold more
     finished cells than this report would, unless ``force``.
     """
@@ -71,6 +75,8 @@ def write_report(
     table = build_table(rows, metrics, expected=expected_cells(root, rows))
     paths = {"csv": write_csv(rows, root / "grid.csv")}
     md = format_markdown(table, delta=delta)
+    if bootstrap > 0:
+        md += "\n### Evaluation noise\n\n" + format_noise(table, grid_noise(rows, bootstrap))
     paths["md"] = root / "grid.md"
     paths["md"].write_text(md)
     paths["tex"] = root / "grid.tex"
