@@ -271,6 +271,9 @@ def validate_top_level(cfg: DictConfig) -> None:
     for split, limit in (cfg.data.get("max_samples") or {}).items():
         if limit is not None and not (_is_int(limit) and limit >= 1):
             raise ValueError(f"data.max_samples.{split} must be null or an integer >= 1, got {limit!r}")
+    monitor = cfg.data.get("val_during_training")
+    if monitor is not None and not (_is_int(monitor) and monitor >= 1):
+        raise ValueError(f"data.val_during_training must be null or an integer >= 1, got {monitor!r}")
 
 
 def validate_config(cfg: DictConfig) -> None:
@@ -497,7 +500,7 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
     noise = build_augment(augment)
     augmentation = global_augmentation(ctx.cfg)
     dm = build_datamodule(ctx, train_noise=None if noise.is_identity else noise,
-                     augmentation=augmentation if augmentation.enabled else None)
+                     augmentation=augmentation if augmentation.enabled else None, training=True)
     if augmentation.enabled:
         callbacks.append(AugmentationEpoch(dm))
     if not noise.is_identity:

@@ -186,3 +186,18 @@ def test_val_split_size_is_not_in_the_cache_key(compose_cfg):
     assert key("data.splits.val=400") == key("data.splits.val=37") == base
     assert key("data.max_samples.val=10") == base
     assert key("data.splits.train=300") != base
+
+
+def test_training_validates_on_the_first_val_samples_only(compose_cfg):
+    """data.val_during_training cuts the per-epoch validation of a training (monitoring), not a
+    job's evaluation, and stays out of the cache key."""
+    from fusionlab.train.builders import Context, build_datamodule
+    from fusionlab.train.cache import model_key
+
+    cfg = compose_cfg("experiment=smoke", "data.val_during_training=2")
+    ctx = Context(cfg=cfg, out_dir=None, reader=None, samples=None, grid=None, classes=[],
+                  train_keys=["t0"], val_keys=["v0", "v1", "v2", "v3"], models=None)
+    assert build_datamodule(ctx, training=True).val_set.keys == ["v0", "v1"]
+    assert build_datamodule(ctx).val_set.keys == ["v0", "v1", "v2", "v3"]
+    base = compose_cfg("experiment=smoke", "data.val_during_training=null")
+    assert model_key(cfg, "conv_se", cfg.augment) == model_key(base, "conv_se", base.augment)

@@ -8,6 +8,7 @@ z_range: [-5, 3]                # m, LiDAR frame (ground at -lidar_height)
 eval: synthetic                 # metric preset (class ranges etc.)
 splits: {train: 400, val: 100}  # samples per split
 max_samples: {train: null, val: null}   # truncate the key lists (smoke runs)
+val_during_training: 100        # first val samples a training scores each epoch (monitoring only)
 num_workers: 2                  # processes generating / loading samples
 
 reader:

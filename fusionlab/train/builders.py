@@ -74,10 +74,18 @@ def global_augmentation(cfg: DictConfig) -> GlobalAugmentation:
 
 
 def build_datamodule(ctx: Context, corruption=None, train_noise=None,
-                     augmentation: GlobalAugmentation | None = None) -> FusionDataModule:
-    """The job's train/val batches, with an optional val corruption, training noise and augmentation."""
+                     augmentation: GlobalAugmentation | None = None,
+                     training: bool = False) -> FusionDataModule:
+    """The job's train/val batches, with an optional val corruption, training noise and augmentation.
+
+    ``training``: the per-epoch validation of a training scores only the first
+    ``data.val_during_training`` val samples (monitoring; a job's evaluation scores all of them).
+    """
     c = ctx.cfg
-    return FusionDataModule(ctx.samples, ctx.train_keys, ctx.val_keys, c.backbone.image_size,
+    val_keys = ctx.val_keys
+    if training and c.data.get("val_during_training") is not None:
+        val_keys = val_keys[: int(c.data.val_during_training)]
+    return FusionDataModule(ctx.samples, ctx.train_keys, val_keys, c.backbone.image_size,
                             int(c.schedule.batch_size), int(c.data.get("num_workers", 0)), int(c.seed),
                             corruption=corruption, train_noise=train_noise, augmentation=augmentation)
 

@@ -35,7 +35,8 @@ INFO = "train.json"
 SUMS = "checksums.json"
 STREAMS = ("lidar_only", "camera_only")  # the single-sensor models a fusion model starts from
 # how samples are fetched or shown, not what they are: not part of a model's key
-NOT_TRAINING_DATA_KEYS = ("num_workers", "progress", "verbose", "index_dir", "lidar_sensor")
+NOT_TRAINING_DATA_KEYS = ("num_workers", "progress", "verbose", "index_dir", "lidar_sensor",
+                          "val_during_training")
 VAL_SPLIT_IN_KEY = 100
 """What every key holds for ``splits.val``, whatever the config asks: the val split trains nothing,
 and models trained while it was in the key (at its default, 100) keep their keys."""
