@@ -6,7 +6,7 @@ classes: [car, truck, pedestrian, bicycle, traffic_cone, barrier]
 bev_range: [-32, -32, 32, 32]   # x_min, y_min, x_max, y_max (m): labelled objects lie inside
 z_range: [-5, 3]                # m, LiDAR frame (ground at -lidar_height)
 eval: synthetic                 # metric preset (class ranges etc.)
-splits: {train: 400, val: 100}  # samples per split
+splits: {train: 400, val: 800}  # samples per split; val 800: conv_se clean mAP ±0.86 (95 % bootstrap, README)
 max_samples: {train: null, val: null}   # truncate the key lists (smoke runs)
 val_during_training: 100        # first val samples a training scores each epoch (monitoring only)
 num_workers: 2                  # processes generating / loading samples
