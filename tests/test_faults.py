@@ -121,7 +121,8 @@ def test_a_real_job_record_reads_back_through_the_schema(trained, tmp_path):
     assert row["num_val_samples"] == doc["num_val_samples"] and row["_machine"] == doc["machine"]
 
     failed = experiment.run(compose_in(tmp_path, "seed=abc"), tmp_path / "job")
-    assert set(failed) == fields - {"metrics", "applied", "num_val_samples", "checkpoint", "trained"}
+    assert set(failed) == fields - {"metrics", "applied", "num_val_samples", "checkpoint", "trained",
+                                    "predictions"}
     assert JobRecord.read(tmp_path / "job").error == failed["error"]
 
 
@@ -214,6 +215,7 @@ def test_bad_config_job_is_recorded_the_sweep_goes_on_and_exits_nonzero(tmp_path
     ("seed=abc", "seed"), ("mode=test", "mode"), ("trainer.precision=fp8", "trainer.precision"),
     ("ckpt=/no/such/model.ckpt", "ckpt"), ("trainer.num_threads=0", "trainer.num_threads"),
     ("fail_fast=maybe", "fail_fast"), ("data=nuscenes", "data.root"),
+    ("data.val_during_training=0", "data.val_during_training"),
 ])
 def test_config_errors_are_recorded_in_one_line_naming_the_key(tmp_path, override, key):
     rec = experiment.run(compose_in(tmp_path, override), tmp_path / "job")
