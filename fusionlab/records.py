@@ -40,7 +40,8 @@ class JobRecord:
     config: dict
     """The resolved config: the reports read each group's labels from it."""
     metrics: dict | None = None
-    """Evaluator output: mAP, NDS, mTP errors, per_class {cls: {AP, ...}}, errors, ..."""
+    """Evaluator output: mAP, NDS, mTP errors, per_class {cls: {AP, ...}}, errors, by_range
+    {band: {min, max, mAP, per_class {cls: AP}, num_gt, num_pred}} (AP per ego-distance band), ..."""
     applied: dict | None = None
     """The corruption actually applied (``corrupt.summarize_applied``)."""
     num_val_samples: int | None = None
@@ -100,6 +101,11 @@ class JobRecord:
         """Per-class AP (``per_class.<cls>.AP``)."""
         per_class = (self.metrics or {}).get("per_class") or {}
         return {c: v["AP"] for c, v in per_class.items() if isinstance(v, dict) and "AP" in v}
+
+    def range_ap(self) -> dict[str, Any]:
+        """mAP per ego-distance band (``by_range.<band>.mAP``); {} for records written before it."""
+        bands = (self.metrics or {}).get("by_range") or {}
+        return {b: v.get("mAP") for b, v in bands.items() if isinstance(v, dict)}
 
 
 _KINDS = {"status": str, "choices": dict, "git_commit": str, "config": dict, "metrics": dict,

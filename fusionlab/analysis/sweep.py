@@ -32,6 +32,11 @@ AXES = ("method", "fusion", "corruption", "augment")
 _PARSER = OverridesParser.create()
 
 
+def range_key(band: str) -> str:
+    """The row key of a band's mAP (``mAP.0-10m``), a metric the tables can show."""
+    return f"mAP.{band}"
+
+
 # --------------------------------------------------------------------------------------------
 # Overrides
 
@@ -196,6 +201,7 @@ def _record_row(rec: JobRecord, row: dict[str, Any], fallback: dict[str, Any]) -
     row["_metrics"] = [k for k, v in values.items()  # the names --metrics may give
                        if isinstance(v, (int, float, type(None))) and not isinstance(v, bool)]
     row.update({f"AP.{cls}": ap for cls, ap in rec.class_ap().items()})
+    row.update({range_key(band): ap for band, ap in rec.range_ap().items()})
     row["num_val_samples"] = rec.num_val_samples
     row.update({key: (rec.timing or {}).get(key) for key in TIMING_KEYS})
     row["git_commit"] = rec.git_commit

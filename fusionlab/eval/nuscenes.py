@@ -51,6 +51,8 @@ NAN_TP = {"traffic_cone": ("attr_err", "vel_err", "orient_err"), "barrier": ("at
 # Classes whose orientation is only defined up to 180 degrees.
 HALF_PERIOD_YAW = ("barrier",)
 NELEM = 101  # recall sampling points of DetectionMetricData
+# Ego-distance bands (name, from, to metres) of the per-distance AP: robustness differs with range.
+RANGE_BANDS = (("0-10m", 0.0, 10.0), ("10-20m", 10.0, 20.0), ("20m+", 20.0, math.inf))
 
 
 @dataclass(frozen=True)
@@ -409,7 +411,8 @@ def _ego_dist(xy: np.ndarray) -> np.ndarray:
 
 
 def evaluate(gt: Mapping, pred: Mapping, config: DetectionConfig | str | Mapping | None = None, *,
-             truncate: bool = False, return_curves: bool = False) -> dict:
+             truncate: bool = False, return_curves: bool = False,
+             ranges: Sequence[tuple[str, float, float]] | None = None) -> dict:
     """nuScenes-style detection metrics of ``pred`` against ``gt`` (see the module docstring).
 
     gt, pred: ``{sample_key: {field: array}}`` with the same keys. config: a DetectionConfig or
@@ -418,7 +421,8 @@ def evaluate(gt: Mapping, pred: Mapping, config: DetectionConfig | str | Mapping
     Returns plain floats: ``mAP, NDS, mATE, mASE, mAOE, mAVE, mAAE``, ``per_class`` {name: {AP,
     AP@<th> per threshold, ATE, ASE, AOE, AVE, AAE}} (NaN where the devkit skips a metric),
     ``num_gt`` / ``num_pred`` (boxes left after filtering), ``config``; with ``return_curves``
-    also ``curves`` {name: {th: 101-point precision list}}.
+    also ``curves`` {name: {th: 101-point precision list}}; with ``ranges`` (e.g. ``RANGE_BANDS``)
+    also ``by_range`` {band: {min, max, mAP, per_class {name: AP}, num_gt, num_pred}}.
     Raises ValueError naming the sample and field for malformed input.
     """
     cfg = get_config(config)
@@ -429,8 +433,32 @@ def evaluate(gt: Mapping, pred: Mapping, config: DetectionConfig | str | Mapping
     g = g.take(np.nonzero((_ego_dist(g.xy) < rng[g.cls]) & (g.num_pts != 0))[0])
     p = p.take(np.nonzero(_ego_dist(p.xy) < rng[p.cls])[0])
 
+    out = _scores(g, p, len(keys), cfg, return_curves)
+    if ranges:
+        out["by_range"] = _by_range(g, p, len(keys), cfg, ranges)
+    return out
+
+
+def _by_range(g: _Table, p: _Table, n_samples: int, cfg: DetectionConfig, ranges) -> dict:
+    """AP per ego-distance band: GT and predictions kept when ``lo <= dist < hi``, as the
+    class_range filter keeps them, so a box is matched only within its band. The band's mAP
+    averages the classes whose class_range reaches into it."""
+    out = {}
+    gd, pd = _ego_dist(g.xy), _ego_dist(p.xy)
+    for name, lo, hi in ranges:
+        band = _scores(g.take(np.nonzero((gd >= lo) & (gd < hi))[0]),
+                       p.take(np.nonzero((pd >= lo) & (pd < hi))[0]), n_samples, cfg, False)
+        aps = {c: band["per_class"][c]["AP"] for c in cfg.classes if cfg.class_range[c] > lo}
+        out[name] = {"min": float(lo), "max": float(hi),
+                     "mAP": float(np.mean(list(aps.values()))) if aps else math.nan,
+                     "per_class": aps, "num_gt": band["num_gt"], "num_pred": band["num_pred"]}
+    return out
+
+
+def _scores(g: _Table, p: _Table, n_samples: int, cfg: DetectionConfig, return_curves: bool) -> dict:
+    """Matching, AP, TP errors and NDS of filtered boxes (the body of ``evaluate``)."""
     ths = np.array(cfg.dist_ths)
-    matched = _match(g, p, len(keys), len(cfg.classes), ths)
+    matched = _match(g, p, n_samples, len(cfg.classes), ths)
     t_tp = cfg.dist_ths.index(cfg.dist_th_tp)
     npos_all = np.bincount(g.cls, minlength=len(cfg.classes))
     per_class, curves, label_tp = {}, {}, {}

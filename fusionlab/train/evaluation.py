@@ -95,11 +95,12 @@ class NuScenesStyleEvaluator:
 
     def __call__(self, gt: dict, pred: dict) -> dict:
         """The preset's metrics plus ``errors``: what kind of yaw and velocity errors the true
-        positives have, per class (``fusionlab.eval.errors``)."""
+        positives have, per class (``fusionlab.eval.errors``), and ``by_range``: AP per ego-distance
+        band (``nuscenes.RANGE_BANDS``), since robustness differs with range."""
         from ..eval import nuscenes
         from ..eval.errors import error_breakdown
 
-        metrics = nuscenes.evaluate(gt, pred, self.config, truncate=True)
+        metrics = nuscenes.evaluate(gt, pred, self.config, truncate=True, ranges=nuscenes.RANGE_BANDS)
         metrics["errors"] = error_breakdown(gt, pred, list(self.config.classes),
                                             float(self.config.dist_th_tp))
         return metrics
@@ -201,7 +202,8 @@ class KittiEvaluator:
 def kitti_metrics(table: dict, nus: dict, classes: list[str]) -> dict:
     """The common schema from a KITTI table (AP in percent, as the tool) and nuScenes-style
     metrics of the same boxes: ``mAP`` = mean over classes of moderate 3-D AP_R40 as a fraction,
-    ``mAP_bev`` likewise on BEV, ``NDS``/``mTP`` and ``mAP_center`` from the nuScenes-style part."""
+    ``mAP_bev`` likewise on BEV, ``NDS``/``mTP``, ``mAP_center`` and ``by_range`` (centre-distance AP
+    per band) from the nuScenes-style part."""
     per_class = {}
     for c in classes:
         row = table[c]
@@ -215,6 +217,8 @@ def kitti_metrics(table: dict, nus: dict, classes: list[str]) -> dict:
            **{k: nus[k] for k in ("mATE", "mASE", "mAOE", "mAVE", "mAAE")},
            "per_class": per_class, "num_gt": nus["num_gt"], "num_pred": nus["num_pred"],
            "config": "kitti", "kitti": table, "errors": nus["errors"]}
+    if "by_range" in nus:
+        out["by_range"] = nus["by_range"]
     return out
 
 
