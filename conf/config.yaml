@@ -25,6 +25,7 @@ hydra:
   callbacks:
     report:   # grid.csv/md/tex/png in the sweep root when a multirun ends
       _target_: fusionlab.analysis.callback.ReportCallback
+      baseline: conv_se   # the corruption suite's RRA / CE baseline (robustness.md)
   job:
     name: fusionlab
     chdir: false

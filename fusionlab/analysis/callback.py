@@ -18,6 +18,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from .report import write_report
+from .suite import DEFAULT_BASELINE
 from .sweep import collect, describe
 
 log = logging.getLogger(__name__)
@@ -27,8 +28,10 @@ class ReportCallback(Callback):
     """Calls :func:`fusionlab.analysis.report.write_report` on ``hydra.sweep.dir`` after the last job."""
 
     def __init__(
-        self, delta: bool = False, metrics: Sequence[str] = ("mAP", "NDS"), plot: bool = True
+        self, delta: bool = False, metrics: Sequence[str] = ("mAP", "NDS"), plot: bool = True,
+        baseline: str = DEFAULT_BASELINE,
     ) -> None:
+        self.baseline = str(baseline)  # the corruption suite's RRA / CE baseline
         self.delta = bool(delta)
         self.metrics = tuple(str(m) for m in metrics)
         self.plot = bool(plot)
@@ -37,7 +40,8 @@ class ReportCallback(Callback):
         try:
             sweep_dir = Path(str(config.hydra.sweep.dir))
             paths = write_report(
-                sweep_dir, metrics=self.metrics, delta=self.delta, plot=self.plot, echo=True
+                sweep_dir, metrics=self.metrics, delta=self.delta, plot=self.plot, echo=True,
+                baseline=self.baseline,
             )
             log.info("sweep report: %s", ", ".join(str(p) for p in paths.values()))
         except ValueError as err:  # a refusal (e.g. it would replace a fuller grid): its reason

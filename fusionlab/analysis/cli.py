@@ -11,6 +11,7 @@ from pathlib import Path
 
 from .document import write_results
 from .report import write_report
+from .suite import DEFAULT_BASELINE
 
 PROG = "python -m fusionlab.analysis"
 
@@ -25,6 +26,8 @@ def _report_args(sub) -> None:
     p.add_argument("--no-plot", action="store_true", help="skip grid.png")
     p.add_argument("--quiet", action="store_true", help="do not print the Markdown table")
     p.add_argument("--force", action="store_true", help="replace grid files even when they hold more finished cells")
+    p.add_argument("--baseline", default=DEFAULT_BASELINE,
+                   help="the corruption suite's baseline for RRA and CE (default: %(default)s)")
 
 
 def _results_args(sub) -> None:
@@ -59,7 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "report":
             write_report(args.sweep_dir, metrics=args.metrics, delta=args.delta, plot=not args.no_plot,
-                         echo=not args.quiet, force=args.force)
+                         echo=not args.quiet, force=args.force, baseline=args.baseline)
         else:
             path = write_results(args.misalignment, args.robustness, args.out, args.img_dir,
                                  command=_results_command(args))

@@ -14,6 +14,7 @@ from typing import Any
 
 from .plot import plot_grid
 from .render import format_latex, format_markdown, write_csv
+from .suite import DEFAULT_BASELINE, write_suite
 from .sweep import collect, expected_cells, label
 from .table import build_table
 
@@ -49,8 +50,11 @@ def write_report(
     plot: bool = True,
     echo: bool = True,
     force: bool = False,
+    baseline: str = DEFAULT_BASELINE,
 ) -> dict[str, Path]:
     """Write grid.csv, grid.md, grid.tex (and grid.png) into ``sweep_dir``; return their paths.
+    A sweep with corruption-suite cells also gets robustness.md/.tex/.png (``baseline``: the
+    method RRA and CE compare with).
 
     ``delta`` adds a ΔmAP row per method; ``echo`` prints the Markdown table to stdout. Refuses
     (ValueError) a metric no finished job records, and to replace grid files that hold more
@@ -78,6 +82,7 @@ def write_report(
     if plot:
         names = {str(r.get("data")) for r in rows}
         paths["png"] = plot_grid(table, root / "grid.png", names.pop() if len(names) == 1 else None)
+    paths.update(write_suite(rows, root, baseline, plot))
     if echo:
         print(md, end="")
         print(f"\nwrote {', '.join(str(p) for p in paths.values())}")

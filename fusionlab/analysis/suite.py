@@ -1,0 +1,261 @@
+"""The corruption suite's report: robustness scores per method and family (RA, RRA, CE, RR and
+mRA, mRRA, mCE, mRR, on NDS and mAP, mean ± std over seeds) as Markdown, LaTeX and a heat map,
+and the AP per ego-distance band of every cell. The formulas are ``fusionlab.eval.robustness``'s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..eval.nuscenes import RANGE_BANDS
+from ..eval.robustness import CLEAN as SCORE_CLEAN
+from ..eval.robustness import DEFAULT_BASELINE, FAMILY_SCORES, MEAN_SCORES, robustness_by_metric
+from .labels import CLEAN, Method, conf_node, tex_escape
+from .render import format_latex, format_markdown
+from .sweep import _conf_method, range_key
+from .table import MISSING, Table, build_table
+
+METRICS = ("NDS", "mAP")
+RANGE_METRICS = tuple(range_key(name) for name, _, _ in RANGE_BANDS)
+SCORE_TEXT = {
+    "RA": "RA_c = mean_s M_{c,s} / M_clean",
+    "RRA": "RRA_c = Σ_s M_{c,s} / Σ_s M^base_{c,s} − 1",
+    "CE": "CE_c = Σ_s (1 − M_{c,s}) / Σ_s (1 − M^base_{c,s})",
+    "RR": "RR_c = Σ_s M_{c,s} / (3 M_clean)",
+}
+SCORE_TEX = {"RA": r"RA$_c$", "RRA": r"RRA$_c$", "CE": r"CE$_c$", "RR": r"RR$_c$"}
+
+
+@dataclass
+class Suite:
+    """The suite's scores and what labels them: ``scores[metric][method][family | "mean"][score]``
+    is ``{"mean", "std", "n"}`` as ``robustness_scores`` returns it."""
+
+    table: Table
+    """The NDS/mAP grid of the suite's cells (method order and labels, family titles)."""
+    methods: list[Method]
+    families: list[str]
+    titles: dict[str, tuple[str, str]]
+    """family -> (Markdown title, LaTeX title)."""
+    scores: dict[str, dict]
+    baseline: str
+    baseline_method: Method | None
+    notes: list[str] = field(default_factory=list)
+    ranges: Table | None = None
+    """The per-distance AP of every suite cell, None when no record holds ``by_range``."""
+
+
+def is_suite_family(family: str, node: Any = None) -> bool:
+    """A family of the corruption suite: its YAML composes ``effects`` (the paper's presets do not)."""
+    effects = node.get("effects") if isinstance(node, dict) else None
+    return bool(effects or conf_node("corruption", family).get("effects"))
+
+
+def resolve_baseline(name: str, methods: list[Method]) -> Method | None:
+    """The row a baseline name means: a fusion step, or a conf/method row (``ours_aug``)."""
+    fusion, augment = _conf_method(name)
+    return next((m for m in methods if (m.fusion, m.augment) == (fusion, augment) and not m.tags), None)
+
+
+def build_suite(rows: list[dict[str, Any]], baseline: str = DEFAULT_BASELINE) -> Suite | None:
+    """The suite's scores from a sweep's rows; None when the sweep has no suite cell."""
+    table = build_table(rows, METRICS)
+    families = [fam for fam, members in table.families(clean=False)
+                if any(is_suite_family(fam, (r.get("_config") or {}).get("corruption"))
+                       for r in rows if str(r.get("corruption")) in members)]
+    if not families:
+        return None
+    members = {c for fam, cols in table.families(clean=False) if fam in families for c in cols}
+    notes: list[str] = []
+    flat, seen = [], set()
+    for r in rows:
+        corruption = str(r.get("corruption"))
+        if r["status"] != "ok" or (corruption != CLEAN and corruption not in members):
+            continue
+        info = table.corruption(corruption)
+        key = (r["method"], r.get("seed"), corruption)
+        if key in seen:
+            continue  # the suite evaluates clean once per severity: the same model, the same value
+        seen.add(key)
+        flat.append({"method": r["method"], "seed": r.get("seed"),
+                     "family": SCORE_CLEAN if corruption == CLEAN else info["family"],
+                     "severity": info["severity"], **{m: r.get(m) for m in METRICS}})
+    flat = _complete(flat, table, notes)
+    base = resolve_baseline(baseline, table.methods)
+    if base is None:
+        notes.append(f"The baseline `{baseline}` is not in this sweep, so RRA and CE (relative to it) "
+                     f"are missing (—); choose another with `--baseline` or `hydra.callbacks.report.baseline`.")
+    scores = robustness_by_metric(flat, METRICS, baseline=base if base is not None else baseline)
+    methods = [m for m in table.methods if m in scores[METRICS[0]]]
+    titles = {fam: (table.corruption(cols[0])["family_title"], table.corruption(cols[0])["family_tex"])
+              for fam, cols in table.families(clean=False) if fam in families}
+    suite_rows = [r for r in rows if str(r.get("corruption")) in members | {CLEAN}]
+    ranges = None
+    if any(r.get(k) is not None for r in suite_rows for k in RANGE_METRICS):
+        ranges = build_table(suite_rows, RANGE_METRICS)
+    return Suite(table, methods, families, titles, scores, baseline, base, notes, ranges)
+
+
+def _complete(flat: list[dict], table: Table, notes: list[str]) -> list[dict]:
+    """Keep a (method, seed)'s family only when it has every severity the sweep has for that
+    family and a clean value, so no score averages over fewer severities than another."""
+    sev: dict[str, set] = {}
+    have: dict[tuple, set] = {}
+    clean = set()
+    for r in flat:
+        if r["family"] == SCORE_CLEAN:
+            clean.add((r["method"], r["seed"]))
+        elif all(isinstance(r[m], (int, float)) and math.isfinite(r[m]) for m in METRICS):
+            sev.setdefault(r["family"], set()).add(r["severity"])
+            have.setdefault((r["method"], r["seed"], r["family"]), set()).add(r["severity"])
+    keep = []
+    dropped = set()
+    for r in flat:
+        ms = (r["method"], r["seed"])
+        if ms not in clean:
+            dropped.add(f"{table.label(r['method'])} (seed {r['seed']}): no clean value")
+            continue
+        if r["family"] != SCORE_CLEAN and have.get((*ms, r["family"])) != sev.get(r["family"]):
+            dropped.add(f"{table.label(r['method'])} / {r['family']} (seed {r['seed']}): "
+                        "not every severity finished")
+            continue
+        keep.append(r)
+    notes += [f"Left out of the scores: {d}." for d in sorted(dropped)]
+    return keep
+
+
+# --------------------------------------------------------------------------------------------
+# Rendering
+
+
+def _stat(s: dict | None, pm: str) -> str:
+    """A score in % (RRA signed), ``mean ± std`` over several seeds; — when undefined."""
+    if not s or not s["n"] or not math.isfinite(s["mean"]):
+        return MISSING
+    text = f"{100.0 * s['mean']:.2f}"
+    return text + (f"{pm}{100.0 * s['std']:.2f}" if s["n"] > 1 else "")
+
+
+def _value(suite: Suite, metric: str, method: Method, family: str, score: str) -> dict | None:
+    fam = suite.scores[metric].get(method, {}).get(family) or {}
+    return fam.get(MEAN_SCORES[score] if family == "mean" else score)
+
+
+def _grid_rows(suite: Suite, metric: str, pm: str, label) -> list[list[str]]:
+    """(score, method label, values per family, the mean) rows of one metric's table."""
+    out = []
+    for score in FAMILY_SCORES:
+        for i, method in enumerate(suite.methods):
+            values = [_stat(_value(suite, metric, method, f, score), pm) for f in [*suite.families, "mean"]]
+            out.append([score if i == 0 else "", label(method), *values])
+    return out
+
+
+def _notes(suite: Suite) -> list[str]:
+    base = (f"the baseline is `{suite.baseline}`" if suite.baseline_method is not None
+            else f"the baseline `{suite.baseline}` is missing")
+    return [f"Scores in % (mean ± sample std over seeds where there are several; n = "
+            f"{_seed_counts(suite)}); {base}. "
+            + "; ".join(SCORE_TEXT.values()) + "; the last column is their mean over the families "
+            "(mRA, mRRA, mCE, mRR). Higher is better except CE."] + suite.notes
+
+
+def _seed_counts(suite: Suite) -> str:
+    ns = {s["n"] for met in suite.scores.values() for fams in met.values()
+          for fam in fams.values() for s in fam.values() if s["n"]}
+    return ", ".join(map(str, sorted(ns))) or "0"
+
+
+def format_suite_markdown(suite: Suite) -> str:
+    """One table per metric (rows: score x method, columns: families and the mean), then the
+    per-distance AP grid."""
+    out = ["## Robustness scores (corruption suite)", ""]
+    for metric in METRICS:
+        head = ["Score", "Method", *(suite.titles[f][0] for f in suite.families), "mean"]
+        out += [f"### On {metric}", "", "| " + " | ".join(head) + " |",
+                "|---|---|" + "---:|" * (len(head) - 2)]
+        out += ["| " + " | ".join(r) + " |" for r in _grid_rows(suite, metric, " ± ", suite.table.label)]
+        out.append("")
+    out += _notes(suite)
+    out += ["", "## AP by distance from the ego", ""]
+    if suite.ranges is None:
+        out.append("The job records hold no `by_range` AP (written before it was recorded).")
+    else:
+        out.append(format_markdown(suite.ranges, issues=False).rstrip())
+        out.append(f"Rows: the mAP of the boxes {', '.join(n for n, _, _ in RANGE_BANDS)} from the ego "
+                   "(GT and predictions filtered by BEV distance, as the class_range filter).")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def format_suite_latex(suite: Suite) -> str:
+    """booktabs tables (one per metric, then the per-distance AP), names escaped."""
+    lines = ["% fusionlab.analysis: needs \\usepackage{booktabs}"]
+    lines += [f"% {tex_escape(n)}" for n in suite.notes]
+    cols = len(suite.families) + 1
+    for metric in METRICS:
+        lines += [r"\begin{table*}[t]", r"\centering",
+                  r"\caption{Robustness scores on " + tex_escape(metric) + r" (in \%, mean $\pm$ std over "
+                  r"seeds; baseline " + tex_escape(suite.baseline)
+                  + ("" if suite.baseline_method is not None else r" missing: RRA and CE not shown") + ").}",
+                  rf"\label{{tab:fusionlab_suite_{metric}}}",
+                  r"\begin{tabular}{ll" + "r" * cols + "}", r"\toprule",
+                  r"\textbf{Score} & \textbf{Fusion step} & "
+                  + " & ".join(rf"\multicolumn{{1}}{{c}}{{{suite.titles[f][1]}}}" for f in suite.families)
+                  + r" & \multicolumn{1}{c}{mean} \\"]
+        for i, row in enumerate(_grid_rows(suite, metric, r" $\pm$ ", lambda m: tex_escape(suite.table.label(m)))):
+            if i and row[0]:
+                lines.append(r"\midrule")
+            if row[0]:
+                row[0] = SCORE_TEX[row[0]]
+            lines.append(" & ".join(c.replace(MISSING, "--") for c in row) + r" \\")
+        lines += [r"\bottomrule", r"\end{tabular}", r"\end{table*}", ""]
+    if suite.ranges is not None:
+        lines.append(format_latex(suite.ranges, caption=r"mAP by distance from the ego per cell (in \%)."))
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def plot_suite(suite: Suite, path: str | Path, score: str = "RA") -> Path:
+    """Heat map method x family of ``score`` (and its mean), one panel per metric, values written in."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    path = Path(path)
+    fams = [*suite.families, "mean"]
+    fig = Figure(figsize=(0.7 * len(fams) + 2.5, (0.35 * len(suite.methods) + 1.4) * len(METRICS)))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(METRICS), 1, squeeze=False)
+    for ax, metric in zip(axes[:, 0], METRICS):
+        grid = np.array([[100.0 * ((_value(suite, metric, m, f, score) or {}).get("mean", math.nan))
+                          for f in fams] for m in suite.methods], dtype=float)
+        im = ax.imshow(np.ma.masked_invalid(grid), cmap="viridis", aspect="auto")
+        for (i, j), v in np.ndenumerate(grid):
+            ax.text(j, i, "—" if math.isnan(v) else f"{v:.0f}", ha="center", va="center", fontsize=7,
+                    color="white" if math.isnan(v) or v < np.nanmean(grid) else "black")
+        ax.set_xticks(range(len(fams)))
+        ax.set_xticklabels([suite.titles[f][0] for f in suite.families] + [MEAN_SCORES[score]],
+                           rotation=40, ha="right", fontsize=7)
+        ax.set_yticks(range(len(suite.methods)))
+        ax.set_yticklabels([suite.table.label(m) for m in suite.methods], fontsize=7)
+        ax.set_title(f"{score}_c on {metric} (%)", fontsize=9)
+        fig.colorbar(im, ax=ax, fraction=0.03)
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    return path
+
+
+def write_suite(rows: list[dict[str, Any]], root: Path, baseline: str = DEFAULT_BASELINE,
+                plot: bool = True) -> dict[str, Path]:
+    """robustness.md / .tex (/ .png) into ``root`` when the sweep has suite cells; {} otherwise."""
+    suite = build_suite(rows, baseline)
+    if suite is None:
+        return {}
+    paths = {"suite_md": root / "robustness.md", "suite_tex": root / "robustness.tex"}
+    paths["suite_md"].write_text(format_suite_markdown(suite))
+    paths["suite_tex"].write_text(format_suite_latex(suite))
+    if plot:
+        paths["suite_png"] = plot_suite(suite, root / "robustness.png")
+    return paths
