@@ -177,3 +177,38 @@ def test_incomplete_family_left_out_with_a_note(tmp_path):
     suite = build_suite(sweep.collect(tmp_path))
     assert suite.scores["NDS"][Method("ours")]["fog"]["RA"]["n"] == 1
     assert any("ours / fog (seed 1): not every severity finished" in n for n in suite.notes)
+
+
+def test_callback_takes_the_baseline_from_its_config(tmp_path):
+    from omegaconf import OmegaConf
+
+    from fusionlab.analysis.callback import ReportCallback
+    from fusionlab.utils import CONFIG_DIR
+
+    conf = OmegaConf.load(f"{CONFIG_DIR}/config.yaml").hydra.callbacks.report
+    assert conf.baseline == "conv_se"
+    suite_sweep(tmp_path)
+    cb = ReportCallback(plot=False, baseline="ours")
+    cb.on_multirun_end(OmegaConf.create({"hydra": {"sweep": {"dir": str(tmp_path)}},
+                                         "sweep": {"allow_failures": True}}))
+    assert "the baseline is `ours`" in (tmp_path / "robustness.md").read_text()
+
+
+def test_results_document_suite_section(tmp_path):
+    root = suite_sweep(tmp_path / "suite_seed01", bands=True)
+    (root / "multirun.yaml").write_text(json.dumps({"hydra": {
+        "sweeper": {"params": {"corruption.severity": "1,2,3"}},
+        "overrides": {"hydra": ["hydra.mode=MULTIRUN"],
+                      "task": ["experiment=corruption_suite", "seed=0,1"]}}}))
+    out = tmp_path / "docs" / "results.md"
+    assert cli.main(["results", "--suite", str(root), "--out", str(out)]) == 0
+    text = out.read_text()
+    section = text.split("## Corruption suite: robustness scores")[1].split("\n## ")[0]
+    assert "python -m fusionlab -m experiment=corruption_suite seed=0,1" in section
+    assert "### Robustness scores (corruption suite)" in section and "#### On mAP" in section
+    assert "### AP by distance from the ego" in section
+    assert "![RA_c per method and family on NDS and mAP](img/suite.png)" in section
+    assert (tmp_path / "docs" / "img" / "suite.png").is_file()
+    assert f"--suite {root}" in text  # the regenerating command
+    failed = text.split("## Failed and missing cells")[1]
+    assert "suite:" not in failed  # the clean column's repeats are by design, not listed

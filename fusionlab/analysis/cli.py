@@ -1,5 +1,5 @@
 """The command line of the analysis: ``report SWEEP_DIR`` (grid files) and ``results --misalignment
-... --robustness ... --out docs/results.md`` (the results document)."""
+... --robustness ... [--suite ...] --out docs/results.md`` (the results document)."""
 
 from __future__ import annotations
 
@@ -39,6 +39,10 @@ def _results_args(sub) -> None:
                    help="experiment=misalignment_grid sweep directories (Table III)")
     p.add_argument("--robustness", nargs="+", type=Path, default=[], metavar="SWEEP_DIR",
                    help="experiment=robustness_grid sweep directories (Tables I and IV)")
+    p.add_argument("--suite", nargs="+", type=Path, default=[], metavar="SWEEP_DIR",
+                   help="experiment=corruption_suite sweep directories (robustness scores)")
+    p.add_argument("--baseline", default=DEFAULT_BASELINE,
+                   help="the suite's baseline for RRA and CE (default: %(default)s)")
     p.add_argument("--out", type=Path, default=Path("docs/results.md"),
                    help="Markdown file to write (default docs/results.md)")
     p.add_argument("--img-dir", type=Path, default=None, help="where the plots go (default: img/ beside --out)")
@@ -47,9 +51,12 @@ def _results_args(sub) -> None:
 def _results_command(args) -> str:
     """The command line that regenerates the document, as the document shows it."""
     words = [*PROG.split(), "results"]
-    for flag, dirs in (("--misalignment", args.misalignment), ("--robustness", args.robustness)):
+    for flag, dirs in (("--misalignment", args.misalignment), ("--robustness", args.robustness),
+                       ("--suite", args.suite)):
         if dirs:
             words += [flag] + [str(d) for d in dirs]
+    if args.suite and args.baseline != DEFAULT_BASELINE:
+        words += ["--baseline", args.baseline]
     return shlex.join(words + ["--out", str(args.out)] + (["--img-dir", str(args.img_dir)] if args.img_dir else []))
 
 
@@ -65,7 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          echo=not args.quiet, force=args.force, baseline=args.baseline)
         else:
             path = write_results(args.misalignment, args.robustness, args.out, args.img_dir,
-                                 command=_results_command(args))
+                                 command=_results_command(args), suite=args.suite, baseline=args.baseline)
             print(f"wrote {path}")
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

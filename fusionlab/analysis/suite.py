@@ -160,7 +160,8 @@ def _notes(suite: Suite) -> list[str]:
     return [f"Scores in % (mean ± sample std over seeds where there are several; n = "
             f"{_seed_counts(suite)}); {base}. "
             + "; ".join(SCORE_TEXT.values()) + "; the last column is their mean over the families "
-            "(mRA, mRRA, mCE, mRR). Higher is better except CE."] + suite.notes
+            "(mRA, mRRA, mCE, mRR). Higher is better except CE. With one clean value per run, "
+            "RA_c and RR_c are the same number (MultiCorrupt's and Robo3D's names for it)."] + suite.notes
 
 
 def _seed_counts(suite: Suite) -> str:
@@ -169,18 +170,19 @@ def _seed_counts(suite: Suite) -> str:
     return ", ".join(map(str, sorted(ns))) or "0"
 
 
-def format_suite_markdown(suite: Suite) -> str:
+def format_suite_markdown(suite: Suite, level: int = 2) -> str:
     """One table per metric (rows: score x method, columns: families and the mean), then the
-    per-distance AP grid."""
-    out = ["## Robustness scores (corruption suite)", ""]
+    per-distance AP grid; ``level``: the heading level of the two parts."""
+    h = "#" * level
+    out = [f"{h} Robustness scores (corruption suite)", ""]
     for metric in METRICS:
         head = ["Score", "Method", *(suite.titles[f][0] for f in suite.families), "mean"]
-        out += [f"### On {metric}", "", "| " + " | ".join(head) + " |",
+        out += [f"{h}# On {metric}", "", "| " + " | ".join(head) + " |",
                 "|---|---|" + "---:|" * (len(head) - 2)]
         out += ["| " + " | ".join(r) + " |" for r in _grid_rows(suite, metric, " ± ", suite.table.label)]
         out.append("")
     out += _notes(suite)
-    out += ["", "## AP by distance from the ego", ""]
+    out += ["", f"{h} AP by distance from the ego", ""]
     if suite.ranges is None:
         out.append("The job records hold no `by_range` AP (written before it was recorded).")
     else:
@@ -204,7 +206,7 @@ def format_suite_latex(suite: Suite) -> str:
                   r"\begin{tabular}{ll" + "r" * cols + "}", r"\toprule",
                   r"\textbf{Score} & \textbf{Fusion step} & "
                   + " & ".join(rf"\multicolumn{{1}}{{c}}{{{suite.titles[f][1]}}}" for f in suite.families)
-                  + r" & \multicolumn{1}{c}{mean} \\"]
+                  + r" & \multicolumn{1}{c}{mean} \\", r"\midrule"]
         for i, row in enumerate(_grid_rows(suite, metric, r" $\pm$ ", lambda m: tex_escape(suite.table.label(m)))):
             if i and row[0]:
                 lines.append(r"\midrule")
@@ -259,3 +261,31 @@ def write_suite(rows: list[dict[str, Any]], root: Path, baseline: str = DEFAULT_
     if plot:
         paths["suite_png"] = plot_suite(suite, root / "robustness.png")
     return paths
+
+
+def document_section(grid, img_dir: Path, out_dir: Path, baseline: str = DEFAULT_BASELINE) -> list[str]:
+    """The results document's suite section from the pooled suite sweeps (a ``claims.Grid``):
+    the command that made them, the score tables, the heat map and the per-distance AP."""
+    import os
+
+    out = ["## Corruption suite: robustness scores", ""]
+    if grid.table is None:
+        return out + [f"The suite sweep{'s' * (len(grid.sweeps) > 1)} "
+                      f"({', '.join(f'`{s.path}`' for s in grid.sweeps)}) hold no job yet.", ""]
+    out += ["Made by:", "", "```"]
+    out += [sw.command or f"(unknown: no readable multirun.yaml in {sw.path})" for sw in grid.sweeps]
+    out += ["```", ""]
+    suite = build_suite(grid.rows, baseline)
+    if suite is None:
+        return out + ["These sweeps hold no cell of a corruption-suite family.", ""]
+    out.append(format_suite_markdown(suite, level=3).rstrip())
+    img_dir.mkdir(parents=True, exist_ok=True)
+    png = plot_suite(suite, img_dir / "suite.png")
+    rel = Path(os.path.relpath(png.resolve(), out_dir.resolve())).as_posix()
+    return out + ["", f"![RA_c per method and family on NDS and mAP]({rel})", ""]
+
+
+def listed_issues(issues: list[str]) -> list[str]:
+    """A suite grid's issues without the clean column's repeats (the sweep evaluates clean once
+    per severity by design)."""
+    return [i for i in issues if not (i.startswith("duplicate: ") and f" / {CLEAN} (seed " in i)]
