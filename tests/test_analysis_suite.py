@@ -138,7 +138,7 @@ def test_missing_baseline_is_a_note_not_a_crash(tmp_path):
     suite_sweep(tmp_path, methods=("ours",))
     assert cli.main(["report", str(tmp_path), "--quiet", "--no-plot", "--baseline", "conv_se"]) == 0
     md = (tmp_path / "robustness.md").read_text()
-    assert "The baseline `conv_se` is not in this sweep" in md
+    assert "The baseline `conv_se` is not among this sweep's scored methods" in md
     rows = md_rows(md, "NDS")
     assert rows[("RRA", "ours")] == ["—", "—", "—"] and rows[("CE", "ours")] == ["—", "—", "—"]
     assert rows[("RA", "ours")][0] != "—"
@@ -212,3 +212,15 @@ def test_results_document_suite_section(tmp_path):
     assert f"--suite {root}" in text  # the regenerating command
     failed = text.split("## Failed and missing cells")[1]
     assert "suite:" not in failed  # the clean column's repeats are by design, not listed
+
+
+def test_baseline_without_clean_is_missing_and_nothing_crashes(tmp_path):
+    suite_sweep(tmp_path)
+    for job in tmp_path.glob("*fusion=conv_se*corruption=none*"):
+        (job / "metrics.json").unlink()
+    paths = report.write_report(tmp_path, echo=False)
+    md = paths["suite_md"].read_text()
+    assert "Left out of the scores: conv_se (seed 0): no clean value." in md
+    assert "The baseline `conv_se` is not among this sweep's scored methods" in md
+    assert md_rows(md, "NDS")[("RRA", "ours")] == ["—", "—", "—"]
+    assert paths["suite_png"].is_file()

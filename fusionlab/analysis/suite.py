@@ -6,6 +6,7 @@ and the AP per ego-distance band of every cell. The formulas are ``fusionlab.eva
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -84,10 +85,11 @@ def build_suite(rows: list[dict[str, Any]], baseline: str = DEFAULT_BASELINE) ->
                      "family": SCORE_CLEAN if corruption == CLEAN else info["family"],
                      "severity": info["severity"], **{m: r.get(m) for m in METRICS}})
     flat = _complete(flat, table, notes)
-    base = resolve_baseline(baseline, table.methods)
+    scored = {r["method"] for r in flat}
+    base = resolve_baseline(baseline, [m for m in table.methods if m in scored])
     if base is None:
-        notes.append(f"The baseline `{baseline}` is not in this sweep, so RRA and CE (relative to it) "
-                     f"are missing (—); choose another with `--baseline` or `hydra.callbacks.report.baseline`.")
+        notes.append(f"The baseline `{baseline}` is not among this sweep's scored methods, so RRA and CE "
+                     f"(relative to it) are missing (—); choose another with `--baseline` or `hydra.callbacks.report.baseline`.")
     scores = robustness_by_metric(flat, METRICS, baseline=base if base is not None else baseline)
     methods = [m for m in table.methods if m in scores[METRICS[0]]]
     titles = {fam: (table.corruption(cols[0])["family_title"], table.corruption(cols[0])["family_tex"])
@@ -181,8 +183,9 @@ def format_suite_markdown(suite: Suite, level: int = 2) -> str:
                 "|---|---|" + "---:|" * (len(head) - 2)]
         out += ["| " + " | ".join(r) + " |" for r in _grid_rows(suite, metric, " ± ", suite.table.label)]
         out.append("")
-    out += _notes(suite)
-    out += ["", f"{h} AP by distance from the ego", ""]
+    for note in _notes(suite):
+        out += [note, ""]
+    out += [f"{h} AP by distance from the ego", ""]
     if suite.ranges is None:
         out.append("The job records hold no `by_range` AP (written before it was recorded).")
     else:
@@ -258,7 +261,7 @@ def write_suite(rows: list[dict[str, Any]], root: Path, baseline: str = DEFAULT_
     paths = {"suite_md": root / "robustness.md", "suite_tex": root / "robustness.tex"}
     paths["suite_md"].write_text(format_suite_markdown(suite))
     paths["suite_tex"].write_text(format_suite_latex(suite))
-    if plot:
+    if plot and suite.methods:
         paths["suite_png"] = plot_suite(suite, root / "robustness.png")
     return paths
 
@@ -266,8 +269,6 @@ def write_suite(rows: list[dict[str, Any]], root: Path, baseline: str = DEFAULT_
 def document_section(grid, img_dir: Path, out_dir: Path, baseline: str = DEFAULT_BASELINE) -> list[str]:
     """The results document's suite section from the pooled suite sweeps (a ``claims.Grid``):
     the command that made them, the score tables, the heat map and the per-distance AP."""
-    import os
-
     out = ["## Corruption suite: robustness scores", ""]
     if grid.table is None:
         return out + [f"The suite sweep{'s' * (len(grid.sweeps) > 1)} "
@@ -279,6 +280,8 @@ def document_section(grid, img_dir: Path, out_dir: Path, baseline: str = DEFAULT
     if suite is None:
         return out + ["These sweeps hold no cell of a corruption-suite family.", ""]
     out.append(format_suite_markdown(suite, level=3).rstrip())
+    if not suite.methods:
+        return out + [""]
     img_dir.mkdir(parents=True, exist_ok=True)
     png = plot_suite(suite, img_dir / "suite.png")
     rel = Path(os.path.relpath(png.resolve(), out_dir.resolve())).as_posix()
