@@ -224,3 +224,18 @@ def test_baseline_without_clean_is_missing_and_nothing_crashes(tmp_path):
     assert "The baseline `conv_se` is not among this sweep's scored methods" in md
     assert md_rows(md, "NDS")[("RRA", "ours")] == ["—", "—", "—"]
     assert paths["suite_png"].is_file()
+
+
+def test_a_cell_without_a_value_counts_as_not_finished(tmp_path):
+    suite_sweep(tmp_path)
+    job = next(tmp_path.glob("*fusion=ours*corruption=snow_s2,seed=0"))
+    doc = json.loads((job / "metrics.json").read_text())
+    doc["metrics"]["NDS"] = None
+    (job / "metrics.json").write_text(json.dumps(doc))
+    suite = build_suite(sweep.collect(tmp_path))
+    assert suite.scores["NDS"][Method("ours")]["snow"]["RA"]["n"] == 1
+    assert suite.scores["NDS"][Method("ours")]["fog"]["RA"]["n"] == 2
+    # seed 0 has no mean over all families: mRA is seed 1's alone
+    assert suite.scores["NDS"][Method("ours")]["mean"]["mRA"]["n"] == 1
+    hand = by_hand("ours", "fog", "NDS")["RA"][1], by_hand("ours", "snow", "NDS")["RA"][1]
+    assert suite.scores["NDS"][Method("ours")]["mean"]["mRA"]["mean"] == pytest.approx(mean(hand), abs=1e-12)

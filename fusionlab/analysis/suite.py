@@ -16,7 +16,7 @@ from ..eval.robustness import CLEAN as SCORE_CLEAN
 from ..eval.robustness import DEFAULT_BASELINE, FAMILY_SCORES, MEAN_SCORES, robustness_by_metric
 from .labels import CLEAN, Method, conf_node, tex_escape
 from .render import format_latex, format_markdown
-from .sweep import _conf_method, range_key
+from .sweep import _conf_method, finite, range_key
 from .table import MISSING, Table, build_table
 
 METRICS = ("NDS", "mAP")
@@ -74,8 +74,9 @@ def build_suite(rows: list[dict[str, Any]], baseline: str = DEFAULT_BASELINE) ->
     flat, seen = [], set()
     for r in rows:
         corruption = str(r.get("corruption"))
-        if r["status"] != "ok" or (corruption != CLEAN and corruption not in members):
-            continue
+        if r["status"] != "ok" or (corruption != CLEAN and corruption not in members) \
+                or not all(finite(r.get(m)) for m in METRICS):
+            continue  # a job without both values counts as not finished
         info = table.corruption(corruption)
         key = (r["method"], r.get("seed"), corruption)
         if key in seen:
@@ -102,29 +103,29 @@ def build_suite(rows: list[dict[str, Any]], baseline: str = DEFAULT_BASELINE) ->
 
 
 def _complete(flat: list[dict], table: Table, notes: list[str]) -> list[dict]:
-    """Keep a (method, seed)'s family only when it has every severity the sweep has for that
-    family and a clean value, so no score averages over fewer severities than another."""
-    sev: dict[str, set] = {}
+    """Score a (method, seed)'s family only when it has every severity the sweep has for that
+    family (else its values become NaN, so that family and the seed's m-scores are left out of
+    mean ± std rather than averaged over fewer severities or families), and only with a clean run."""
+    sev: dict[str, list] = {}
     have: dict[tuple, set] = {}
-    clean = set()
+    clean = {(r["method"], r["seed"]) for r in flat if r["family"] == SCORE_CLEAN}
     for r in flat:
-        if r["family"] == SCORE_CLEAN:
-            clean.add((r["method"], r["seed"]))
-        elif all(isinstance(r[m], (int, float)) and math.isfinite(r[m]) for m in METRICS):
-            sev.setdefault(r["family"], set()).add(r["severity"])
+        if r["family"] != SCORE_CLEAN:
+            sev.setdefault(r["family"], []).append(r["severity"])
             have.setdefault((r["method"], r["seed"], r["family"]), set()).add(r["severity"])
-    keep = []
-    dropped = set()
+    keep, dropped = [], set()
     for r in flat:
         ms = (r["method"], r["seed"])
         if ms not in clean:
             dropped.add(f"{table.label(r['method'])} (seed {r['seed']}): no clean value")
-            continue
-        if r["family"] != SCORE_CLEAN and have.get((*ms, r["family"])) != sev.get(r["family"]):
-            dropped.add(f"{table.label(r['method'])} / {r['family']} (seed {r['seed']}): "
-                        "not every severity finished")
-            continue
-        keep.append(r)
+        elif r["family"] == SCORE_CLEAN or have[(*ms, r["family"])] == set(sev[r["family"]]):
+            keep.append(r)
+    for method, seed in sorted(clean, key=lambda ms: (table.methods.index(ms[0]), str(ms[1]))):
+        for fam, levels in sev.items():
+            if have.get((method, seed, fam), set()) != set(levels):
+                dropped.add(f"{table.label(method)} / {fam} (seed {seed}): not every severity finished")
+                keep += [{"method": method, "seed": seed, "family": fam, "severity": s,
+                          **dict.fromkeys(METRICS, math.nan)} for s in sorted(set(levels))]
     notes += [f"Left out of the scores: {d}." for d in sorted(dropped)]
     return keep
 
@@ -237,9 +238,10 @@ def plot_suite(suite: Suite, path: str | Path, score: str = "RA") -> Path:
         grid = np.array([[100.0 * ((_value(suite, metric, m, f, score) or {}).get("mean", math.nan))
                           for f in fams] for m in suite.methods], dtype=float)
         im = ax.imshow(np.ma.masked_invalid(grid), cmap="viridis", aspect="auto")
+        mid = float(np.nanmean(grid)) if np.isfinite(grid).any() else 0.0
         for (i, j), v in np.ndenumerate(grid):
             ax.text(j, i, "—" if math.isnan(v) else f"{v:.0f}", ha="center", va="center", fontsize=7,
-                    color="white" if math.isnan(v) or v < np.nanmean(grid) else "black")
+                    color="white" if math.isnan(v) or v < mid else "black")
         ax.set_xticks(range(len(fams)))
         ax.set_xticklabels([suite.titles[f][0] for f in suite.families] + [MEAN_SCORES[score]],
                            rotation=40, ha="right", fontsize=7)
