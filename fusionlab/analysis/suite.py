@@ -78,6 +78,8 @@ def build_suite(rows: list[dict[str, Any]], baseline: str = DEFAULT_BASELINE) ->
                 or not all(finite(r.get(m)) for m in METRICS):
             continue  # a job without both values counts as not finished
         info = table.corruption(corruption)
+        if corruption != CLEAN and not isinstance(info["severity"], int):
+            continue  # not a step of a ladder (a composed corruption): no place in a family's scores
         key = (r["method"], r.get("seed"), corruption)
         if key in seen:
             continue  # the suite evaluates clean once per severity: the same model, the same value
