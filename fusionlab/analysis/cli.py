@@ -1,6 +1,6 @@
 """The command line of the analysis: ``report SWEEP_DIR`` (grid files), ``results --misalignment
-... --robustness ... --out docs/results.md`` (the results document) and ``rescore JOB_DIR...`` (a
-job's saved predictions scored again, with a bootstrap interval)."""
+... --robustness ... [--suite ...] --out docs/results.md`` (the results document) and ``rescore
+JOB_DIR...`` (a job's saved predictions scored again, with a bootstrap interval)."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from pathlib import Path
 from .document import write_results
 from .report import write_report
 from .rescore import RESAMPLES, cell_bootstrap, metric_config, rescore
+from .suite import DEFAULT_BASELINE
 
 PROG = "python -m fusionlab.analysis"
 
@@ -29,6 +30,8 @@ def _report_args(sub) -> None:
     p.add_argument("--force", action="store_true", help="replace grid files even when they hold more finished cells")
     p.add_argument("--bootstrap", type=int, default=0, metavar="N",
                    help="add each cell's bootstrap interval over val samples, N resamples (default 0: none)")
+    p.add_argument("--baseline", default=DEFAULT_BASELINE,
+                   help="the corruption suite's baseline for RRA and CE (default: %(default)s)")
 
 
 def _results_args(sub) -> None:
@@ -40,6 +43,10 @@ def _results_args(sub) -> None:
                    help="experiment=misalignment_grid sweep directories (Table III)")
     p.add_argument("--robustness", nargs="+", type=Path, default=[], metavar="SWEEP_DIR",
                    help="experiment=robustness_grid sweep directories (Tables I and IV)")
+    p.add_argument("--suite", nargs="+", type=Path, default=[], metavar="SWEEP_DIR",
+                   help="experiment=corruption_suite sweep directories (robustness scores)")
+    p.add_argument("--baseline", default=DEFAULT_BASELINE,
+                   help="the suite's baseline for RRA and CE (default: %(default)s)")
     p.add_argument("--out", type=Path, default=Path("docs/results.md"),
                    help="Markdown file to write (default docs/results.md)")
     p.add_argument("--img-dir", type=Path, default=None, help="where the plots go (default: img/ beside --out)")
@@ -82,9 +89,12 @@ def _print_rescore(args) -> None:
 def _results_command(args) -> str:
     """The command line that regenerates the document, as the document shows it."""
     words = [*PROG.split(), "results"]
-    for flag, dirs in (("--misalignment", args.misalignment), ("--robustness", args.robustness)):
+    for flag, dirs in (("--misalignment", args.misalignment), ("--robustness", args.robustness),
+                       ("--suite", args.suite)):
         if dirs:
             words += [flag] + [str(d) for d in dirs]
+    if args.suite and args.baseline != DEFAULT_BASELINE:
+        words += ["--baseline", args.baseline]
     words += ["--out", str(args.out)] + (["--img-dir", str(args.img_dir)] if args.img_dir else [])
     return shlex.join(words + (["--bootstrap", str(args.bootstrap)] if args.bootstrap != RESAMPLES else []))
 
@@ -99,12 +109,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "report":
             write_report(args.sweep_dir, metrics=args.metrics, delta=args.delta, plot=not args.no_plot,
-                         echo=not args.quiet, force=args.force, bootstrap=args.bootstrap)
+                         echo=not args.quiet, force=args.force, bootstrap=args.bootstrap,
+                         baseline=args.baseline)
         elif args.command == "rescore":
             _print_rescore(args)
         else:
             path = write_results(args.misalignment, args.robustness, args.out, args.img_dir,
-                                 command=_results_command(args), resamples=args.bootstrap)
+                                 command=_results_command(args), resamples=args.bootstrap,
+                                 suite=args.suite, baseline=args.baseline)
             print(f"wrote {path}")
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -15,6 +15,7 @@ from typing import Any
 from .plot import plot_grid
 from .render import format_latex, format_markdown, format_noise, write_csv
 from .rescore import grid_noise
+from .suite import DEFAULT_BASELINE, write_suite
 from .sweep import collect, expected_cells, label
 from .table import build_table
 
@@ -51,8 +52,11 @@ def write_report(
     echo: bool = True,
     force: bool = False,
     bootstrap: int = 0,
+    baseline: str = DEFAULT_BASELINE,
 ) -> dict[str, Path]:
     """Write grid.csv, grid.md, grid.tex (and grid.png) into ``sweep_dir``; return their paths.
+    A sweep with corruption-suite cells also gets robustness.md/.tex/.png (``baseline``: the
+    method RRA and CE compare with).
 
     ``delta`` adds a ΔmAP row per method; ``bootstrap`` > 0 adds each cell's bootstrap interval
     over val samples to grid.md (0 by default: a sweep's end stays quick); ``echo`` prints the
@@ -84,6 +88,7 @@ def write_report(
     if plot:
         names = {str(r.get("data")) for r in rows}
         paths["png"] = plot_grid(table, root / "grid.png", names.pop() if len(names) == 1 else None)
+    paths.update(write_suite(rows, root, baseline, plot))
     if echo:
         print(md, end="")
         print(f"\nwrote {', '.join(str(p) for p in paths.values())}")

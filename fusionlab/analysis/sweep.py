@@ -32,6 +32,11 @@ AXES = ("method", "fusion", "corruption", "augment")
 _PARSER = OverridesParser.create()
 
 
+def range_key(band: str) -> str:
+    """The row key of a band's mAP (``mAP.0-10m``), a metric the tables can show."""
+    return f"mAP.{band}"
+
+
 # --------------------------------------------------------------------------------------------
 # Overrides
 
@@ -196,6 +201,7 @@ def _record_row(rec: JobRecord, row: dict[str, Any], fallback: dict[str, Any]) -
     row["_metrics"] = [k for k, v in values.items()  # the names --metrics may give
                        if isinstance(v, (int, float, type(None))) and not isinstance(v, bool)]
     row.update({f"AP.{cls}": ap for cls, ap in rec.class_ap().items()})
+    row.update({range_key(band): ap for band, ap in rec.range_ap().items()})
     row["num_val_samples"] = rec.num_val_samples
     row.update({key: (rec.timing or {}).get(key) for key in TIMING_KEYS})
     row["git_commit"] = rec.git_commit
@@ -248,7 +254,7 @@ def method_map(rows: Iterable[dict[str, Any]]) -> dict[str, tuple[str, str]]:
     return out
 
 
-def _conf_method(name: str) -> tuple[str, str]:
+def conf_method(name: str) -> tuple[str, str]:
     """A ``method=`` value no finished job explains: conf/method/<name>.yaml's fusion and
     augment overrides, else a plain step of that name."""
     picks = {"fusion": name, "augment": "none"}
@@ -266,7 +272,7 @@ def _fill_from_method(rows: list[dict[str, Any]]) -> None:
     for r in rows:
         name = r["_overrides"].get("method")
         if name and (r.get("fusion") is None or r.get("augment") is None):
-            fusion, augment = known.get(name) or _conf_method(name)
+            fusion, augment = known.get(name) or conf_method(name)
             r["fusion"] = fusion if r.get("fusion") is None else r["fusion"]
             r["augment"] = augment if r.get("augment") is None else r["augment"]
 
@@ -335,7 +341,7 @@ def expected_cells(sweep_dir: str | Path, rows: list[dict[str, Any]]) -> set[tup
     corruptions = _as_list(axes.get("corruption")) or default("corruption")
     if "method" in axes:
         known = method_map(rows)
-        pairs = [known.get(m) or _conf_method(m) for m in _as_list(axes["method"])]
+        pairs = [known.get(m) or conf_method(m) for m in _as_list(axes["method"])]
     else:
         fusions = _as_list(axes.get("fusion")) or default("fusion")
         augments = _as_list(axes.get("augment")) or default("augment") or ["none"]
