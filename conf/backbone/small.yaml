@@ -16,6 +16,8 @@ lidar:
   use_intensity: false    # the paper uses x, y, z, dt only
   max_points_per_pillar: null   # keep every point (no sort); paper: 64
   dt_scale: 0.5           # seconds that count as 1 in the pillar features (sweep time offset)
+  # ++backbone.lidar.time_bins=3: one pillar max per third of [0, dt_scale) (default 1, the
+  # paper's); tried for issue 13, README "Orientation and velocity"
 camera:
   image_channels: [16, 32, 64, 128]   # stages at strides 2, 4, 8, 16
   image_blocks: [0, 1, 1, 1]          # extra 3x3 CBRs per stage
@@ -30,3 +32,5 @@ head:
   min_overlap: 0.1
   max_detections: 200
   score_threshold: 0.05
+  # ++backbone.head.regression_radius=1: box regression at every cell within 1 of the centre
+  # (default 0, CenterPoint's centre cell only); tried for issue 13, README

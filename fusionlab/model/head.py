@@ -219,22 +219,7 @@ class CenterHead(nn.Module):
             t[keep] for t in (boxes, labels, batch, fx, fy, ix, iy)
         )
 
-        heat = torch.zeros(bsz * k * g.H * g.W, device=dev)
-        if len(boxes):
-            radius = gaussian_radius(boxes[:, 3] / g.cell, boxes[:, 4] / g.cell, self.min_overlap)
-            radius = torch.clamp(torch.floor(radius).long(), min=self.min_radius)
-            rmax = int(radius.max())
-            off = torch.arange(-rmax, rmax + 1, device=dev)
-            dy, dx = torch.meshgrid(off, off, indexing="ij")
-            dy, dx = dy.reshape(1, -1), dx.reshape(1, -1)
-            sigma = (2 * radius + 1).float().unsqueeze(1) / 6
-            val = torch.exp(-(dx**2 + dy**2).float() / (2 * sigma**2))
-            cx, cy = ix.unsqueeze(1) + dx, iy.unsqueeze(1) + dy
-            r = radius.unsqueeze(1)
-            ok = (dx.abs() <= r) & (dy.abs() <= r) & (cx >= 0) & (cx < g.W) & (cy >= 0) & (cy < g.H)
-            flat = ((batch * k + labels).unsqueeze(1) * g.H + cy) * g.W + cx
-            heat.scatter_reduce_(0, flat[ok], val[ok], "amax")
-        heat = heat.view(bsz, k, g.H, g.W)
+        heat = self._heatmap(boxes, labels, batch, ix, iy, bsz, dev)
 
         yaw = boxes[:, 6]
         half = self.half_turn[labels]
@@ -267,6 +252,28 @@ class CenterHead(nn.Module):
             "reg": reg,
             "vel_ok": vel_ok,
         }
+
+    def _heatmap(self, boxes, labels, batch, ix, iy, bsz: int, dev) -> torch.Tensor:
+        """(B, K, H, W) targets: a Gaussian per object at its centre cell, CenterPoint's radius
+        from the box size (at least ``min_radius`` cells), the max where objects overlap."""
+        g = self.grid
+        k = len(self.classes)
+        heat = torch.zeros(bsz * k * g.H * g.W, device=dev)
+        if len(boxes):
+            radius = gaussian_radius(boxes[:, 3] / g.cell, boxes[:, 4] / g.cell, self.min_overlap)
+            radius = torch.clamp(torch.floor(radius).long(), min=self.min_radius)
+            rmax = int(radius.max())
+            off = torch.arange(-rmax, rmax + 1, device=dev)
+            dy, dx = torch.meshgrid(off, off, indexing="ij")
+            dy, dx = dy.reshape(1, -1), dx.reshape(1, -1)
+            sigma = (2 * radius + 1).float().unsqueeze(1) / 6
+            val = torch.exp(-(dx**2 + dy**2).float() / (2 * sigma**2))
+            cx, cy = ix.unsqueeze(1) + dx, iy.unsqueeze(1) + dy
+            r = radius.unsqueeze(1)
+            ok = (dx.abs() <= r) & (dy.abs() <= r) & (cx >= 0) & (cx < g.W) & (cy >= 0) & (cy < g.H)
+            flat = ((batch * k + labels).unsqueeze(1) * g.H + cy) * g.W + cx
+            heat.scatter_reduce_(0, flat[ok], val[ok], "amax")
+        return heat.view(bsz, k, g.H, g.W)
 
     # ---------------------------------------------------------------- losses
     def regression_rows(self, targets: dict, bsz: int, h: int, w: int) -> dict[str, torch.Tensor]:
