@@ -307,6 +307,26 @@ def test_moving_objects_and_ego_move_between_sweeps(renders):
     assert max(shifts) > 0.5  # the ego drove ~v * 0.45 s
 
 
+def test_walking_pedestrians_move_between_sweeps(renders):
+    """Slow movers too (issue 13: pedestrian velocity goes unlearned): the centroid of a walking
+    pedestrian's points in the key sweep sits v * 0.45 s (0.3-0.8 m) ahead of the earliest's."""
+    ped = CLASSES.index("pedestrian")
+    errors = []
+    for r in renders:
+        s = r.sample
+        b = s.boxes
+        key, last = s.sweeps[0], s.sweeps[-1]
+        xyz = [sw.points[:, :3].astype(np.float64) @ sw.sensor2key[:3, :3].T + sw.sensor2key[:3, 3]
+               for sw in (key, last)]
+        owners = [r.point_owner[0], r.point_owner[-1]]
+        for i in np.nonzero((b.label == ped) & (np.hypot(*b.velocity.T) > 0.5))[0]:
+            mine = [p[(o >= 0) & (r.owner_box[np.maximum(o, 0)] == i)] for p, o in zip(xyz, owners)]
+            if min(len(m) for m in mine) > 5:
+                moved = mine[0][:, :2].mean(0) - mine[1][:, :2].mean(0)
+                errors.append(np.linalg.norm(moved - b.velocity[i] * (last.dt - key.dt)))
+    assert len(errors) >= 3 and np.median(errors) < 0.1, errors
+
+
 def test_boxes_do_not_overlap_and_the_cameras_see_all_of_them(renders):
     for r in renders:
         s = r.sample
