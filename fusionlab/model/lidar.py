@@ -17,6 +17,11 @@ from ..grid import BEVGrid
 from .fusion import BN_EPS, BN_MOMENTUM, deconv_bn_relu, init_weights, second_stage
 
 
+MOTION_SCALE = 2.0  # m/s that count as 1 in the motion cue
+MOTION_CLIP = 5.0  # |cue| limit (10 m/s): a car's cells mix its parts, not its speed
+MIN_TIME_SPREAD = 1e-3  # s^2 summed: below it a cell's points come from one sweep (no slope)
+
+
 class _PillarMax(torch.autograd.Function):
     """Max of point features per pillar: (P, C) values, (P,) pillar ids -> (n, C), -inf if empty.
 
@@ -69,8 +74,24 @@ class PillarFeatureNet(nn.Module):
         max_points_per_pillar: int | None = None,
         dt_scale: float = 0.5,
         time_bins: int = 1,
+        motion_cells: Sequence[float] = (),
+        motion_min_height: float = 0.3,
     ):
         super().__init__()
+        self.motion_strides = []
+        for c in motion_cells or ():
+            stride = float(c) / grid.pillar
+            if not (stride >= 1 and abs(stride - round(stride)) < 1e-6):
+                raise ValueError(
+                    f"backbone.lidar.motion_cells: {c} m is not a whole number of "
+                    f"{grid.pillar:g} m pillars"
+                )
+            self.motion_strides.append(int(round(stride)))
+        if not motion_min_height >= 0:
+            raise ValueError(
+                f"backbone.lidar.motion_min_height must be >= 0 (m), got {motion_min_height}"
+            )
+        self.motion_min_height = float(motion_min_height)
         if int(time_bins) < 1:
             raise ValueError(f"backbone.lidar.time_bins must be >= 1, got {time_bins}")
         self.time_bins = int(time_bins)
@@ -86,7 +107,7 @@ class PillarFeatureNet(nn.Module):
         self.use_intensity = bool(use_intensity)
         self.max_points = max_points_per_pillar
         self.in_features = (5 if use_intensity else 4) + 6
-        self.out_channels = int(out_channels) * self.time_bins
+        self.out_channels = int(out_channels) * self.time_bins + 3 * len(self.motion_strides)
         self.linear = nn.Linear(self.in_features, out_channels, bias=False)
         self.norm = nn.BatchNorm1d(out_channels, eps=BN_EPS, momentum=BN_MOMENTUM)
         self.canvas_hw = (2 * grid.H, 2 * grid.W)
@@ -176,7 +197,42 @@ class PillarFeatureNet(nn.Module):
             t = (points[:, 5] / self.dt_scale * self.time_bins).floor().long()
             pid = pid * self.time_bins + t.clamp_(0, self.time_bins - 1)
         canvas = F.relu(_PillarMax.apply(h, pid, n * self.time_bins))
-        return canvas.view(batch_size, hp, wp, self.out_channels).permute(0, 3, 1, 2)
+        canvas = canvas.view(batch_size, hp, wp, -1)
+        if self.motion_strides:
+            with torch.no_grad():
+                motion = [self._motion(points, b, px, py, batch_size, s) for s in self.motion_strides]
+            canvas = torch.cat([canvas, *[m.to(canvas.dtype) for m in motion]], -1)
+        return canvas.permute(0, 3, 1, 2)
+
+    def _motion(self, points, b, px, py, batch_size: int, stride: int) -> torch.Tensor:
+        """(B, 2H, 2W, 3) motion cue of ``stride`` x ``stride``-pillar cells (see the class)."""
+        hp, wp = self.canvas_hw
+        hc, wc = -(-hp // stride), -(-wp // stride)
+        cx, cy = px // stride, py // stride
+        cid = (b * hc + cy) * wc + cx
+        nc = batch_size * hc * wc
+        z = points[:, 3].double()
+        zmin = z.new_full((nc,), float("inf")).scatter_reduce_(0, cid, z, "amin")
+        high = z > zmin[cid] + self.motion_min_height
+        # moments about the cell's centre keep the sums well conditioned
+        size = stride * self.grid.pillar
+        x = points[high, 1].double() - ((cx[high] + 0.5) * size + self.grid.x_min)
+        y = points[high, 2].double() - ((cy[high] + 0.5) * size + self.grid.y_min)
+        cid, t = cid[high], points[high, 5].double()
+        terms = torch.stack([torch.ones_like(t), t, t * t, x, y, x * t, y * t], 1)
+        m = torch.zeros(nc, 7, dtype=terms.dtype, device=terms.device).index_add_(0, cid, terms)
+        n, st, stt, sx, sy, sxt, syt = m.unbind(1)
+        nn_ = n.clamp_min(1)
+        var_t = stt - st * st / nn_
+        valid = var_t > MIN_TIME_SPREAD
+        denom = torch.where(valid, var_t, torch.ones_like(var_t))
+        vx = -(sxt - sx * st / nn_) / denom
+        vy = -(syt - sy * st / nn_) / denom
+        cell = torch.stack([vx, vy], 1).div_(MOTION_SCALE).clamp_(-MOTION_CLIP, MOTION_CLIP)
+        cell = torch.cat([cell * valid[:, None], valid[:, None].to(cell.dtype)], 1)
+        cell = cell.view(batch_size, hc, wc, 3)
+        cell = cell.repeat_interleave(stride, 1).repeat_interleave(stride, 2)
+        return cell[:, :hp, :wp].float()
 
 
 class SECOND(nn.Module):
@@ -247,6 +303,8 @@ class LidarStream(nn.Module):
         max_points_per_pillar: int | None = None,
         dt_scale: float = 0.5,
         time_bins: int = 1,
+        motion_cells: Sequence[float] = (),
+        motion_min_height: float = 0.3,
         channels_last: bool = False,
     ):
         super().__init__()
@@ -267,7 +325,8 @@ class LidarStream(nn.Module):
         self.grid = grid
         self.channels_last = channels_last
         self.pfn = PillarFeatureNet(
-            grid, pfn_channels, use_intensity, max_points_per_pillar, dt_scale, time_bins
+            grid, pfn_channels, use_intensity, max_points_per_pillar, dt_scale, time_bins,
+            motion_cells, motion_min_height,
         )
         self.backbone = SECOND(
             self.pfn.out_channels, list(second_channels), list(second_layers), list(second_strides)
