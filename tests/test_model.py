@@ -281,6 +281,48 @@ def test_vectorised_pillars_match_a_loop(cap, intensity, bins):
     assert torch.allclose(got, naive_pillars(pfn, pts, 2), atol=1e-5)
 
 
+def test_motion_cue_measures_a_moving_cluster_and_ignores_the_ground():
+    """backbone.lidar.motion_cells: the cue of a 2 m cell is the velocity of the points above its
+    ground (exact for a rigid cluster seen the same in every sweep), 0 for a static one, and
+    invalid where the points come from one sweep or are all ground."""
+    from fusionlab.model.lidar import MOTION_SCALE
+
+    grid = BEVGrid(-8, -8, 8, 8, -3, 3, 1.0)  # 0.5 m pillars: a 2 m cell is 4 x 4 of them
+    pfn = PillarFeatureNet(grid, 4, motion_cells=[2.0]).eval()
+    rng = np.random.default_rng(0)
+    shape = rng.uniform(-0.25, 0.25, (15, 3))
+    v = np.array([1.2, -0.6, 0.0])
+    rows = []
+
+    def add(b, centre, velocity, dts, z=-1.0):
+        flat = shape * [1, 1, z > -1.5]  # the ground is flat, a cluster 0.5 m tall
+        for dt in dts:
+            xyz = flat + np.array([*centre, z]) - velocity * dt
+            rows.append(np.c_[np.full(15, b), xyz, np.zeros(15), np.full(15, dt)])
+
+    sweeps = (0.0, 0.225, 0.45)
+    add(0, (1.0, 3.0), v, sweeps)  # moving, in the cell x [0, 2), y [2, 4)
+    add(0, (1.0, 3.0), 0 * v, sweeps, z=-1.8)  # its ground: ignored, or it would dilute v
+    add(0, (-5.0, -5.0), 0 * v, sweeps)  # static
+    add(1, (1.0, 3.0), v, (0.225,))  # one sweep only: no slope
+    add(1, (5.0, 5.0), 0 * v, sweeps, z=-1.8)  # ground only: nothing counts
+    with torch.no_grad():
+        cue = pfn(torch.tensor(np.concatenate(rows), dtype=torch.float32), 2)[:, -3:]
+
+    def at(b, x, y):  # the cue at the pillar holding (x, y)
+        return cue[b, :, int((y + 8) / 0.5), int((x + 8) / 0.5)]
+
+    expected = torch.tensor([1.2 / MOTION_SCALE, -0.6 / MOTION_SCALE, 1.0])
+    assert torch.allclose(at(0, 1.0, 3.0), expected, atol=1e-4)
+    assert torch.allclose(at(0, 0.1, 2.1), expected, atol=1e-4)  # every pillar of the cell
+    assert torch.allclose(at(0, -5.0, -5.0), torch.tensor([0.0, 0.0, 1.0]), atol=1e-4)
+    assert torch.equal(at(1, 1.0, 3.0), torch.zeros(3))
+    assert torch.equal(at(1, 5.0, 5.0), torch.zeros(3))
+    assert torch.equal(at(0, 5.0, -5.0), torch.zeros(3))  # empty
+    with pytest.raises(ValueError, match="backbone.lidar.motion_cells"):
+        PillarFeatureNet(grid, 4, motion_cells=[0.7])
+
+
 def test_pillar_gradient_reaches_the_points():
     grid = BEVGrid(-4, -4, 4, 4, -2, 2, 2.0)
     pfn = PillarFeatureNet(grid, 4).train()
