@@ -377,11 +377,11 @@ def _metric_data(is_tp: np.ndarray, conf: np.ndarray, npos: int, errors: dict | 
     if npos == 0 or not is_tp.any():
         return _no_predictions()
     tp = np.cumsum(is_tp).astype(float)
-    fp = np.cumsum(~is_tp).astype(float)
-    prec = tp / (fp + tp)
     rec = tp / float(npos)
     rec_interp = np.linspace(0, 1, NELEM)
-    md = {"precision": np.interp(rec_interp, rec, prec, right=0),
+    n = len(is_tp)
+    md = {"precision": _precision_curves(is_tp, np.arange(n), np.ones((1, n), np.int64),
+                                         np.array([npos]))[0],
           "confidence": np.interp(rec_interp, rec, conf, right=0)}
     if errors is not None:
         match_conf = conf[is_tp]
@@ -391,12 +391,83 @@ def _metric_data(is_tp: np.ndarray, conf: np.ndarray, npos: int, errors: dict | 
     return md
 
 
-def calc_ap(precision: np.ndarray, min_recall: float, min_precision: float) -> float:
-    """The devkit's ``calc_ap`` on a 101-point precision curve."""
-    prec = np.copy(precision)[round(100 * min_recall) + 1:]
+def _precision_curves(is_tp: np.ndarray, starts: np.ndarray, weights: np.ndarray,
+                      npos: np.ndarray) -> np.ndarray:
+    """The devkit's 101-point precision ``np.interp(linspace(0, 1, 101), rec, prec, right=0)``
+    for many weightings of one prediction list at once, without building the weighted lists.
+
+    is_tp (n,): the predictions in the devkit's order. They form blocks, runs ``starts[b]`` to
+    ``starts[b + 1]``; weighting r repeats block b ``weights[r, b]`` times in place (the block's
+    pattern, then the pattern again), against ``npos[r]`` ground truth boxes. Returns (R, 101).
+
+    The curve of a list depends only on F(t), the false positives before its (t+1)-th true
+    positive (all of them for the last): np.interp at recall x uses the last prediction with
+    recall <= x, which is the t-th true positive's run (t/npos, t/(t + F(t))), and the next one,
+    the (t+1)-th true positive ((t+1)/npos, (t+1)/(t+1 + F(t))). F(t) comes from cumulative sums
+    over blocks, so the cost is the blocks', not the repeated list's; the arithmetic is
+    np.interp's, so weights of ones give its values bit for bit.
+    """
+    weights = np.asarray(weights, np.int64)
+    npos = np.asarray(npos, np.int64)
+    out = np.zeros((len(weights), NELEM))
+    n = len(is_tp)
+    if n == 0 or not is_tp.any():
+        return out
+    starts = np.asarray(starts, np.int64)
+    lengths = np.diff(np.r_[starts, n])
+    tp_i = is_tp.astype(np.int64)
+    a = np.add.reduceat(tp_i, starts)               # true positives per block pattern
+    b = lengths - a                                 # false positives per block pattern
+    fp_excl = np.cumsum(1 - tp_i) - (1 - tp_i)      # false positives before each prediction
+    block_of = np.repeat(np.arange(len(starts)), lengths)
+    f = (fp_excl - fp_excl[starts][block_of])[is_tp]   # ... within its block, per true positive
+    tp_start = np.cumsum(a) - a                     # index in f of a block's first true positive
+
+    ctp = np.cumsum(weights * a, axis=1)            # (R, nb) inclusive
+    cfp = np.cumsum(weights * b, axis=1)
+    total_tp, total_fp = ctp[:, -1], cfp[:, -1]
+    live = (npos > 0) & (total_tp > 0)
+    npf = np.maximum(npos, 1).astype(float)[:, None]
+    x = np.linspace(0, 1, NELEM)[None, :]
+    # t = the largest level with t / npos <= x (floor, corrected for rounding both ways)
+    t = np.floor(x * npf).astype(np.int64)
+    t = t + ((t + 1) / npf <= x)
+    t = t - ((t > 0) & (t / npf > x))
+    rec0 = t / npf
+    eq = rec0 == x
+    inside = (t < total_tp[:, None]) | ((t == total_tp[:, None]) & eq)
+    # F(t): block holding the (t+1)-th true positive, by one searchsorted over all rows
+    n_rows, nb = ctp.shape
+    span = int(total_tp.max()) + 2
+    offs = (np.arange(n_rows, dtype=np.int64) * span)[:, None]
+    beta = np.searchsorted((ctp + offs).ravel(), (np.minimum(t, total_tp[:, None]) + 1 + offs).ravel(),
+                           side="left").reshape(t.shape) - np.arange(n_rows)[:, None] * nb
+    end = beta >= nb
+    bb = np.minimum(beta, nb - 1)
+    rows = np.arange(n_rows)[:, None]
+    wb = weights[rows, bb]
+    ab = np.maximum(a[bb], 1)
+    u = t - (ctp[rows, bb] - wb * a[bb])
+    fval = cfp[rows, bb] - wb * b[bb] + (u // ab) * b[bb] + f[np.minimum(tp_start[bb] + u % ab, len(f) - 1)]
+    F = np.where(end, total_fp[:, None], fval).astype(float)
+    tf = t.astype(float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        y0 = tf / (F + tf)
+        y1 = (tf + 1) / (F + tf + 1)
+        slope = (y1 - y0) / ((tf + 1) / npf - rec0)
+        val = np.where(eq, y0, slope * (x - rec0) + y0)
+    val = np.where((t == 0) & (F == 0), y1, val)    # below the first point: np.interp's left
+    out[:] = np.where(inside & live[:, None], val, 0.0)
+    return out
+
+
+def calc_ap(precision: np.ndarray, min_recall: float, min_precision: float) -> float | np.ndarray:
+    """The devkit's ``calc_ap`` on a 101-point precision curve (or on the last axis of curves)."""
+    prec = np.copy(precision)[..., round(100 * min_recall) + 1:]
     prec -= min_precision
     prec[prec < 0] = 0
-    return float(np.mean(prec)) / (1.0 - min_precision)
+    ap = np.mean(prec, axis=-1) / (1.0 - min_precision)
+    return float(ap) if np.ndim(ap) == 0 else ap
 
 
 def calc_tp(curve: np.ndarray, confidence: np.ndarray, min_recall: float) -> float:
@@ -444,6 +515,15 @@ def evaluate(gt: Mapping, pred: Mapping, config: DetectionConfig | str | Mapping
     also ``by_range`` {band: {min, max, mAP, per_class {name: AP}, num_gt, num_pred}}.
     Raises ValueError naming the sample and field for malformed input.
     """
+    cfg, keys, g, p = _prepare(gt, pred, config, truncate)
+    out = _scores(g, p, len(keys), cfg, return_curves)
+    if ranges:
+        out["by_range"] = _by_range(g, p, len(keys), cfg, ranges)
+    return out
+
+
+def _prepare(gt: Mapping, pred: Mapping, config, truncate: bool):
+    """Validated, flattened and range/point filtered boxes: (config, sample keys, gt, pred)."""
     cfg = get_config(config)
     keys = _sample_keys(gt, pred)
     g = _flatten(gt, keys, "gt", cfg, truncate)
@@ -451,10 +531,55 @@ def evaluate(gt: Mapping, pred: Mapping, config: DetectionConfig | str | Mapping
     rng = np.array([cfg.class_range[c] for c in cfg.classes])
     g = g.take(np.nonzero((_ego_dist(g.xy) < rng[g.cls]) & (g.num_pts != 0))[0])
     p = p.take(np.nonzero(_ego_dist(p.xy) < rng[p.cls])[0])
+    return cfg, keys, g, p
 
-    out = _scores(g, p, len(keys), cfg, return_curves)
-    if ranges:
-        out["by_range"] = _by_range(g, p, len(keys), cfg, ranges)
+
+def _class_order(p: _Table, c: int) -> np.ndarray:
+    """Rows of class ``c`` in the devkit's order: score descending, equal scores the later row first."""
+    rows = np.nonzero(p.cls == c)[0]
+    return rows[np.lexsort((rows, p.score[rows]))[::-1]]
+
+
+def weighted_mAP(gt: Mapping, pred: Mapping, weights: np.ndarray,
+                 config: DetectionConfig | str | Mapping | None = None, *, truncate: bool = False,
+                 budget: int = 1 << 21) -> np.ndarray:
+    """``evaluate``'s mAP for each row of ``weights`` (R, n_samples) at once: row r scores the val
+    set in which sample i (``list(pred)`` order) appears ``weights[r, i]`` times, its copies
+    adjacent, e.g. a bootstrap resample (weights = counts of the drawn samples).
+
+    Exact because matching is per sample: each copy of a sample matches as the sample does, so the
+    matching runs once and only the weighted precision curves (``_precision_curves``) and AP
+    (``calc_ap``) are computed per row, ``budget`` (rows x blocks) at a time. Equal to
+    ``evaluate(expanded gt, expanded pred)["mAP"]`` when the copies of sample i are keyed
+    consecutively in the expanded dicts (equal scores then keep the devkit's order); another order
+    of the copies changes a result only where equal scores mix a true and a false positive.
+    """
+    cfg, keys, g, p = _prepare(gt, pred, config, truncate)
+    w = np.asarray(weights, np.int64)
+    if w.ndim != 2 or w.shape[1] != len(keys) or (w < 0).any():
+        raise ValueError(f"weights must be non-negative integers of shape (R, {len(keys)}), "
+                         f"got shape {w.shape}")
+    n_cls, n_s = len(cfg.classes), len(keys)
+    matched = _match(g, p, n_s, n_cls, np.array(cfg.dist_ths))
+    npos = w @ np.bincount(g.cls * n_s + g.sample, minlength=n_cls * n_s).reshape(n_cls, n_s).T
+    per_class = []
+    for c in range(n_cls):
+        order = _class_order(p, c)
+        sample, score = p.sample[order], p.score[order]
+        # blocks: runs of one sample at one score, repeated as a whole by the sample's weight
+        starts = np.nonzero(np.r_[len(order) > 0, (sample[1:] != sample[:-1]) | (score[1:] != score[:-1])])[0]
+        per_class.append((order, starts, sample[starts]))
+    step = max(1, budget // max(1, max(len(st) for _, st, _ in per_class)))
+    out = np.empty(len(w))
+    for r0 in range(0, len(w), step):
+        rows = slice(r0, r0 + step)
+        aps = np.empty((len(w[rows]), n_cls, len(cfg.dist_ths)))
+        for c, (order, starts, block_sample) in enumerate(per_class):
+            wb = w[rows][:, block_sample]
+            for t in range(len(cfg.dist_ths)):
+                prec = _precision_curves(matched[t, order] >= 0, starts, wb, npos[rows, c])
+                aps[:, c, t] = calc_ap(prec, cfg.min_recall, cfg.min_precision)
+        out[rows] = np.mean(np.mean(aps, axis=2), axis=1)
     return out
 
 
@@ -483,8 +608,7 @@ def _scores(g: _Table, p: _Table, n_samples: int, cfg: DetectionConfig, return_c
     per_class, curves, label_tp = {}, {}, {}
     mean_dist_aps = []
     for c, name in enumerate(cfg.classes):
-        rows = np.nonzero(p.cls == c)[0]
-        order = rows[np.lexsort((rows, p.score[rows]))[::-1]]
+        order = _class_order(p, c)
         conf = p.score[order]
         npos = int(npos_all[c])
         aps, mds = [], {}
