@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from fusionlab.analysis.rescore import load_job, mAP_score
+from fusionlab.analysis.rescore import load_job, mAP_draws
 from fusionlab.analysis.stats import bootstrap
 
 
@@ -27,7 +27,7 @@ def main() -> None:
     args = ap.parse_args()
     job = load_job(args.job_dir)
     keys = sorted(job.gt)
-    score = mAP_score(job.config)
+    score = mAP_draws(job.config)
     print(f"{args.job_dir}: {job.record.choices.get('fusion')}, {len(keys)} val samples, "
           f"metrics.json mAP {100 * job.record.metrics['mAP']:.2f}")
     print(f"{'N':>6} {'mAP':>7} {'95 % interval':>17} {'half-width':>10} {'seconds':>8}")

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from fusionlab.analysis import stats
-from fusionlab.eval.nuscenes import evaluate
+from fusionlab.analysis.rescore import mAP_draws
+from fusionlab.eval.nuscenes import PRESETS, evaluate
 
 
 @pytest.mark.parametrize("df, value", [(1, 12.706204736174698), (2, 4.302652729911275),
@@ -58,12 +59,10 @@ def _boxes(rng, n_samples: int, miss: float):
 
 def test_bootstrap_is_seeded_and_brackets_the_value():
     gt, pred = _boxes(np.random.default_rng(0), 30, miss=0.4)
-
-    def score(g, p):
-        return evaluate(g, p, "synthetic")["mAP"]
+    score = mAP_draws(PRESETS["synthetic"])
 
     b = stats.bootstrap([(gt, pred)], score, resamples=200, seed=1)
-    assert b.value == score(gt, pred) and b.samples == 30 and b.resamples == 200
+    assert b.value == evaluate(gt, pred, "synthetic")["mAP"] and b.samples == 30 and b.resamples == 200
     assert b.interval.low < b.value < b.interval.high and b.half_width > 0
     assert stats.bootstrap([(gt, pred)], score, resamples=200, seed=1) == b
     # a key drawn twice counts twice: resampling all-identical picks is the sample scored alone
@@ -72,6 +71,31 @@ def test_bootstrap_is_seeded_and_brackets_the_value():
     # two seeds of a cell: the statistic is their mean, on the same draws
     gt2, pred2 = _boxes(np.random.default_rng(0), 30, miss=0.1)
     pooled = stats.bootstrap([(gt, pred), (gt2, pred2)], score, resamples=50, seed=1)
-    assert math.isclose(pooled.value, (score(gt, pred) + score(gt2, pred2)) / 2)
+    assert math.isclose(pooled.value, (evaluate(gt, pred, "synthetic")["mAP"]
+                                       + evaluate(gt2, pred2, "synthetic")["mAP"]) / 2)
     with pytest.raises(ValueError, match="same val sample keys"):
         stats.bootstrap([(gt, pred), ({"x": gt["s0"]}, {"x": pred["s0"]})], score, resamples=5)
+
+
+def _slow_draws(gt, pred, config, resamples, seed):
+    """The bootstrap as it was: every resample's val set built (``resample``) and evaluated."""
+    keys = sorted(gt)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(resamples):
+        picks = rng.integers(0, len(keys), len(keys))
+        out.append(evaluate(stats.resample(gt, keys, picks), stats.resample(pred, keys, picks),
+                            config, truncate=True)["mAP"])
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", [0, 4])
+def test_bootstrap_draws_equal_evaluating_every_resample(seed):
+    gt, pred = _boxes(np.random.default_rng(10 + seed), 25, miss=0.35)
+    pred = {k: pred[k] for k in reversed(list(pred))}    # key order must not matter
+    config = PRESETS["synthetic"]
+    fast = stats.bootstrap_draws(gt, pred, mAP_draws(config), resamples=60, seed=seed)
+    slow = _slow_draws(gt, pred, config, 60, seed)
+    assert np.allclose(fast, slow, rtol=0, atol=1e-12)
+    assert fast.std() > 0.003                             # the draws differ from one another
+    assert np.array_equal(stats.draw_weights(25, 60, seed).sum(axis=1), np.full(60, 25))

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..eval.nuscenes import DetectionConfig, evaluate, get_config, with_ranges
+from ..eval.nuscenes import DetectionConfig, evaluate, get_config, weighted_mAP, with_ranges
 from ..records import PREDICTIONS, JobRecord
 from ..utils import write_json
 from .stats import CONFIDENCE, Bootstrap, bootstrap_draws, bootstrap_interval
@@ -25,6 +25,10 @@ from .stats import CONFIDENCE, Bootstrap, bootstrap_draws, bootstrap_interval
 RESAMPLES = 1000
 BOOTSTRAP_SEED = 0
 CACHE = "bootstrap.json"
+CACHE_VERSION = 2
+"""Part of a cached draw's key. 2: weighted_mAP (copies of a drawn sample adjacent); version 1
+re-scored each resample in pick order, which differs only where equal scores mix a true and a
+false positive, so its entries are recomputed rather than trusted."""
 
 
 @dataclass
@@ -82,6 +86,13 @@ def mAP_score(config: DetectionConfig):
     return score
 
 
+def mAP_draws(config: DetectionConfig):
+    """score(gt, pred, weights) -> mAP (fractions) of every weighting (``stats.WeightedScore``)."""
+    def score(gt, pred, weights) -> np.ndarray:
+        return weighted_mAP(gt, pred, weights, config, truncate=True)
+    return score
+
+
 def job_draws(job: SavedJob, resamples: int = RESAMPLES, seed: int = BOOTSTRAP_SEED,
               config: DetectionConfig | None = None) -> np.ndarray:
     """The job's mAP (by ``config``, default its own) on each bootstrap draw, from its cache file
@@ -89,7 +100,7 @@ def job_draws(job: SavedJob, resamples: int = RESAMPLES, seed: int = BOOTSTRAP_S
     config = config or job.config
     blob = (job.job_dir / PREDICTIONS).read_bytes()
     ident = hashlib.sha256(json.dumps(
-        {"resamples": resamples, "seed": seed, "metric": config.to_dict(),
+        {"version": CACHE_VERSION, "resamples": resamples, "seed": seed, "metric": config.to_dict(),
          "pred": hashlib.sha256(blob).hexdigest(), "keys": sorted(job.gt)}, sort_keys=True).encode()
     ).hexdigest()[:16]
     path = job.job_dir / CACHE
@@ -99,7 +110,7 @@ def job_draws(job: SavedJob, resamples: int = RESAMPLES, seed: int = BOOTSTRAP_S
         cache = {}
     if isinstance(cache, dict) and isinstance(cache.get(ident), list) and len(cache[ident]) == resamples:
         return np.asarray(cache[ident], dtype=np.float64)
-    draws = bootstrap_draws(job.gt, job.pred, mAP_score(config), resamples, seed)
+    draws = bootstrap_draws(job.gt, job.pred, mAP_draws(config), resamples, seed)
     try:
         write_json(path, {**(cache if isinstance(cache, dict) else {}), ident: draws.tolist()})
     except OSError:

@@ -4,7 +4,8 @@ bootstrap over val samples.
 Methods that share seeds share pretrained streams, so much of their seed noise is common: they are
 compared by their per-seed differences. Only cells that share no seed fall back to the unpaired
 rule (twice the pooled between-seed std). Evaluation noise is a bootstrap over the val samples of
-the saved predictions, re-scored by the project's own evaluator.
+the saved predictions, re-scored by the project's own evaluator: a resample is the count of each
+sample's draws, and the score takes all the resamples' counts at once (``WeightedScore``).
 """
 
 from __future__ import annotations
@@ -180,25 +181,47 @@ class Bootstrap:
         return (self.interval.high - self.interval.low) / 2
 
 
+WeightedScore = Callable[[Mapping, Mapping, np.ndarray], np.ndarray]
+"""score(gt, pred, weights) -> one value per row of ``weights`` (R, n_samples): the statistic of the
+val set in which sample j (``gt``'s key order) counts ``weights[r, j]`` times, e.g.
+``fusionlab.eval.nuscenes.weighted_mAP``; one evaluation of R resamples instead of R evaluations."""
+
+
 def resample(boxes: Mapping[str, Any], keys: Sequence[str], picks: np.ndarray) -> dict[str, Any]:
-    """``boxes`` at the drawn keys; a key drawn twice becomes two samples (``key#i`` suffixes)."""
+    """``boxes`` at the drawn keys; a key drawn twice becomes two samples (``key#i`` suffixes):
+    the val set that one row of ``draw_weights`` counts."""
     return {f"{keys[j]}#{i}": boxes[keys[j]] for i, j in enumerate(picks)}
 
 
-def bootstrap_draws(gt: Mapping, pred: Mapping, score: Callable[[Mapping, Mapping], float],
-                    resamples: int = 1000, seed: int = 0) -> np.ndarray:
+def draw_weights(n: int, resamples: int = 1000, seed: int = 0) -> np.ndarray:
+    """(resamples, n) draw counts of n sample keys with replacement: row r counts the picks
+    ``rng.integers(0, n, n)`` of the r-th call on ``default_rng(seed)``, so the draws are those of
+    picking one resample at a time."""
+    rng = np.random.default_rng(seed)
+    out = np.empty((resamples, n), np.int64)
+    for r in range(resamples):
+        out[r] = np.bincount(rng.integers(0, n, n), minlength=n)
+    return out
+
+
+def bootstrap_draws(gt: Mapping, pred: Mapping, score: WeightedScore, resamples: int = 1000,
+                    seed: int = 0) -> np.ndarray:
     """``score`` on ``resamples`` draws of the val sample keys with replacement. The draws depend
     only on ``seed`` and the sorted keys, so the jobs of a cell (same val split) get the same ones
     and can be computed, and cached, one job at a time."""
     keys = sorted(gt)
     if sorted(pred) != keys:
         raise ValueError("bootstrap: gt and pred hold different sample keys")
-    rng = np.random.default_rng(seed)
-    out = np.empty(resamples)
-    for r in range(resamples):
-        picks = rng.integers(0, len(keys), len(keys))
-        out[r] = score(resample(gt, keys, picks), resample(pred, keys, picks))
-    return out
+    weights = draw_weights(len(keys), resamples, seed)
+    return np.asarray(score({k: gt[k] for k in keys}, {k: pred[k] for k in keys}, weights),
+                      dtype=np.float64).reshape(resamples)
+
+
+def score_once(gt: Mapping, pred: Mapping, score: WeightedScore) -> float:
+    """A ``WeightedScore`` on the val set as it is (every sample once)."""
+    keys = sorted(gt)
+    return float(np.asarray(score({k: gt[k] for k in keys}, {k: pred[k] for k in keys},
+                                  np.ones((1, len(keys)), np.int64))).reshape(1)[0])
 
 
 def bootstrap_interval(values: Sequence[float], draws: Sequence[np.ndarray], samples: int,
@@ -210,7 +233,7 @@ def bootstrap_interval(values: Sequence[float], draws: Sequence[np.ndarray], sam
     return Bootstrap(float(np.mean(values)), Interval(float(low), float(high)), len(mean), samples)
 
 
-def bootstrap(jobs: Sequence[tuple[Mapping, Mapping]], score: Callable[[Mapping, Mapping], float],
+def bootstrap(jobs: Sequence[tuple[Mapping, Mapping]], score: WeightedScore,
               resamples: int = 1000, seed: int = 0, confidence: float = CONFIDENCE) -> Bootstrap:
     """Percentile bootstrap of the mean of ``score(gt, pred)`` over ``jobs`` (the seeds of a cell):
     each draw picks the same val samples for every job, so the interval is the evaluation noise of
@@ -220,6 +243,6 @@ def bootstrap(jobs: Sequence[tuple[Mapping, Mapping]], score: Callable[[Mapping,
     keys = sorted(jobs[0][0])
     if any(sorted(gt) != keys for gt, _ in jobs):
         raise ValueError("bootstrap: the jobs of a cell must hold the same val sample keys")
-    return bootstrap_interval([score(gt, pred) for gt, pred in jobs],
+    return bootstrap_interval([score_once(gt, pred, score) for gt, pred in jobs],
                               [bootstrap_draws(gt, pred, score, resamples, seed) for gt, pred in jobs],
                               len(keys), confidence)
