@@ -380,7 +380,7 @@ def _metric_data(is_tp: np.ndarray, conf: np.ndarray, npos: int, errors: dict | 
     rec = tp / float(npos)
     rec_interp = np.linspace(0, 1, NELEM)
     n = len(is_tp)
-    md = {"precision": _precision_curves(is_tp, np.arange(n), np.ones((1, n), np.int64),
+    md = {"precision": _precision_curves(is_tp, np.arange(n), np.ones((n, 1), np.int64),
                                          np.array([npos]))[0],
           "confidence": np.interp(rec_interp, rec, conf, right=0)}
     if errors is not None:
@@ -391,25 +391,27 @@ def _metric_data(is_tp: np.ndarray, conf: np.ndarray, npos: int, errors: dict | 
     return md
 
 
-def _precision_curves(is_tp: np.ndarray, starts: np.ndarray, weights: np.ndarray,
-                      npos: np.ndarray) -> np.ndarray:
+def _precision_curves(is_tp: np.ndarray, starts: np.ndarray, weights_t: np.ndarray,
+                      npos: np.ndarray, cum_len: np.ndarray | None = None) -> np.ndarray:
     """The devkit's 101-point precision ``np.interp(linspace(0, 1, 101), rec, prec, right=0)``
     for many weightings of one prediction list at once, without building the weighted lists.
 
     is_tp (n,): the predictions in the devkit's order. They form blocks, runs ``starts[b]`` to
-    ``starts[b + 1]``; weighting r repeats block b ``weights[r, b]`` times in place (the block's
-    pattern, then the pattern again), against ``npos[r]`` ground truth boxes. Returns (R, 101).
+    ``starts[b + 1]``; weighting r repeats block b ``weights_t[b, r]`` times in place (the block's
+    pattern, then the pattern again), against ``npos[r]`` ground truth boxes. ``cum_len``: the
+    cumulative weighted block lengths (nb, R), if already computed. Returns (R, 101).
 
     The curve of a list depends only on F(t), the false positives before its (t+1)-th true
     positive (all of them for the last): np.interp at recall x uses the last prediction with
-    recall <= x, which is the t-th true positive's run (t/npos, t/(t + F(t))), and the next one,
+    recall <= x, which ends the t-th true positive's run (t/npos, t/(t + F(t))), and the next one,
     the (t+1)-th true positive ((t+1)/npos, (t+1)/(t+1 + F(t))). F(t) comes from cumulative sums
-    over blocks, so the cost is the blocks', not the repeated list's; the arithmetic is
-    np.interp's, so weights of ones give its values bit for bit.
+    over blocks (along the block axis, which is fast), so the cost is the blocks', not the
+    repeated list's; the arithmetic is np.interp's, so weights of ones give its values bit for bit.
     """
-    weights = np.asarray(weights, np.int64)
+    weights_t = np.asarray(weights_t, np.int64)
     npos = np.asarray(npos, np.int64)
-    out = np.zeros((len(weights), NELEM))
+    n_rows = weights_t.shape[1]
+    out = np.zeros((n_rows, NELEM))
     n = len(is_tp)
     if n == 0 or not is_tp.any():
         return out
@@ -417,15 +419,19 @@ def _precision_curves(is_tp: np.ndarray, starts: np.ndarray, weights: np.ndarray
     lengths = np.diff(np.r_[starts, n])
     tp_i = is_tp.astype(np.int64)
     a = np.add.reduceat(tp_i, starts)               # true positives per block pattern
-    b = lengths - a                                 # false positives per block pattern
     fp_excl = np.cumsum(1 - tp_i) - (1 - tp_i)      # false positives before each prediction
     block_of = np.repeat(np.arange(len(starts)), lengths)
     f = (fp_excl - fp_excl[starts][block_of])[is_tp]   # ... within its block, per true positive
-    tp_start = np.cumsum(a) - a                     # index in f of a block's first true positive
-
-    ctp = np.cumsum(weights * a, axis=1)            # (R, nb) inclusive
-    cfp = np.cumsum(weights * b, axis=1)
-    total_tp, total_fp = ctp[:, -1], cfp[:, -1]
+    tb = np.nonzero(a > 0)[0]                       # the blocks holding true positives
+    a_tb, len_tb = a[tb], lengths[tb]
+    b_tb = len_tb - a_tb
+    f_start = np.cumsum(a_tb) - a_tb                # index in f of a block's first true positive
+    if cum_len is None:
+        cum_len = np.cumsum(weights_t * lengths[:, None], axis=0)
+    w_tb = weights_t[tb]                            # (ntb, R)
+    ctp = np.cumsum(w_tb * a_tb[:, None], axis=0)   # true positives up to each block, inclusive
+    total_tp = ctp[-1]
+    total_fp = cum_len[-1] - total_tp
     live = (npos > 0) & (total_tp > 0)
     npf = np.maximum(npos, 1).astype(float)[:, None]
     x = np.linspace(0, 1, NELEM)[None, :]
@@ -436,19 +442,21 @@ def _precision_curves(is_tp: np.ndarray, starts: np.ndarray, weights: np.ndarray
     rec0 = t / npf
     eq = rec0 == x
     inside = (t < total_tp[:, None]) | ((t == total_tp[:, None]) & eq)
-    # F(t): block holding the (t+1)-th true positive, by one searchsorted over all rows
-    n_rows, nb = ctp.shape
+    # the block holding the (t+1)-th true positive: one searchsorted over all rows, row r offset
+    ntb = len(tb)
     span = int(total_tp.max()) + 2
-    offs = (np.arange(n_rows, dtype=np.int64) * span)[:, None]
-    beta = np.searchsorted((ctp + offs).ravel(), (np.minimum(t, total_tp[:, None]) + 1 + offs).ravel(),
-                           side="left").reshape(t.shape) - np.arange(n_rows)[:, None] * nb
-    end = beta >= nb
-    bb = np.minimum(beta, nb - 1)
-    rows = np.arange(n_rows)[:, None]
-    wb = weights[rows, bb]
-    ab = np.maximum(a[bb], 1)
-    u = t - (ctp[rows, bb] - wb * a[bb])
-    fval = cfp[rows, bb] - wb * b[bb] + (u // ab) * b[bb] + f[np.minimum(tp_start[bb] + u % ab, len(f) - 1)]
+    offs = np.arange(n_rows, dtype=np.int64) * span
+    flat = (ctp.T + offs[:, None]).ravel()
+    q = np.minimum(t, total_tp[:, None]) + 1 + offs[:, None]
+    beta = np.searchsorted(flat, q.ravel(), side="left").reshape(t.shape) - (np.arange(n_rows) * ntb)[:, None]
+    end = beta >= ntb
+    bb = np.minimum(beta, ntb - 1)
+    rows = np.arange(n_rows)[None, :].T
+    wb, ab, bk = w_tb[bb, rows], a_tb[bb], b_tb[bb]
+    tp_before = ctp[bb, rows] - wb * ab
+    fp_before = cum_len[tb[bb], rows] - wb * len_tb[bb] - tp_before
+    u = t - tp_before                               # the wanted true positive, 0-based in its block
+    fval = fp_before + (u // ab) * bk + f[np.minimum(f_start[bb] + u % ab, len(f) - 1)]
     F = np.where(end, total_fp[:, None], fval).astype(float)
     tf = t.astype(float)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -573,11 +581,13 @@ def weighted_mAP(gt: Mapping, pred: Mapping, weights: np.ndarray,
     out = np.empty(len(w))
     for r0 in range(0, len(w), step):
         rows = slice(r0, r0 + step)
-        aps = np.empty((len(w[rows]), n_cls, len(cfg.dist_ths)))
+        w_t = np.ascontiguousarray(w[rows].T)         # (n_samples, R): blocks gather rows
+        aps = np.empty((w_t.shape[1], n_cls, len(cfg.dist_ths)))
         for c, (order, starts, block_sample) in enumerate(per_class):
-            wb = w[rows][:, block_sample]
+            wb = w_t[block_sample]
+            cum_len = np.cumsum(wb * np.diff(np.r_[starts, len(order)])[:, None], axis=0)
             for t in range(len(cfg.dist_ths)):
-                prec = _precision_curves(matched[t, order] >= 0, starts, wb, npos[rows, c])
+                prec = _precision_curves(matched[t, order] >= 0, starts, wb, npos[rows, c], cum_len)
                 aps[:, c, t] = calc_ap(prec, cfg.min_recall, cfg.min_precision)
         out[rows] = np.mean(np.mean(aps, axis=2), axis=1)
     return out
