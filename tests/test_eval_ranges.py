@@ -7,7 +7,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fusionlab.eval.nuscenes import RANGE_BANDS, DetectionConfig, evaluate, weighted_mAP
+from fusionlab.eval.nuscenes import (
+    NELEM,
+    RANGE_BANDS,
+    DetectionConfig,
+    _precision_curves,
+    evaluate,
+    weighted_mAP,
+)
 from fusionlab.records import JobRecord
 from fusionlab.train.evaluation import NuScenesStyleEvaluator
 
@@ -153,3 +160,23 @@ def test_weighted_mAP_keeps_the_devkit_tie_order_of_adjacent_copies():
     # keys a, b: b's row first among equal scores, TP, then a's FP, TP; keys b, a: FP, TP, TP
     swapped = evaluate({"b#0": gt["b"], "a#1": gt["a"]}, {"b#0": pred["b"], "a#1": pred["a"]}, CFG)["mAP"]
     assert swapped != pytest.approx(got[3], abs=1e-3)
+
+
+def test_precision_curves_equal_np_interp_on_the_repeated_list():
+    """The devkit's curve, np.interp over the explicitly repeated TP/FP list, bit for bit."""
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        n = int(rng.integers(1, 40))
+        is_tp = rng.random(n) < rng.random()
+        starts = np.r_[0, np.sort(rng.choice(np.arange(1, n), int(rng.integers(0, n)), replace=False))
+                       ].astype(int) if n > 1 else np.array([0])
+        w = rng.integers(0, 4, (3, len(starts)))
+        npos = rng.integers(0, 25, 3)
+        got = _precision_curves(is_tp, starts, w.T, npos)
+        for r in range(3):
+            seq = np.concatenate([np.tile(is_tp[s:e], k) for s, e, k in zip(starts, np.r_[starts[1:], n], w[r])])
+            ref = np.zeros(NELEM)
+            if npos[r] > 0 and seq.any():
+                tp, fp = np.cumsum(seq).astype(float), np.cumsum(~seq).astype(float)
+                ref = np.interp(np.linspace(0, 1, NELEM), tp / float(npos[r]), tp / (fp + tp), right=0)
+            assert np.array_equal(got[r], ref)
