@@ -117,7 +117,13 @@ def bench_bootstrap(args) -> None:
           f"resamples to {args.resamples})")
     print(f"new (weighted_mAP)         : {t_new:8.1f} s   (all {args.resamples} resamples)")
     print(f"speed-up                   : {t_old / t_new:8.1f} x")
-    print(f"max |mAP difference| over the first {args.old_resamples} resamples: {diff:.3g}")
+    adjacent = [f"{k}#{c}" for k, n in zip(keys, weights[0]) for c in range(n)]
+    exact = evaluate({a: gt[a.rsplit("#", 1)[0]] for a in adjacent},
+                     {a: pred[a.rsplit("#", 1)[0]] for a in adjacent}, "synthetic", truncate=True)["mAP"]
+    print(f"max |mAP difference| over the first {args.old_resamples} resamples: {diff:.3g} (equal "
+          f"scores mixing a true and a false positive: the old way orders them by pick position)")
+    print(f"|mAP difference| to evaluate on resample 0 with each sample's copies adjacent: "
+          f"{abs(new[0] - exact):.3g}")
 
 
 def main() -> None:
