@@ -413,7 +413,7 @@ def _precision_curves(is_tp: np.ndarray, starts: np.ndarray, weights_t: np.ndarr
     n_rows = weights_t.shape[1]
     out = np.zeros((n_rows, NELEM))
     n = len(is_tp)
-    if n == 0 or not is_tp.any():
+    if n == 0 or n_rows == 0 or not is_tp.any():
         return out
     starts = np.asarray(starts, np.int64)
     lengths = np.diff(np.r_[starts, n])
