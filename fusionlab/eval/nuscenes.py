@@ -51,6 +51,7 @@ NAN_TP = {"traffic_cone": ("attr_err", "vel_err", "orient_err"), "barrier": ("at
 # Classes whose orientation is only defined up to 180 degrees.
 HALF_PERIOD_YAW = ("barrier",)
 NELEM = 101  # recall sampling points of DetectionMetricData
+_REC_GRID = np.linspace(0, 1, NELEM)
 # Ego-distance bands (name, from, to metres) of the per-distance AP: robustness differs with range.
 RANGE_BANDS = (("0-10m", 0.0, 10.0), ("10-20m", 10.0, 20.0), ("20m+", 20.0, math.inf))
 
@@ -416,12 +417,15 @@ def _precision_curves(is_tp: np.ndarray, starts: np.ndarray, weights_t: np.ndarr
     if n == 0 or n_rows == 0 or not is_tp.any():
         return out
     starts = np.asarray(starts, np.int64)
-    lengths = np.diff(np.r_[starts, n])
+    lengths = np.diff(starts, append=n)
     tp_i = is_tp.astype(np.int64)
     a = np.add.reduceat(tp_i, starts)               # true positives per block pattern
-    fp_excl = np.cumsum(1 - tp_i) - (1 - tp_i)      # false positives before each prediction
-    block_of = np.repeat(np.arange(len(starts)), lengths)
-    f = (fp_excl - fp_excl[starts][block_of])[is_tp]   # ... within its block, per true positive
+    if len(starts) == n:                            # one prediction per block: none before it
+        f = np.zeros(int(a.sum()), np.int64)
+    else:
+        fp_excl = np.cumsum(1 - tp_i) - (1 - tp_i)  # false positives before each prediction
+        block_of = np.repeat(np.arange(len(starts)), lengths)
+        f = (fp_excl - fp_excl[starts][block_of])[is_tp]   # ... within its block, per true positive
     tb = np.nonzero(a > 0)[0]                       # the blocks holding true positives
     a_tb, len_tb = a[tb], lengths[tb]
     b_tb = len_tb - a_tb
@@ -434,7 +438,7 @@ def _precision_curves(is_tp: np.ndarray, starts: np.ndarray, weights_t: np.ndarr
     total_fp = cum_len[-1] - total_tp
     live = (npos > 0) & (total_tp > 0)
     npf = np.maximum(npos, 1).astype(float)[:, None]
-    x = np.linspace(0, 1, NELEM)[None, :]
+    x = _REC_GRID[None, :]
     # t = the largest level with t / npos <= x (floor, corrected for rounding both ways)
     t = np.floor(x * npf).astype(np.int64)
     t = t + ((t + 1) / npf <= x)
