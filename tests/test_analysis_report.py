@@ -518,3 +518,27 @@ def test_report_bootstrap_and_rescore_cli(tmp_path):
                           str(tmp_path / "sweep" / "1_fusion=conv_se,augment=none,corruption=rot3,seed=0")],
                          capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
     assert old.returncode == 2 and "no saved predictions" in old.stderr
+
+
+def test_bootstrap_cache_is_keyed_by_version(tmp_path, monkeypatch):
+    """Draws cached by another version of the bootstrap are recomputed, not returned."""
+    import numpy as np
+    from test_stats import _boxes
+
+    from fusionlab.analysis import rescore
+    from fusionlab.eval.nuscenes import PRESETS
+    from fusionlab.records import JobRecord, save_predictions
+
+    saved = make_job(tmp_path, 0, "conv_se", "none")
+    gt, pred = _boxes(np.random.default_rng(2), 8, miss=0.3)
+    rec = JobRecord.read(saved)
+    rec.predictions = save_predictions(saved, gt, pred, PRESETS["synthetic"].to_dict())
+    rec.write(saved)
+    fresh = rescore.job_draws(rescore.load_job(saved), resamples=20)
+    cache = saved / rescore.CACHE
+    (key,) = json.loads(cache.read_text())
+    cache.write_text(json.dumps({key: [7.0] * 20}))     # the cache is trusted under its own key
+    assert list(rescore.job_draws(rescore.load_job(saved), resamples=20)) == [7.0] * 20
+    monkeypatch.setattr(rescore, "CACHE_VERSION", rescore.CACHE_VERSION + 1)
+    again = rescore.job_draws(rescore.load_job(saved), resamples=20)
+    assert np.array_equal(again, fresh) and len(json.loads(cache.read_text())) == 2
