@@ -29,7 +29,8 @@ def _report_args(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="do not print the Markdown table")
     p.add_argument("--force", action="store_true", help="replace grid files even when they hold more finished cells")
     p.add_argument("--bootstrap", type=int, default=0, metavar="N",
-                   help="add each cell's bootstrap interval over val samples, N resamples (default 0: none)")
+                   help="add each cell's bootstrap interval over val samples, N resamples (default 0: "
+                        "none; 1000 take about 5 s per 800-sample job the first time, then are cached)")
     p.add_argument("--baseline", default=DEFAULT_BASELINE,
                    help="the corruption suite's baseline for RRA and CE (default: %(default)s)")
 
