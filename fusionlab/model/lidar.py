@@ -16,7 +16,6 @@ from torch import nn
 from ..grid import BEVGrid
 from .fusion import BN_EPS, BN_MOMENTUM, deconv_bn_relu, init_weights, second_stage
 
-
 MOTION_SCALE = 2.0  # m/s that count as 1 in the motion cue
 MOTION_CLIP = 5.0  # |cue| limit (10 m/s): a car's cells mix its parts, not its speed
 MIN_TIME_SPREAD = 1e-3  # s^2 summed: below it a cell's points come from one sweep (no slope)
