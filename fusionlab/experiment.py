@@ -58,6 +58,7 @@ from .train.cache import (
     training_payload,
 )
 from .train.callbacks import AugmentationEpoch, LastEpochNoise, SaveBeforeFinalEpoch
+from .train.compiling import compile_seconds, use_compile_cache
 from .train.module import DetectorModule
 from .utils import (
     git_commit,
@@ -260,6 +261,10 @@ def validate_top_level(cfg: DictConfig) -> None:
     threads = t.get("num_threads")
     if threads is not None and not (_is_int(threads) and threads >= 1):
         raise ValueError(f"trainer.num_threads must be null or an integer >= 1, got {threads!r}")
+    if not isinstance(t.get("compile", False), bool):
+        raise ValueError(f"trainer.compile must be true or false, got {t.get('compile')!r}")
+    if t.get("compile") and not str(t.get("compile_cache_dir") or "").strip():
+        raise ValueError("trainer.compile_cache_dir must name a directory when trainer.compile=true")
     for key in ("log_every_n_steps", "num_nodes"):
         if not (_is_int(t.get(key)) and t.get(key) >= 1):
             raise ValueError(f"trainer.{key} must be an integer >= 1, got {t.get(key)!r}")
@@ -406,6 +411,8 @@ def _reset_process_state(cfg: DictConfig) -> None:
     threads = cfg.trainer.get("num_threads")
     if threads:
         torch.set_num_threads(int(threads))
+    if cfg.trainer.get("compile"):
+        use_compile_cache(str(cfg.trainer.compile_cache_dir))
     seed_from_config(cfg)
 
 
@@ -497,8 +504,11 @@ def _module(ctx: Context, detector, fusion: str, epochs: int, key: str, augment)
         "training_config": training_config(ctx.cfg, fusion, augment)})
 
 
-def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None:
-    """Train one model into ``out`` (a temporary cache entry) following SPEC 3."""
+def train_model(ctx: Context, fusion: str, augment, out: Path, key: str, extra_callbacks=()) -> None:
+    """Train one model into ``out`` (a temporary cache entry) following SPEC 3.
+
+    ``extra_callbacks``: Lightning callbacks added to the fit (benchmarks/bench_fit.py times the loop).
+    """
     from lightning.pytorch.loggers import TensorBoardLogger
 
     s = ctx.cfg.schedule
@@ -516,7 +526,7 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
             detector.freeze_camera()
     t0 = time.perf_counter()  # after any nested stream training, which is timed on its own
     resume = None
-    callbacks: list = [SaveBeforeFinalEpoch(out / BEFORE_FINAL)]
+    callbacks: list = [SaveBeforeFinalEpoch(out / BEFORE_FINAL), *extra_callbacks]
     noise = build_augment(augment)
     augmentation = global_augmentation(ctx.cfg)
     dm = build_datamodule(ctx, train_noise=None if noise.is_identity else noise,
@@ -534,13 +544,17 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str) -> None
                                default_hp_metric=False)
     trainer = build_trainer(ctx, epochs, logger, callbacks, validate_each_epoch=True)
     log.info("training %s for %d epochs%s", key, epochs, f" (resuming {resume})" if resume else "")
+    compiling = compile_seconds()
     trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None, weights_only=True)
+    compiling = compile_seconds() - compiling
     trainer.save_checkpoint(out / MODEL, weights_only=False)  # a collective (barrier) that writes on rank 0 only
     if not trainer.is_global_zero:  # so this rank keeps its own (identical) weights for evaluation
         torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, out / MODEL)
     seconds = time.perf_counter() - t0
     write_json(out / INFO, {"key": key, "fusion": fusion, "epochs": epochs, "resumed_from": str(resume or ""),
                             "loaded_streams": loaded, "train_s": seconds, "val_metrics": module.val_metrics,
+                            "precision": str(ctx.cfg.trainer.precision), "compile": module.compiled,
+                            "compile_s": compiling, "threads": torch.get_num_threads(),
                             "payload": training_payload(ctx.cfg, fusion, augment), "git_commit": git_commit()})
     ctx.trained.append(key)
     ctx.train_s += seconds

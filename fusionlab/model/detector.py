@@ -90,6 +90,28 @@ class Detector(nn.Module):
         """Boxes per sample (numpy dicts, ``CenterHead.decode_maps``); call ``.eval()`` first."""
         return self.head.decode(self.bev_features(batch)["fused"], **decode_kw)
 
+    # ---------------------------------------------------------------- compilation
+    def compile_parts(self, **compile_kw) -> list[str]:
+        """``torch.compile`` the dense parts in place (``trainer.compile``); returns their names.
+
+        Compiled: the LiDAR stream's SECOND backbone and FPN neck, the whole camera stream, the
+        fusion step, the head's convolutions and its loss maps, in training and in evaluation
+        (nn.Module.compile keeps the state_dict keys, so checkpoints are unchanged). Left eager,
+        because their tensors' sizes depend on the data: the pillar feature net (the points
+        kept in the grid, per-pillar maxima), the head's targets (the boxes kept) and decoding.
+        """
+        parts: list[tuple[str, nn.Module]] = []
+        if self.lidar is not None:
+            parts += [("lidar.backbone", self.lidar.backbone), ("lidar.neck", self.lidar.neck)]
+        if self.camera is not None:
+            parts.append(("camera", self.camera))
+        parts += [("fusion", self.fusion), ("head", self.head)]
+        for _, module in parts:
+            module.compile(**compile_kw)
+        # an instance attribute: the head's loss() and the class's other users find it first
+        self.head.loss_maps = torch.compile(self.head.loss_maps, **compile_kw)
+        return [name for name, _ in parts] + ["head.loss_maps"]
+
     # ---------------------------------------------------------------- staged training
     def freeze_camera(self) -> None:
         """No gradients into the camera stream; keep it in eval mode so BN statistics never move."""

@@ -332,9 +332,17 @@ class CenterHead(nn.Module):
         pos = torch.zeros(p.numel(), dtype=torch.bool, device=p.device)
         pos[((targets["batch"] * k + targets["label"]) * h * wd + targets["cell"])] = True
         pos = pos.view(p.shape)
-        num_pos = max(int(pos.sum()), 1)
-        pos_loss = (torch.log(p) * (1 - p) ** 2)[pos].sum()
-        neg_loss = (torch.log(1 - p) * p**2 * (1 - t) ** 4)[~pos].sum()
+        num_pos = pos.sum().clamp(min=1)  # a tensor: no host sync (the same quotient as an int)
+        pos_term = torch.log(p) * (1 - p) ** 2
+        neg_term = torch.log(1 - p) * p**2 * (1 - t) ** 4
+        if torch.compiler.is_compiling():
+            # boolean indexing has a data-dependent size (a graph break); where-sums do not, and
+            # equal the masked sums up to summation order
+            pos_loss = torch.where(pos, pos_term, 0.0).sum()
+            neg_loss = torch.where(pos, 0.0, neg_term).sum()
+        else:  # eager keeps the masked sums bit for bit (the cached models were trained with them)
+            pos_loss = pos_term[pos].sum()
+            neg_loss = neg_term[~pos].sum()
         out = {"heatmap": w["heatmap"] * -(pos_loss + neg_loss) / num_pos}
 
         rows = self.regression_rows(targets, bsz, h, wd)

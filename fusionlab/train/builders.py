@@ -62,6 +62,7 @@ def build_module(ctx: Context, detector, epochs: int, hparams: dict) -> Detector
         weight_decay=float(s.weight_decay), epochs=epochs, milestones=list(s.milestones),
         gamma=float(s.gamma), warmup_epochs=float(s.warmup_epochs), warmup_ratio=float(s.warmup_ratio),
         channels_last=bool(ctx.cfg.trainer.get("channels_last", False)),
+        compile=bool(ctx.cfg.trainer.get("compile", False)),
         evaluator=make_evaluator(str(ctx.cfg.data.eval), ctx.classes, ctx.reader),
         hparams=hparams,
     )

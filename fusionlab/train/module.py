@@ -27,7 +27,7 @@ class DetectorModule(pl.LightningModule):
     def __init__(self, detector: torch.nn.Module, classes: list[str], eval_preset: str, *, lr: float,
                  betas, weight_decay: float, epochs: int, milestones, gamma: float, warmup_epochs: float,
                  warmup_ratio: float, hparams: dict | None = None, channels_last: bool = False,
-                 evaluator=None):
+                 compile: bool = False, evaluator=None):
         super().__init__()
         self.detector = detector
         self.classes, self.eval_preset = list(classes), eval_preset
@@ -37,6 +37,8 @@ class DetectorModule(pl.LightningModule):
                         milestones=list(milestones), gamma=gamma, warmup_epochs=warmup_epochs,
                         warmup_ratio=warmup_ratio)
         self.channels_last = channels_last
+        self.compile_detector = bool(compile)
+        self.compiled: list[str] = []
         self.save_hyperparameters(hparams or {}, logger=False)
         self.val_metrics: dict | None = None
         self.val_boxes: tuple[dict, dict] | None = None
@@ -47,6 +49,8 @@ class DetectorModule(pl.LightningModule):
     def setup(self, stage: str) -> None:
         if self.channels_last:
             self.detector.to(memory_format=torch.channels_last)
+        if self.compile_detector and not self.compiled:  # trainer.compile (after the layout change)
+            self.compiled = self.detector.compile_parts()
 
     # -- training --------------------------------------------------------------------------
     def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
