@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -85,6 +86,14 @@ class _TimedEvaluator:
             self.totals["evaluator"] += time.perf_counter() - t
 
 
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and of its finished children (the DataLoader workers of past
+    epochs, inductor's compiler processes): the work done, which a shared machine's other load
+    inflates much less than the wall time."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def fit_mode(overrides: list[str], mode: str, fusions: list[str], root: Path) -> dict[str, dict]:
     """Train ``fusions`` in one mode into a fresh model cache ``root``; figures per model."""
     precision, compiled = MODES[mode]
@@ -100,11 +109,13 @@ def fit_mode(overrides: list[str], mode: str, fusions: list[str], root: Path) ->
     for fusion in fusions:
         timer = LoopTimer()
         key = model_key(cfg, fusion, {"name": "none"})
+        cpu = _cpu_seconds()
         entry = ctx.models.get_or_train(key, lambda tmp, f=fusion, k=key, cb=timer: experiment.train_model(
             ctx, f, {"name": "none"}, tmp, k, extra_callbacks=[cb]))
+        cpu = _cpu_seconds() - cpu
         info = json.loads((entry / INFO).read_text())
         t = dict(timer.t, val=timer.t["val"] - timer.t["evaluator"])  # the evaluator runs inside
-        out[fusion] = {"train_s": info["train_s"], "compile_s": info["compile_s"], **t,
+        out[fusion] = {"train_s": info["train_s"], "cpu_s": cpu, "compile_s": info["compile_s"], **t,
                        "rest": info["train_s"] - sum(t.values()), "mAP": (info["val_metrics"] or {}).get("mAP")}
     return out
 
@@ -137,18 +148,20 @@ def main() -> None:
     import torch
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; {' '.join(overrides)}")
-    print("seconds per model; steps: training steps (forward, backward, optimizer), data: waiting for "
-          "training batches, val: validation without the evaluator, rest: setup and checkpoints")
-    print(f"{'fusion':<12} {'mode':<13} {'train_s':>8} {'compile_s':>9} {'steps':>7} {'data':>6} "
-          f"{'val':>6} {'evaluator':>9} {'rest':>6} {'vs eager':>8} {'w/o compile':>11}")
+    print("seconds per model; cpu_s: CPU seconds of the process and its finished workers; steps: "
+          "training steps (forward, backward, optimizer); data: waiting for training batches; val: "
+          "validation without the evaluator; rest: setup and checkpoints")
+    print(f"{'fusion':<12} {'mode':<13} {'train_s':>8} {'cpu_s':>7} {'compile_s':>9} {'steps':>7} {'data':>6} "
+          f"{'val':>6} {'evaluator':>9} {'rest':>6} {'vs eager':>8} {'w/o compile':>11} {'cpu vs eager':>12}")
     for fusion in args.fusion:
         for rep, mode in runs:
             base = results.get((rep, "eager"), {}).get(fusion)
             r = results[(rep, mode)][fusion]
             speed = f"{base['train_s'] / r['train_s']:7.2f}x" if base else "       -"
             net = f"{base['train_s'] / (r['train_s'] - r['compile_s']):10.2f}x" if base else "          -"
-            print(f"{fusion:<12} {mode:<13} {r['train_s']:8.1f} {r['compile_s']:9.1f} {r['step']:7.1f} "
-                  f"{r['data']:6.1f} {r['val']:6.1f} {r['evaluator']:9.1f} {r['rest']:6.1f} {speed} {net}")
+            cpu = f"{base['cpu_s'] / r['cpu_s']:11.2f}x" if base else "           -"
+            print(f"{fusion:<12} {mode:<13} {r['train_s']:8.1f} {r['cpu_s']:7.1f} {r['compile_s']:9.1f} {r['step']:7.1f} "
+                  f"{r['data']:6.1f} {r['val']:6.1f} {r['evaluator']:9.1f} {r['rest']:6.1f} {speed} {net} {cpu}")
     for rep in range(args.repeat):
         totals = {m: sum(r["train_s"] for r in results[(rep, m)].values()) for m in modes}
         if "eager" in totals:

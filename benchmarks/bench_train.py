@@ -1,13 +1,18 @@
 """Training speed of the default model: samples/s, FLOPs per step, achieved GFLOP/s vs a matmul.
 
-    python benchmarks/bench_train.py [--fusion ours conv_se ...] [--steps 10] [--bf16] [--profile]
+    python benchmarks/bench_train.py [--fusion ours conv_se ...] [--steps 10]
+                                     [--modes eager,compile,bf16,compile-bf16] [--profile]
                                      [overrides...]
 
 Measures the real training step (DataLoader with collate, pillar scatter, LSS splat, losses,
-backward, AdamW step) at the configured size, and in the same run a dense fp32 matmul as the
-reference of what this machine can do. Prints one line per fusion step. ``--profile`` adds, per
-fusion step, where the step's time goes (torch.profiler, operators by self CPU time), which is
-what says why the ratio is what it is.
+backward, AdamW step) at the configured size, in each mode: eager or ``torch.compile``d
+(``Detector.compile_parts``, what ``trainer.compile=true`` does), fp32 or bf16 autocast. In the
+same run it measures dense 2048^3 matmuls in fp32 and in bf16 as the reference of what this machine
+can do in each precision. Prints one line per fusion step and mode: samples/s, the speed-up
+against eager fp32 of the same run, the achieved GFLOP/s and its ratio to the matmul of its own
+precision, the time spent waiting for data, and for compiled modes the compile time (spent in the
+warm-up steps, outside the measurement). ``--profile`` adds, per fusion step and mode, where the
+step's time goes (torch.profiler, operators by self CPU time). ``--bf16`` is ``--modes eager,bf16``.
 """
 
 from __future__ import annotations
@@ -23,13 +28,18 @@ from torch.utils.flop_counter import FlopCounterMode
 from fusionlab.cli import CONFIG_DIR
 from fusionlab.experiment import make_context
 from fusionlab.train.builders import build_datamodule, new_detector
+from fusionlab.train.compiling import compile_seconds, use_compile_cache
 from fusionlab.train.module import param_groups
 
 ALL = ["add", "concat", "fc", "conv", "conv_encdec", "conv_se", "ours", "lidar_only", "camera_only"]
 
 
-def matmul_gflops(n: int = 2048, reps: int = 10) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
+MODES = {"eager": (False, False), "compile": (True, False), "bf16": (False, True),
+         "compile-bf16": (True, True)}  # name: (compiled, bf16 autocast)
+
+
+def matmul_gflops(n: int = 2048, reps: int = 10, dtype=torch.float32) -> float:
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     a @ b
     t = time.perf_counter()
     for _ in range(reps):
@@ -44,9 +54,11 @@ def profile_table(step, batch, rows: int = 12) -> str:
     return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
 
 
-def bench(cfg, fusion: str, steps: int, bf16: bool, profile: bool = False) -> dict:
-    ctx = make_context(cfg, out_dir=None)
-    ctx.samples.prepare(ctx.train_keys[: steps * int(cfg.schedule.batch_size) + 8])
+def bench(ctx, cfg, fusion: str, steps: int, mode: str, profile: bool = False,
+          flops: float | None = None) -> dict:
+    """One fusion step in one mode: ``steps`` timed steps after the warm-up (the compile)."""
+    compiled, bf16 = MODES[mode]
+    torch.manual_seed(0)
     detector = new_detector(ctx, fusion).train()
     if cfg.trainer.get("channels_last"):
         detector = detector.to(memory_format=torch.channels_last)
@@ -62,54 +74,82 @@ def bench(cfg, fusion: str, steps: int, bf16: bool, profile: bool = False) -> di
         opt.step()
 
     it = iter(loader)
-    first = next(it)
-    with FlopCounterMode(display=False) as counter:
-        step(first)
-    flops = counter.get_total_flops()
-    step(first)  # warm-up
+
+    def next_batch():
+        nonlocal it
+        try:
+            return next(it)
+        except StopIteration:
+            it = iter(loader)
+            return next(it)
+
+    first = next_batch()
+    if flops is None:
+        with FlopCounterMode(display=False) as counter:
+            step(first)
+        flops = counter.get_total_flops() / first.size  # per sample, counted eager
+    if compiled:
+        detector.compile_parts()
+    compiling = compile_seconds()
+    for batch in (first, next_batch(), next_batch()):  # warm-up; compiled: the box count varies
+        step(batch)
+    compiling = compile_seconds() - compiling
     table = profile_table(step, first) if profile else None
-    wait = compute = 0.0
+    wait = 0.0
     n = 0
     t_all = time.perf_counter()
     for _ in range(steps):
         t = time.perf_counter()
-        try:
-            batch = next(it)
-        except StopIteration:
-            it = iter(loader)
-            batch = next(it)
+        batch = next_batch()
         wait += time.perf_counter() - t
-        t = time.perf_counter()
         step(batch)
-        compute += time.perf_counter() - t
         n += batch.size
     total = time.perf_counter() - t_all
-    per_step = flops / first.size * (n / steps)
-    return {"fusion": fusion, "samples_s": n / total, "gflop_step": per_step / 1e9,
-            "gflops": per_step * steps / total / 1e9, "data_wait": wait / total, "profile": table}
+    return {"fusion": fusion, "mode": mode, "samples_s": n / total, "gflop_step": flops * n / steps / 1e9,
+            "gflops": flops * n / total / 1e9, "data_wait": wait / total, "compile_s": compiling,
+            "flops": flops, "profile": table}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--fusion", nargs="*", default=ALL)
     ap.add_argument("--steps", type=int, default=10)
-    ap.add_argument("--bf16", action="store_true")
+    ap.add_argument("--modes", default="eager", help=f"comma-separated, from {', '.join(MODES)}")
+    ap.add_argument("--bf16", action="store_true", help="the same as --modes eager,bf16")
     ap.add_argument("--profile", action="store_true", help="print where each step's time goes")
     ap.add_argument("overrides", nargs="*")
     args = ap.parse_args()
+    modes = ["eager", "bf16"] if args.bf16 else list(dict.fromkeys(
+        m.strip() for m in args.modes.split(",") if m.strip()))
+    unknown = [m for m in modes if m not in MODES]
+    if unknown:
+        ap.error(f"--modes: unknown {unknown}; known {list(MODES)}")
+    modes = [m for m in MODES if m in modes]  # eager first: the others' speed-up is against it
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         cfg = compose(config_name="config", overrides=args.overrides)
-    ref = matmul_gflops()
+    if any(MODES[m][0] for m in modes):
+        use_compile_cache(str(cfg.trainer.compile_cache_dir))
+    ref = {"fp32": matmul_gflops(), "bf16": matmul_gflops(dtype=torch.bfloat16)}
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, backbone={cfg.backbone.name}, "
-          f"batch {cfg.schedule.batch_size}, {'bf16 autocast' if args.bf16 else 'fp32'}")
-    print(f"reference fp32 matmul 2048^3: {ref:.1f} GFLOP/s")
-    print(f"{'fusion':<12} {'samples/s':>9} {'GFLOP/step':>10} {'GFLOP/s':>8} {'ratio':>6} {'data wait':>9}")
+          f"batch {cfg.schedule.batch_size}, modes {','.join(modes)}")
+    print(f"reference matmul 2048^3: fp32 {ref['fp32']:.1f} GFLOP/s, bf16 {ref['bf16']:.1f} GFLOP/s")
+    print(f"{'fusion':<12} {'mode':<13} {'samples/s':>9} {'vs eager':>8} {'GFLOP/step':>10} {'GFLOP/s':>8} "
+          f"{'ratio':>6} {'data wait':>9} {'compile_s':>9}")
+    ctx = make_context(cfg, out_dir=None)
+    ctx.samples.prepare(ctx.train_keys[: (args.steps + 4) * int(cfg.schedule.batch_size) + 8])
     for fusion in args.fusion:
-        r = bench(cfg, fusion, args.steps, args.bf16, args.profile)
-        print(f"{fusion:<12} {r['samples_s']:9.2f} {r['gflop_step']:10.2f} {r['gflops']:8.1f} "
-              f"{r['gflops'] / ref:6.2f} {r['data_wait']:8.1%}")
-        if r["profile"]:
-            print(r["profile"])
+        flops, base = None, None
+        for mode in modes:
+            r = bench(ctx, cfg, fusion, args.steps, mode, args.profile, flops)
+            flops = r["flops"]
+            base = r["samples_s"] if mode == "eager" else base
+            speed = f"{r['samples_s'] / base:7.2f}x" if base else "       -"
+            own = ref["bf16" if MODES[mode][1] else "fp32"]
+            print(f"{fusion:<12} {mode:<13} {r['samples_s']:9.2f} {speed} {r['gflop_step']:10.2f} "
+                  f"{r['gflops']:8.1f} {r['gflops'] / own:6.2f} {r['data_wait']:8.1%} {r['compile_s']:9.1f}",
+                  flush=True)
+            if r["profile"]:
+                print(r["profile"])
 
 
 if __name__ == "__main__":

@@ -216,6 +216,7 @@ def test_bad_config_job_is_recorded_the_sweep_goes_on_and_exits_nonzero(tmp_path
     ("ckpt=/no/such/model.ckpt", "ckpt"), ("trainer.num_threads=0", "trainer.num_threads"),
     ("fail_fast=maybe", "fail_fast"), ("data=nuscenes", "data.root"),
     ("data.val_during_training=0", "data.val_during_training"),
+    ("trainer.compile=maybe", "trainer.compile"),
 ])
 def test_config_errors_are_recorded_in_one_line_naming_the_key(tmp_path, override, key):
     rec = experiment.run(compose_in(tmp_path, override), tmp_path / "job")

@@ -9,12 +9,22 @@ from pathlib import Path
 CACHE_ENV = "TORCHINDUCTOR_CACHE_DIR"
 
 
+RECOMPILE_LIMIT = 64
+"""Graphs dynamo keeps per compiled function (torch's default is 8). Every detector of a class
+shares them, and one process may need many variants: training and evaluation, fp32 and bf16,
+a camera stream trained and frozen; past the limit a function silently runs eager."""
+
+
 def use_compile_cache(path: str | Path) -> Path:
     """Point inductor's on-disk cache (kernels, FX graphs) at ``path`` before anything compiles,
-    so a later run of the same model loads its kernels instead of compiling them again."""
+    so a later run of the same model loads its kernels instead of compiling them again; and
+    raise dynamo's recompile limit to ``RECOMPILE_LIMIT``."""
+    import torch._dynamo
+
     path = Path(path).resolve()
     path.mkdir(parents=True, exist_ok=True)
     os.environ[CACHE_ENV] = str(path)
+    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, RECOMPILE_LIMIT)
     return path
 
 
