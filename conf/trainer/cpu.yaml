@@ -7,7 +7,7 @@ strategy: auto
 precision: 32-true
 num_threads: null           # torch intra-op threads; null = torch's default
 channels_last: true
-compile: false              # true: torch.compile the detector's dense parts and its loss (README "Training speed": it does not pay on the 2-core CPU)
+compile: false              # true: torch.compile the detector's dense parts and loss (off: no gain on CPU, README)
 compile_cache_dir: ${paths.cache_dir}/compile   # inductor's compiled kernels and graphs, reused by later runs
 log_every_n_steps: 5
 progress: auto              # auto: rich bar when interactive, quiet in sweeps/CI; true/false to force
