@@ -319,6 +319,14 @@ def test_motion_cue_measures_a_moving_cluster_and_ignores_the_ground():
     assert torch.equal(at(1, 1.0, 3.0), torch.zeros(3))
     assert torch.equal(at(1, 5.0, 5.0), torch.zeros(3))
     assert torch.equal(at(0, 5.0, -5.0), torch.zeros(3))  # empty
+    # a cap on the points per pillar (backbone=tiny): the cue reads the points kept, the same
+    # cue where the cap drops nothing
+    for cap in (64, 4):
+        capped = PillarFeatureNet(grid, 4, max_points_per_pillar=cap, motion_cells=[2.0]).eval()
+        with torch.no_grad():
+            got = capped(torch.tensor(np.concatenate(rows), dtype=torch.float32), 2)[:, -3:]
+        assert got.shape == cue.shape and torch.isfinite(got).all()
+        assert cap != 64 or torch.equal(got, cue)
     with pytest.raises(ValueError, match="backbone.lidar.motion_cells"):
         PillarFeatureNet(grid, 4, motion_cells=[0.7])
 

@@ -156,7 +156,7 @@ class PillarFeatureNet(nn.Module):
         pid = (b * hp + py) * wp + px
         if self.max_points is not None and len(pid):
             m = self._cap(pid)
-            points, xyz, px, py, pid = points[m], xyz[m], px[m], py[m], pid[m]
+            points, b, xyz, px, py, pid = points[m], b[m], xyz[m], px[m], py[m], pid[m]
 
         n = batch_size * hp * wp
         counts = torch.zeros(n, device=points.device, dtype=xyz.dtype).index_add_(
