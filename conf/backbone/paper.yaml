@@ -18,6 +18,7 @@ lidar:
   use_intensity: false
   max_points_per_pillar: 64
   dt_scale: 0.5           # seconds that count as 1 in the pillar features (sweep time offset)
+  motion_cells: []        # the paper's HardVFE; backbone=small adds a measured motion cue (issue 13)
 camera:
   image_channels: [32, 64, 128, 256, 512]   # strides 2..32; the neck merges 8, 16, 32
   image_blocks: [1, 2, 2, 2, 2]

@@ -16,6 +16,11 @@ lidar:
   use_intensity: false    # the paper uses x, y, z, dt only
   max_points_per_pillar: null   # keep every point (no sort); paper: 64
   dt_scale: 0.5           # seconds that count as 1 in the pillar features (sweep time offset)
+  # The measured motion cue (not the paper's): per 1 m and 2 m cell, the slope of the points' x, y
+  # against sweep time above the cell's lowest point, 3 channels per cell size (issue 13, README
+  # "Orientation and velocity"); [] is the paper's HardVFE. Points count from
+  # backbone.lidar.motion_min_height (default 0.3 m) above the cell's lowest point.
+  motion_cells: [1.0, 2.0]      # m, multiples of the pillar (bev_cell / 2)
   # ++backbone.lidar.time_bins=3: one pillar max per third of [0, dt_scale) (default 1, the
   # paper's); tried for issue 13, README "Orientation and velocity"
 camera:

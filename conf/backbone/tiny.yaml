@@ -13,6 +13,7 @@ lidar:
   use_intensity: false
   max_points_per_pillar: 16
   dt_scale: 0.5           # seconds that count as 1 in the pillar features (sweep time offset)
+  motion_cells: [2.0, 4.0]      # the motion cue as in backbone=small, at this size's 2 m pillars
 camera:
   image_channels: [8, 8, 16]
   image_blocks: [0, 0, 1]

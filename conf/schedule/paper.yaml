@@ -1,11 +1,13 @@
 # The paper's protocol (SPEC 3): pretrain a LiDAR-only and a camera-only detector (24:36 epochs
 # in the paper), then train the fusion model 6 epochs with the camera frozen. At the CPU scale the
 # LiDAR stream needs the longer pretraining: after 6 epochs it had learned cars only (val mAP 8.9,
-# AP 0 on the other five classes), after 18 epochs val mAP 31.2 (seed 0, backbone=small).
+# AP 0 on the other five classes), after 18 epochs val mAP 31.2 (seed 0, backbone=small). With
+# the global augmentation 18 epochs left it underfit (train and val mAP equal; headings and
+# velocities barely fitted on its own training samples), so it trains 36 (issue 13, README).
 name: paper
 pretrain: true              # false: the fusion model trains from scratch, nothing frozen
 epochs: 6                   # fusion model epochs
-lidar_pretrain_epochs: 18   # paper 24
+lidar_pretrain_epochs: 36   # paper 24
 camera_pretrain_epochs: 9   # paper 36
 freeze_camera: true
 batch_size: 4
