@@ -20,6 +20,8 @@ ckpt: null         # checkpoint for mode=eval
 fail_fast: false   # true: a failing job raises (stops a sweep) instead of recording status failed
 sweep:
   allow_failures: false   # true: a sweep whose jobs failed still exits 0 (the grid marks them)
+  share_eval_mb: 1024     # MB a sweep's evaluations keep in one process for the next (the model and
+                          # its streams' clean outputs; bit-identical results); 0 = off
 
 hydra:
   callbacks:
@@ -31,7 +33,7 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        exclude_keys: [sweep.allow_failures]   # how a sweep ends is not part of a job's name
+        exclude_keys: [sweep.allow_failures, sweep.share_eval_mb]   # how a sweep runs is not part of a job's name
   run:
     dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:

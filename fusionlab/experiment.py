@@ -59,6 +59,8 @@ from .train.cache import (
 )
 from .train.callbacks import AugmentationEpoch, LastEpochNoise, SaveBeforeFinalEpoch
 from .train.module import DetectorModule
+from .train.shared_eval import SHARED as SHARED_EVAL
+from .train.shared_eval import share_budget
 from .utils import (
     git_commit,
     json_default,
@@ -283,6 +285,7 @@ def validate_config(cfg: DictConfig) -> None:
     if corruption.needs_previous:
         check_sequences(cfg)
     validate_augment(cfg.augment)
+    share_budget(OmegaConf.select(cfg, "sweep.share_eval_mb", default=0))
     step_class(cfg.fusion)
     sensor = cfg.data.get("lidar_sensor")
     if sensor and corruption.beams is not None and corruption.sensor != sensor:
@@ -560,15 +563,25 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int, dict | Non
     ckpt = load_checkpoint(ckpt_path)
     hp = ckpt["hyper_parameters"]
     fusion = str(ctx.cfg.fusion.name)
-    detector = new_detector(ctx, fusion)
-    detector.check_compatible(hp["signature"])
-    detector.load_state_dict(detector_state(ckpt))
+
+    def build():
+        detector = new_detector(ctx, fusion)
+        detector.check_compatible(hp["signature"])
+        detector.load_state_dict(detector_state(ckpt))
+        return detector
+
+    # a sweep's later cells of this checkpoint reuse the model and its streams' clean outputs
+    spec = {"fusion": fusion_node(ctx.cfg, fusion), "backbone": OmegaConf.to_container(ctx.cfg.backbone, resolve=True),
+            "grid": [list(ctx.cfg.data.bev_range), list(ctx.cfg.data.z_range)], "classes": ctx.classes}
+    budget = share_budget(OmegaConf.select(ctx.cfg, "sweep.share_eval_mb", default=0))
+    detector = SHARED_EVAL.detector_for(Path(ckpt_path), spec, build, budget)
     corruption = build_corruption(ctx.cfg.corruption).with_frames(ctx.samples)
     dm = build_datamodule(ctx, corruption=corruption)
     module = _module(ctx, detector, fusion, 1, str(hp.get("cache_key", "")), ctx.cfg.augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir), name="tb", version="", default_hp_metric=False)
     trainer = build_trainer(ctx, 1, logger, [], validate_each_epoch=True)
-    trainer.validate(module, datamodule=dm, verbose=False)
+    with SHARED_EVAL.memoized(detector, admit=corruption.is_identity):
+        trainer.validate(module, datamodule=dm, verbose=False)
     metrics = module.val_metrics
     applied = summarize_applied(module.applied)
     saved = None
