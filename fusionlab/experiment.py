@@ -570,9 +570,11 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int, dict | Non
         detector.load_state_dict(detector_state(ckpt))
         return detector
 
-    # a sweep's later cells of this checkpoint reuse the model and its streams' clean outputs
-    spec = {"fusion": fusion_node(ctx.cfg, fusion), "backbone": OmegaConf.to_container(ctx.cfg.backbone, resolve=True),
-            "grid": [list(ctx.cfg.data.bev_range), list(ctx.cfg.data.z_range)], "classes": ctx.classes}
+    # a sweep's later cells of this checkpoint reuse the model and its streams' clean outputs, when
+    # built and run alike (precision, memory format and threads are in cfg.trainer)
+    spec = {k: OmegaConf.to_container(ctx.cfg[k], resolve=True) for k in ("backbone", "trainer")}
+    spec.update(fusion=fusion_node(ctx.cfg, fusion), classes=ctx.classes,
+                grid=[list(ctx.cfg.data.bev_range), list(ctx.cfg.data.z_range)])
     budget = share_budget(OmegaConf.select(ctx.cfg, "sweep.share_eval_mb", default=0))
     detector = SHARED_EVAL.detector_for(Path(ckpt_path), spec, build, budget)
     corruption = build_corruption(ctx.cfg.corruption).with_frames(ctx.samples)
