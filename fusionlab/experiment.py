@@ -582,7 +582,9 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int, dict | Non
     module = _module(ctx, detector, fusion, 1, str(hp.get("cache_key", "")), ctx.cfg.augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir), name="tb", version="", default_hp_metric=False)
     trainer = build_trainer(ctx, 1, logger, [], validate_each_epoch=True)
-    with SHARED_EVAL.memoized(detector, admit=corruption.is_identity):
+    changed = (("lidar",) if corruption.touches_lidar else ()) \
+        + (("camera",) if corruption.touches_camera or corruption.touches_calibration else ())
+    with SHARED_EVAL.memoized(detector, admit=corruption.is_identity, changed=changed):
         trainer.validate(module, datamodule=dm, verbose=False)
     metrics = module.val_metrics
     applied = summarize_applied(module.applied)

@@ -81,6 +81,8 @@ def test_outputs_are_reused_only_for_identical_inputs_and_admitted_only_by_clean
         out.add_(1)                                         # a caller writing into a reused output
     assert torch.equal(_memo_run(share, det, x, admit=False), 2 * x)
     assert torch.equal(det.camera(x), 2 * x) and det.camera.calls == 4  # outside inference mode: runs
+    with share.memoized(det, admit=False, changed=("camera",)):
+        assert isinstance(det.camera, Twice)                # a stream the corruption changes runs as is
 
 
 def test_memory_stays_within_the_budget_and_one_model_is_kept(tmp_path):

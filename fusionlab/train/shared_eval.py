@@ -40,14 +40,16 @@ def share_budget(value) -> int:
 
 
 def _digest(args) -> tuple:
-    """Shapes, dtypes, strides and a BLAKE2 digest of every tensor argument; other arguments as is."""
-    h = hashlib.blake2b(digest_size=32)
+    """Shapes, dtypes, strides and a SHA-256 of every tensor argument's bytes (SHA-256: about
+    twice BLAKE2's speed where the CPU has SHA instructions); other arguments as they are."""
+    h = hashlib.sha256()
     meta = []
     for a in args:
         if isinstance(a, torch.Tensor):
             t = a.detach().cpu().contiguous()
             meta.append((tuple(a.shape), str(a.dtype), a.stride(), str(a.device)))
-            h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+            if t.numel():
+                h.update(t.view(torch.uint8).numpy())
         else:
             meta.append(("value", repr(a)))
     return tuple(meta), h.hexdigest()
@@ -90,8 +92,8 @@ class MemoStream(torch.nn.Module):
         self.stream, self.tag, self.store = stream, tag, store
 
     def forward(self, *args):
-        if not torch.is_inference_mode_enabled():
-            return self.stream(*args)
+        if not torch.is_inference_mode_enabled() or not (self.store.admit or self.store.bytes):
+            return self.stream(*args)  # nothing to find and nothing to keep: no digest
         key = (self.tag, *_digest(args))
         out = self.store.get(key)
         if out is None:
@@ -126,15 +128,20 @@ class EvalShare:
         return self.detector
 
     @contextmanager
-    def memoized(self, detector, admit: bool):
+    def memoized(self, detector, admit: bool, changed: tuple[str, ...] = ()):
         """``detector``'s camera and LiDAR streams answered from the store during the block
-        (admitting new outputs when ``admit``); the detector is restored afterwards."""
+        (admitting new outputs when ``admit``); the detector is restored afterwards.
+
+        ``changed``: streams whose inputs the corruption says it changes; they run without a
+        digest (a saving only: a stream that is looked up still misses on any changed byte).
+        """
         store = self.store
         if store is None or detector is not self.detector:
             yield
             return
         store.admit = bool(admit)
-        saved = {n: getattr(detector, n) for n in ("camera", "lidar") if getattr(detector, n, None) is not None}
+        saved = {n: getattr(detector, n) for n in ("camera", "lidar")
+                 if getattr(detector, n, None) is not None and n not in changed}
         try:
             for name, stream in saved.items():
                 setattr(detector, name, MemoStream(stream, name, store))
