@@ -60,6 +60,8 @@ from .train.cache import (
 from .train.callbacks import AugmentationEpoch, LastEpochNoise, SaveBeforeFinalEpoch
 from .train.compiling import compile_seconds, use_compile_cache
 from .train.module import DetectorModule
+from .train.shared_eval import SHARED as SHARED_EVAL
+from .train.shared_eval import share_budget
 from .utils import (
     git_commit,
     json_default,
@@ -288,6 +290,7 @@ def validate_config(cfg: DictConfig) -> None:
     if corruption.needs_previous:
         check_sequences(cfg)
     validate_augment(cfg.augment)
+    share_budget(OmegaConf.select(cfg, "sweep.share_eval_mb", default=0))
     step_class(cfg.fusion)
     sensor = cfg.data.get("lidar_sensor")
     if sensor and corruption.beams is not None and corruption.sensor != sensor:
@@ -574,15 +577,29 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int, dict | Non
     ckpt = load_checkpoint(ckpt_path)
     hp = ckpt["hyper_parameters"]
     fusion = str(ctx.cfg.fusion.name)
-    detector = new_detector(ctx, fusion)
-    detector.check_compatible(hp["signature"])
-    detector.load_state_dict(detector_state(ckpt))
+
+    def build():
+        detector = new_detector(ctx, fusion)
+        detector.check_compatible(hp["signature"])
+        detector.load_state_dict(detector_state(ckpt))
+        return detector
+
+    # a sweep's later cells of this checkpoint reuse the model and its streams' clean outputs, when
+    # built and run alike (precision, memory format and threads are in cfg.trainer)
+    spec = {k: OmegaConf.to_container(ctx.cfg[k], resolve=True) for k in ("backbone", "trainer")}
+    spec.update(fusion=fusion_node(ctx.cfg, fusion), classes=ctx.classes,
+                grid=[list(ctx.cfg.data.bev_range), list(ctx.cfg.data.z_range)])
+    budget = share_budget(OmegaConf.select(ctx.cfg, "sweep.share_eval_mb", default=0))
+    detector = SHARED_EVAL.detector_for(Path(ckpt_path), spec, build, budget)
     corruption = build_corruption(ctx.cfg.corruption).with_frames(ctx.samples)
     dm = build_datamodule(ctx, corruption=corruption)
     module = _module(ctx, detector, fusion, 1, str(hp.get("cache_key", "")), ctx.cfg.augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir), name="tb", version="", default_hp_metric=False)
     trainer = build_trainer(ctx, 1, logger, [], validate_each_epoch=True)
-    trainer.validate(module, datamodule=dm, verbose=False)
+    changed = (("lidar",) if corruption.touches_lidar else ()) \
+        + (("camera",) if corruption.touches_camera or corruption.touches_calibration else ())
+    with SHARED_EVAL.memoized(detector, admit=corruption.is_identity, changed=changed):
+        trainer.validate(module, datamodule=dm, verbose=False)
     metrics = module.val_metrics
     applied = summarize_applied(module.applied)
     saved = None
