@@ -4,6 +4,10 @@ gives the eager step's losses and gradients, and neither key moves a model's cac
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -83,3 +87,18 @@ def test_compiled_step_matches_eager(compose_cfg):
         torch.testing.assert_close(grads[k], eager_grads[k], rtol=1e-3, atol=1e-5, msg=k)
     assert "loss_maps" not in det.head.state_dict() and all("_orig_mod" not in k for k in det.state_dict())
     torch._dynamo.reset()
+
+
+def test_gpu_check_runs_its_checks_on_the_cpu_and_refuses_a_missing_gpu(tmp_path):
+    """benchmarks/gpu_check.py (issue 16 item 6) is known to work before a GPU is lent: its
+    training step runs on the CPU at the smallest size, and without CUDA it exits non-zero."""
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "gpu_check.py"
+    env = {**os.environ, "FUSIONLAB_OUTPUT": str(tmp_path), "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, str(script), "--device", "cpu", "--steps", "1",
+                           "--backbones", "tiny", "--skip-cli", "scale=smoke"],
+                          capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "conv_se backbone=tiny bf16:" in done.stdout and "all passed" in done.stdout
+    if not torch.cuda.is_available():
+        done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env)
+        assert done.returncode == 1 and "no CUDA device" in done.stderr
