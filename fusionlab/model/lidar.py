@@ -215,9 +215,10 @@ class PillarFeatureNet(nn.Module):
         high = z > zmin[cid] + self.motion_min_height
         # moments about the cell's centre keep the sums well conditioned
         size = stride * self.grid.pillar
-        x = points[high, 1].double() - ((cx[high] + 0.5) * size + self.grid.x_min)
-        y = points[high, 2].double() - ((cy[high] + 0.5) * size + self.grid.y_min)
-        cid, t = cid[high], points[high, 5].double()
+        kept = points[high].double()
+        x = kept[:, 1] - ((cx[high] + 0.5) * size + self.grid.x_min)
+        y = kept[:, 2] - ((cy[high] + 0.5) * size + self.grid.y_min)
+        cid, t = cid[high], kept[:, 5]
         terms = torch.stack([torch.ones_like(t), t, t * t, x, y, x * t, y * t], 1)
         m = torch.zeros(nc, 7, dtype=terms.dtype, device=terms.device).index_add_(0, cid, terms)
         n, st, stt, sx, sy, sxt, syt = m.unbind(1)
