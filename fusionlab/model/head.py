@@ -112,6 +112,8 @@ class CenterHead(nn.Module):
         weights: Mapping[str, float] | None = None,
         half_turn_classes: Sequence[str] = ("barrier",),
         regression_radius: int = 0,
+        velocity_unit: float = 1.0,
+        separate_regression: bool = False,
     ):
         super().__init__()
         if not classes:
@@ -133,6 +135,13 @@ class CenterHead(nn.Module):
                 f"backbone.head.regression_radius must be >= 0 cells, got {regression_radius}"
             )
         self.regression_radius = int(regression_radius)
+        if not float(velocity_unit) > 0:
+            raise ValueError(f"backbone.head.velocity_unit must be > 0 (m/s), got {velocity_unit}")
+        # The velocity channels' output unit: targets reach 14 m/s where every other target is
+        # about 1, and a few thousand Adam steps move an output layer by about lr per step, so a
+        # raw m/s output needs weights that many times larger; outputs x unit m/s train alike.
+        self.velocity_unit = float(velocity_unit)
+        self.separate_regression = bool(separate_regression)
         self.weights = {**DEFAULT_WEIGHTS, **dict(weights or {})}
         # Classes that look the same turned by pi (the devkit scores barrier yaw modulo pi): their
         # yaw target is folded into [-pi/2, pi/2), else a flipped copy of the same barrier asks
@@ -144,13 +153,24 @@ class CenterHead(nn.Module):
         k = len(self.classes)
         self.shared = cbr(in_channels, channels, 3)
         self.heatmap = nn.Sequential(cbr(channels, channels, 3), nn.Conv2d(channels, k, 1))
-        self.regression = nn.Sequential(
-            cbr(channels, channels, 3), nn.Conv2d(channels, REG_CHANNELS, 1)
-        )
+        if self.separate_regression:
+            # CenterPoint's SeparateHead: a branch per regression term, so the terms do not
+            # compete for one branch's channels
+            self.regression = nn.ModuleDict({
+                name: nn.Sequential(cbr(channels, channels, 3),
+                                    nn.Conv2d(channels, sl.stop - sl.start, 1))
+                for name, sl in REG_SLICES.items()
+            })
+            outputs = [branch[-1] for branch in self.regression.values()]
+        else:
+            self.regression = nn.Sequential(
+                cbr(channels, channels, 3), nn.Conv2d(channels, REG_CHANNELS, 1)
+            )
+            outputs = [self.regression[-1]]
         init_weights(self)
         # Near-zero output layers: every cell starts at p = 0.1 (CenterNet's prior) and every box
         # at offset 0, size e^0 = 1 m, so the first steps' losses are moderate whatever the input.
-        for conv in (self.heatmap[-1], self.regression[-1]):
+        for conv in (self.heatmap[-1], *outputs):
             nn.init.normal_(conv.weight, std=0.01)
             nn.init.zeros_(conv.bias)
         nn.init.constant_(self.heatmap[-1].bias, -math.log((1 - 0.1) / 0.1))
@@ -162,7 +182,14 @@ class CenterHead(nn.Module):
                 f"{features.shape[1]}"
             )
         x = self.shared(features)
-        return self.heatmap(x), self.regression(x)
+        if self.separate_regression:
+            reg = torch.cat([branch(x) for branch in self.regression.values()], 1)
+        else:
+            reg = self.regression(x)
+        if self.velocity_unit != 1.0:
+            v = REG_SLICES["velocity"]
+            reg = torch.cat([reg[:, :v.start], reg[:, v] * self.velocity_unit, reg[:, v.stop:]], 1)
+        return self.heatmap(x), reg
 
     # ---------------------------------------------------------------- targets
     def targets(self, gt_boxes: Sequence[torch.Tensor], gt_labels: Sequence[torch.Tensor]) -> dict:
