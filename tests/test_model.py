@@ -395,6 +395,39 @@ def test_head_targets_decode_round_trip():
         assert float(perfect[term].detach()) < 0.2 * float(initial[term]), term
 
 
+def test_velocity_unit_scales_only_the_velocity_output_and_round_trips():
+    """``velocity_unit`` u multiplies the velocity channels by u (so they learn in u m/s) and
+    nothing else; targets, loss and decoding stay in m/s."""
+    head_cfg = tiny_cfg()["head"]
+    plain = build("lidar_only").head
+    scaled = build("lidar_only", head={**head_cfg, "velocity_unit": 4.0}).head
+    x = torch.randn(2, plain.in_channels, GRID.H, GRID.W)
+    plain.eval(), scaled.eval()
+    (h1, r1), (h2, r2) = plain(x), scaled(x)
+    torch.testing.assert_close(h1, h2)
+    torch.testing.assert_close(r1[:, :8], r2[:, :8])
+    torch.testing.assert_close(r2[:, 8:10], 4.0 * r1[:, 8:10])
+    with pytest.raises(ValueError, match="backbone.head.velocity_unit"):
+        build("lidar_only", head={**head_cfg, "velocity_unit": 0.0})
+
+
+def test_separate_regression_gives_each_term_its_own_branch(batch):
+    """With ``separate_regression`` a term's loss trains its own branch and no other term's."""
+    det = build("lidar_only", head={**tiny_cfg()["head"], "separate_regression": True})
+    det.train()
+    losses = det(batch)
+    assert all(torch.isfinite(v) for v in losses.values())
+    losses["velocity"].backward()
+    branches = det.head.regression
+    assert set(branches) == {"offset", "z", "size", "yaw", "velocity"}
+    grad = {name: sum(float(p.grad.abs().sum()) if p.grad is not None else 0.0
+                      for p in branch.parameters()) for name, branch in branches.items()}
+    assert grad["velocity"] > 0
+    assert all(g == 0 for name, g in grad.items() if name != "velocity"), grad
+    preds = det.eval().predict(batch)
+    assert len(preds) == batch.size and preds[0]["velocity"].shape[1:] == (2,)
+
+
 def test_attributes_follow_speed():
     from fusionlab.model.head import attributes_for
 

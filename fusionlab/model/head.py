@@ -96,7 +96,8 @@ def gaussian_radius(length: torch.Tensor, width: torch.Tensor, min_overlap: floa
 class CenterHead(nn.Module):
     """Fused BEV (B, in_channels, H, W) -> heatmap logits (B, K, H, W) and regression (B, 10, H, W).
 
-    Layers: a shared 3x3 CBR, then one 3x3 CBR + 1x1 conv per output (heatmap, regression).
+    Layers: a shared 3x3 CBR, then one 3x3 CBR + 1x1 conv per output (heatmap, regression);
+    with ``separate_regression`` one such branch per regression term (CenterPoint's SeparateHead).
     """
 
     def __init__(
