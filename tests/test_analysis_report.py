@@ -384,6 +384,17 @@ def test_grid_csv_columns(tmp_path):
     assert Path(rows[0]["job_dir"]).is_dir()
 
 
+def test_job_dir_is_relative_below_the_working_directory(tmp_path, monkeypatch):
+    """Committed records name their jobs from the repository root, never the machine's path."""
+    job = make_job(tmp_path / "repo" / "sweeps" / "s", 0, "ours", "none")
+    monkeypatch.chdir(tmp_path / "repo")
+    row = sweep.collect(Path("sweeps/s"))[0]
+    assert row["job_dir"] == f"sweeps/s/{job.name}"
+    assert (Path(row["job_dir"]) / "metrics.json").is_file()
+    monkeypatch.chdir(tmp_path / "repo" / "sweeps" / "s" / job.name / ".hydra")
+    assert sweep.collect(tmp_path / "repo" / "sweeps" / "s")[0]["job_dir"] == str(job.resolve())
+
+
 def test_cli_writes_all_four_files(tmp_path):
     paper_sweep(tmp_path / "sweep")
     env = dict(os.environ, OMP_NUM_THREADS="1", MPLBACKEND="Agg")

@@ -210,12 +210,22 @@ def _record_row(rec: JobRecord, row: dict[str, Any], fallback: dict[str, Any]) -
     _flatten("applied", rec.applied or {}, row)
 
 
+def _shown_path(path: Path) -> str:
+    """``path`` relative to the working directory (the repository root, for committed records)
+    when it lies below it, else absolute: grid.csv must not carry the machine's paths."""
+    full = path.resolve()
+    try:
+        return full.relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return str(full)
+
+
 def read_job(root: Path, job_dir: Path) -> dict[str, Any]:
     """One row: choices, status (ok / failed / missing) and error, scalar metrics, timings."""
     rel = job_dir.relative_to(root).as_posix() if job_dir != root else "."
     overrides = _job_overrides(job_dir)
     row: dict[str, Any] = {
-        "job": rel, "job_dir": str(job_dir.resolve()), "status": "missing", "error": "",
+        "job": rel, "job_dir": _shown_path(job_dir), "status": "missing", "error": "",
         "overrides": " ".join(f"{k}={v}" for k, v in overrides.items()),
         "_overrides": overrides, "_has_overrides": (job_dir / ".hydra" / "overrides.yaml").is_file(),
         "_config": {},
