@@ -38,4 +38,6 @@ head:
   max_detections: 200
   score_threshold: 0.05
   # ++backbone.head.regression_radius=1: box regression at every cell within 1 of the centre
-  # (default 0, CenterPoint's centre cell only); tried for issue 13, README
+  # (default 0, CenterPoint's centre cell only); ++backbone.head.velocity_unit=4.0: the velocity
+  # output in 4 m/s (default 1); ++backbone.head.separate_regression=true: a branch per
+  # regression term (default one shared branch); each tried for issue 13, README
