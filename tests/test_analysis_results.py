@@ -449,3 +449,26 @@ def test_bootstrap_per_cell_from_saved_predictions(tmp_path):
     cached = json.loads((job / "bootstrap.json").read_text())
     assert [len(v) for v in cached.values()] == [50]
     assert document.render(None, rob, tmp_path / "img", tmp_path / "results.md", resamples=50) == text
+
+
+def test_table_iii_drops_beside_the_paper(tmp_path):
+    """The paper's drops come from its Table III; the grid's are per seed, then mean ± std."""
+    from fusionlab.analysis.paper import grid_drops, paper_drop, table_iii_section
+
+    assert paper_drop("conv_se", "none", "rot3") == pytest.approx(100 * (46.40 - 57.20) / 57.20)
+    assert paper_drop("ours", "last_epoch_noise", "trans100") == pytest.approx(
+        100 * (53.92 - 56.34) / 56.34)
+    assert paper_drop("lidar_only", "none", "rot3") is None
+    w = good_world()["misalignment"]
+    # seed 1 loses 1 point more at rot3: its drop is -(0.15 * 55 + 1) / 56 of its clean 56
+    sweeps = [make_sweep(tmp_path / "s0", "misalignment", w, 0),
+              make_sweep(tmp_path / "s1", "misalignment", w, 1, offset=1.0,
+                         extra={("conv_se", "rot3"): -1.0})]
+    grid = judge.load_grid("misalignment", sweeps)
+    drops = grid_drops(grid, "conv_se", "none", "rot3")
+    assert sorted(drops) == pytest.approx(sorted([-15.0, 100 * (-0.15 * 55 - 1) / 56]))
+    text = "\n".join(table_iii_section(grid))
+    mean = sum(drops) / 2
+    std = stats.sample_std(drops)
+    assert f"| conv_se | " in text and f"-18.9 / {mean:+.1f} ± {std:.1f} (n=2)" in text
+    assert "No misalignment sweep" in "\n".join(table_iii_section(None))
