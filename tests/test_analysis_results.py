@@ -472,3 +472,24 @@ def test_table_iii_drops_beside_the_paper(tmp_path):
     std = stats.sample_std(drops)
     assert f"| conv_se | " in text and f"-18.9 / {mean:+.1f} ± {std:.1f} (n=2)" in text
     assert "No misalignment sweep" in "\n".join(table_iii_section(None))
+
+
+def test_range_section_gives_each_band_its_drop(tmp_path):
+    from fusionlab.analysis.paper import range_section
+
+    w = good_world()["misalignment"]
+    root = make_sweep(tmp_path / "s0", "misalignment", w, 0)
+    for job in root.iterdir():  # bands: clean 60 / 50 / 40, rot3 loses 1 / 2 / 4 points
+        if not (job / "metrics.json").is_file():
+            continue
+        doc = json.loads((job / "metrics.json").read_text())
+        rot3 = doc["choices"]["corruption"] == "rot3"
+        doc["metrics"]["by_range"] = {
+            band: {"mAP": (clean - (loss if rot3 else 0.0)) / 100.0}
+            for band, clean, loss in (("0-10m", 60, 1), ("10-20m", 50, 2), ("20m+", 40, 4))}
+        (job / "metrics.json").write_text(json.dumps(doc))
+    text = "\n".join(range_section(judge.load_grid("misalignment", [root])))
+    assert "| conv_se | 0-10m | 60.00 (n=1) | -1.7 (n=1) | +0.0 (n=1) |" in text
+    assert "| conv_se | 20m+ | 40.00 (n=1) | -10.0 (n=1) | +0.0 (n=1) |" in text
+    assert "no per-distance AP" in "\n".join(
+        range_section(judge.load_grid("misalignment", [make_sweep(tmp_path / "s1", "misalignment", w, 1)])))

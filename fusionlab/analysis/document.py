@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..records import this_machine
 from .claims import RULES_TEXT, Grid, Verdict, load_grid, paper_claims, sensor_checks
-from .paper import table_iii_section
+from .paper import range_section, table_iii_section
 from .plot import plot_grid
 from .render import format_markdown, format_noise
 from .rescore import RESAMPLES, grid_noise
@@ -179,7 +179,7 @@ def render(mis: Grid | None, rob: Grid | None, img_dir: Path, out_path: Path,
     for kind in ("misalignment", "robustness"):
         out += _grid_section(kind, grids[kind], img_dir, out_path.parent, resamples)
         if kind == "misalignment":
-            out += table_iii_section(mis)
+            out += table_iii_section(mis) + range_section(mis)
     if suite is not None:
         out += document_section(suite, img_dir, out_path.parent, baseline)
     out += ["## Rules used below", "", RULES_TEXT]

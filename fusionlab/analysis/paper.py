@@ -1,4 +1,5 @@
-"""The paper's Table III (nuScenes mAP, %) and its relative drops beside the grid's.
+"""The paper's Table III (nuScenes mAP, %) and its relative drops beside the grid's, and the
+same drops per distance band (does misalignment cost more far away, as its geometry says?).
 
 Absolute mAP on nuScenes and on the synthetic world are not comparable; the relative drop under
 each misalignment, (mAP_c - mAP_clean) / mAP_clean, is what the study reproduces.
@@ -6,9 +7,11 @@ each misalignment, (mAP_c - mAP_clean) / mAP_clean, is what the study reproduces
 
 from __future__ import annotations
 
+from ..eval.nuscenes import RANGE_BANDS
 from .claims import AUGMENTED, Grid
 from .labels import CLEAN
 from .stats import sample_std
+from .sweep import range_key
 
 MISALIGNMENTS = ("trans10", "trans100", "rot1", "rot3", "trans10_rot1")
 
@@ -34,13 +37,22 @@ def paper_drop(fusion: str, augment: str, corruption: str) -> float | None:
     return 100.0 * (value - clean) / clean
 
 
-def grid_drops(grid: Grid, fusion: str, augment: str, corruption: str) -> list[float]:
-    """Per seed, this grid's relative mAP drop in % (seeds with both cells finished)."""
+def grid_drops(grid: Grid, fusion: str, augment: str, corruption: str,
+               key: str = "mAP") -> list[float]:
+    """Per seed, this grid's relative drop of ``key`` in % (seeds with both cells finished)."""
     method = grid.method(fusion, augment)
     if method is None:
         return []
-    clean, cell = grid.per_seed(method, CLEAN), grid.per_seed(method, corruption)
+    clean, cell = grid.per_seed(method, CLEAN, key), grid.per_seed(method, corruption, key)
     return [100.0 * (cell[s] - clean[s]) / clean[s] for s in clean if s in cell and clean[s]]
+
+
+def _mean_std(values: list[float], fmt: str = "+.1f") -> str:
+    if not values:
+        return "–"
+    if len(values) == 1:
+        return f"{values[0]:{fmt}} (n=1)"
+    return f"{sum(values) / len(values):{fmt}} ± {sample_std(values):.1f} (n={len(values)})"
 
 
 def table_iii_section(mis: Grid | None) -> list[str]:
@@ -57,15 +69,45 @@ def table_iii_section(mis: Grid | None) -> list[str]:
         method = mis.method(fusion, augment)
         if method is None:
             continue
-        cells = []
-        for c in MISALIGNMENTS:
-            drops = grid_drops(mis, fusion, augment, c)
-            here = "–"
-            if len(drops) > 1:
-                here = f"{sum(drops) / len(drops):+.1f} ± {sample_std(drops):.1f} (n={len(drops)})"
-            elif drops:
-                here = f"{drops[0]:+.1f} (n=1)"
-            cells.append(f"{paper_drop(fusion, augment, c):+.1f} / {here}")
+        cells = [f"{paper_drop(fusion, augment, c):+.1f} / {_mean_std(grid_drops(mis, fusion, augment, c))}"
+                 for c in MISALIGNMENTS]
         out.append(f"| {mis.label(method)} | " + " | ".join(cells) + " |")
     out += ["", "Each cell: paper / here.", ""]
+    return out
+
+
+RANGE_CORRUPTIONS = ("rot3", "trans100")
+RANGE_METHODS = (("conv_se", "none"), ("ours", "none"), ("ours", AUGMENTED))
+
+
+def range_section(mis: Grid | None) -> list[str]:
+    """Markdown: clean AP per distance band and its relative drop at rot3 and trans100.
+
+    A rotation of 3 degrees moves a point 0.5 m at 10 m and 1.6 m at 30 m, a translation the same
+    everywhere: if the camera matters, the rotation's cost grows with range and the
+    translation's does not. The synthetic world ends at 32 m, nuScenes evaluates cars to 50 m.
+    """
+    out = ["## Misalignment by distance from the ego", "",
+           "mAP per ego-distance band (GT and predictions filtered by BEV distance) on the clean "
+           "val split, and its relative change at rot3 and trans100 in %, mean ± std over seeds. "
+           "3° moves a point 0.5 m at 10 m and 1.6 m at 30 m; a translation moves it the same "
+           "everywhere.", ""]
+    if mis is None or mis.table is None:
+        return out + ["No misalignment sweep was given.", ""]
+    bands = [name for name, _, _ in RANGE_BANDS]
+    if not any(r.get(range_key(b)) is not None for r in mis.rows for b in bands):
+        return out + ["The job records hold no per-distance AP.", ""]
+    out += ["| method | band | clean mAP | " + " | ".join(f"{c} change" for c in RANGE_CORRUPTIONS)
+            + " |", "|---|---|---|" + "---|" * len(RANGE_CORRUPTIONS)]
+    for fusion, augment in RANGE_METHODS:
+        method = mis.method(fusion, augment)
+        if method is None:
+            continue
+        for band in bands:
+            key = range_key(band)
+            clean = list(mis.per_seed(method, CLEAN, key).values())
+            drops = [_mean_std(grid_drops(mis, fusion, augment, c, key)) for c in RANGE_CORRUPTIONS]
+            out.append(f"| {mis.label(method)} | {band} | {_mean_std(clean, '.2f')} | "
+                       + " | ".join(drops) + " |")
+    out.append("")
     return out
