@@ -2,7 +2,7 @@ hydra:
   run:
     dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:
-    dir: outputs/sweeps/i13_rob
+    dir: outputs/sweeps/i13_rob_new
     subdir: ${hydra:job.num}_${hydra:job.override_dirname}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -110,11 +110,12 @@ hydra:
   searchpath: []
   callbacks:
     report:
-      _target_: fusionlab.sweep_callback.ReportCallback
+      _target_: fusionlab.analysis.callback.ReportCallback
+      baseline: conv_se
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=outputs/sweeps/i13_rob
+    - hydra.sweep.dir=outputs/sweeps/i13_rob_new
     - hydra.mode=MULTIRUN
     task:
     - experiment=robustness_grid
@@ -133,7 +134,9 @@ hydra:
       override_dirname:
         kv_sep: '='
         item_sep: ','
-        exclude_keys: []
+        exclude_keys:
+        - sweep.allow_failures
+        - sweep.share_eval_mb
   runtime:
     version: 1.3.8
     version_base: '1.3'
@@ -195,10 +198,11 @@ data:
   eval: synthetic
   splits:
     train: 400
-    val: 100
+    val: 800
   max_samples:
     train: null
     val: null
+  val_during_training: 100
   num_workers: 2
   reader:
     _target_: fusionlab.data.synthetic.SyntheticReader
@@ -262,6 +266,9 @@ backbone:
     use_intensity: false
     max_points_per_pillar: null
     dt_scale: 0.5
+    motion_cells:
+    - 1.0
+    - 2.0
   camera:
     image_channels:
     - 16
@@ -290,7 +297,11 @@ backbone:
     max_detections: 200
     score_threshold: 0.05
 fusion:
+  _target_: fusionlab.model.fusion.ConvSE
   name: conv_se
+  label: conv_se
+  description: conv + SE-block (baseline), as in BEVFusion-Liang
+  order: 7
 corruption:
   name: none
   misalign:
@@ -302,6 +313,13 @@ corruption:
     sensor: ${oc.select:data.lidar_sensor,hdl32e_elevation}
   points:
     keep: null
+  severity: null
+  label: None
+  tex: None
+  family: clean
+  family_title: Clean
+  family_tex: Clean
+  family_order: 0
 augment:
   name: none
   epochs: 1
@@ -314,7 +332,7 @@ schedule:
   name: paper
   pretrain: true
   epochs: 6
-  lidar_pretrain_epochs: 18
+  lidar_pretrain_epochs: 36
   camera_pretrain_epochs: 9
   freeze_camera: true
   batch_size: 4
@@ -346,9 +364,14 @@ trainer:
   precision: 32-true
   num_threads: 1
   channels_last: true
+  compile: false
+  compile_cache_dir: ${paths.cache_dir}/compile
   log_every_n_steps: 5
   progress: auto
 seed: 0
 mode: train
 ckpt: null
 fail_fast: false
+sweep:
+  allow_failures: false
+  share_eval_mb: 1024

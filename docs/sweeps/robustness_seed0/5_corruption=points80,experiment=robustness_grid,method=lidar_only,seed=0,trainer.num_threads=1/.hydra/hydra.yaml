@@ -2,7 +2,7 @@ hydra:
   run:
     dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:
-    dir: outputs/sweeps/i13_rob
+    dir: outputs/sweeps/i13_rob_new
     subdir: ${hydra:job.num}_${hydra:job.override_dirname}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -110,11 +110,12 @@ hydra:
   searchpath: []
   callbacks:
     report:
-      _target_: fusionlab.sweep_callback.ReportCallback
+      _target_: fusionlab.analysis.callback.ReportCallback
+      baseline: conv_se
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=outputs/sweeps/i13_rob
+    - hydra.sweep.dir=outputs/sweeps/i13_rob_new
     - hydra.mode=MULTIRUN
     task:
     - method=lidar_only
@@ -135,7 +136,9 @@ hydra:
       override_dirname:
         kv_sep: '='
         item_sep: ','
-        exclude_keys: []
+        exclude_keys:
+        - sweep.allow_failures
+        - sweep.share_eval_mb
   runtime:
     version: 1.3.8
     version_base: '1.3'
@@ -150,7 +153,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: outputs/sweeps/i13_rob/5_corruption=points80,experiment=robustness_grid,method=lidar_only,seed=0,trainer.num_threads=1
+    output_dir: outputs/sweeps/i13_rob_new/5_corruption=points80,experiment=robustness_grid,method=lidar_only,seed=0,trainer.num_threads=1
     choices:
       experiment: robustness_grid
       scale: full

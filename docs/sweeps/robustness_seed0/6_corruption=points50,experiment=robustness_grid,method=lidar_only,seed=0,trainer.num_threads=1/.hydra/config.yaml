@@ -22,10 +22,11 @@ data:
   eval: synthetic
   splits:
     train: 400
-    val: 100
+    val: 800
   max_samples:
     train: null
     val: null
+  val_during_training: 100
   num_workers: 2
   reader:
     _target_: fusionlab.data.synthetic.SyntheticReader
@@ -89,6 +90,9 @@ backbone:
     use_intensity: false
     max_points_per_pillar: null
     dt_scale: 0.5
+    motion_cells:
+    - 1.0
+    - 2.0
   camera:
     image_channels:
     - 16
@@ -117,7 +121,11 @@ backbone:
     max_detections: 200
     score_threshold: 0.05
 fusion:
+  _target_: fusionlab.model.fusion.LidarOnly
   name: lidar_only
+  label: lidar_only
+  description: LiDAR only (PointPillars)
+  order: 0
 corruption:
   name: points50
   misalign:
@@ -129,6 +137,15 @@ corruption:
     sensor: ${oc.select:data.lidar_sensor,hdl32e_elevation}
   points:
     keep: 0.5
+  label: 50 %
+  tex: 50\%
+  tick: 50%
+  family: points
+  severity: 3
+  clean_tick: 100%
+  family_title: LiDAR point reduction
+  family_tex: LiDAR points
+  family_order: 3
 augment:
   name: none
   epochs: 1
@@ -141,7 +158,7 @@ schedule:
   name: paper
   pretrain: true
   epochs: 6
-  lidar_pretrain_epochs: 18
+  lidar_pretrain_epochs: 36
   camera_pretrain_epochs: 9
   freeze_camera: true
   batch_size: 4
@@ -173,9 +190,14 @@ trainer:
   precision: 32-true
   num_threads: 1
   channels_last: true
+  compile: false
+  compile_cache_dir: ${paths.cache_dir}/compile
   log_every_n_steps: 5
   progress: auto
 seed: 0
 mode: train
 ckpt: null
 fail_fast: false
+sweep:
+  allow_failures: false
+  share_eval_mb: 1024
