@@ -138,9 +138,10 @@ class CenterHead(nn.Module):
         self.regression_radius = int(regression_radius)
         if not float(velocity_unit) > 0:
             raise ValueError(f"backbone.head.velocity_unit must be > 0 (m/s), got {velocity_unit}")
-        # The velocity channels' output unit: targets reach 14 m/s where every other target is
-        # about 1, and a few thousand Adam steps move an output layer by about lr per step, so a
-        # raw m/s output needs weights that many times larger; outputs x unit m/s train alike.
+        # The velocity channels predict in units of velocity_unit m/s: targets reach 14 m/s where
+        # every other target is about 1, and Adam moves an output weight by about lr per step,
+        # so a unit of u m/s reaches a speed with 1/u of the weight. Tried for issue 13 (u = 4):
+        # mAVE fell early in training but hardly at the end (README), so the default is 1.
         self.velocity_unit = float(velocity_unit)
         self.separate_regression = bool(separate_regression)
         self.weights = {**DEFAULT_WEIGHTS, **dict(weights or {})}
