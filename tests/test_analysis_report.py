@@ -548,8 +548,39 @@ def test_bootstrap_cache_is_keyed_by_version(tmp_path, monkeypatch):
     fresh = rescore.job_draws(rescore.load_job(saved), resamples=20)
     cache = saved / rescore.CACHE
     (key,) = json.loads(cache.read_text())
-    cache.write_text(json.dumps({key: [7.0] * 20}))     # the cache is trusted under its own key
+    entry = json.loads(cache.read_text())[key]
+    cache.write_text(json.dumps({key: {**entry, "draws": [7.0] * 20}}))  # trusted under its own key
     assert list(rescore.job_draws(rescore.load_job(saved), resamples=20)) == [7.0] * 20
     monkeypatch.setattr(rescore, "CACHE_VERSION", rescore.CACHE_VERSION + 1)
     again = rescore.job_draws(rescore.load_job(saved), resamples=20)
     assert np.array_equal(again, fresh) and len(json.loads(cache.read_text())) == 2
+
+
+def test_cached_draws_stand_in_for_boxes_not_committed(tmp_path):
+    """A committed record keeps metrics.json and bootstrap.json, not the boxes: its cell's interval
+    is the same as with the boxes; a record whose mAP changed since the draws gets none."""
+    import numpy as np
+    from test_stats import _boxes
+
+    from fusionlab.analysis import rescore
+    from fusionlab.eval.nuscenes import PRESETS, evaluate
+    from fusionlab.records import GROUND_TRUTH, PREDICTIONS, JobRecord, save_predictions
+
+    jobs = []
+    for seed in (0, 1):
+        job = make_job(tmp_path, seed, "conv_se", "none", seed=seed)
+        gt, pred = _boxes(np.random.default_rng(seed), 12, miss=0.2)
+        rec = JobRecord.read(job)
+        rec.metrics["mAP"] = evaluate(gt, pred, "synthetic")["mAP"]
+        rec.predictions = save_predictions(job, gt, pred, PRESETS["synthetic"].to_dict())
+        rec.write(job)
+        jobs.append(job)
+    with_boxes = rescore.cell_bootstrap(jobs, resamples=30)
+    (jobs[1] / PREDICTIONS).unlink()
+    (jobs[1] / GROUND_TRUTH).unlink()
+    assert rescore.cell_bootstrap(jobs, resamples=30) == with_boxes
+    assert rescore.cell_bootstrap(jobs, resamples=40) == "no saved predictions"  # never drawn
+    rec = JobRecord.read(jobs[1])
+    rec.metrics["mAP"] += 0.01
+    rec.write(jobs[1])
+    assert rescore.cell_bootstrap(jobs, resamples=30) == "no saved predictions"

@@ -447,7 +447,7 @@ def test_bootstrap_per_cell_from_saved_predictions(tmp_path):
     assert "n/a (28 cells): no saved predictions." in section
     job = next(Path(r["job_dir"]) for r in rob.rows if r["method"].fusion == "conv_se")
     cached = json.loads((job / "bootstrap.json").read_text())
-    assert [len(v) for v in cached.values()] == [50]
+    assert [len(v["draws"]) for v in cached.values()] == [50]
     assert document.render(None, rob, tmp_path / "img", tmp_path / "results.md", resamples=50) == text
 
 

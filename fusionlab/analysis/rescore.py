@@ -3,7 +3,9 @@ ranges) and the evaluation noise of a cell, a bootstrap over its val samples.
 
 A job's boxes are ``gt.json.gz`` and ``predictions.json.gz`` beside its metrics.json
 (``fusionlab.records``). Each job's bootstrap draws are cached in ``bootstrap.json`` beside them, so
-a document regenerates in seconds once they are computed.
+a document regenerates in seconds once they are computed. The cache also stands in for the boxes:
+committed records keep metrics.json and bootstrap.json (a few KB) but not the boxes (MBs), and
+their cells still get an interval, from draws made on the same val samples with the same seed.
 """
 
 from __future__ import annotations
@@ -25,10 +27,11 @@ from .stats import CONFIDENCE, Bootstrap, bootstrap_draws, bootstrap_interval
 RESAMPLES = 1000
 BOOTSTRAP_SEED = 0
 CACHE = "bootstrap.json"
-CACHE_VERSION = 2
-"""Part of a cached draw's key. 2: weighted_mAP (copies of a drawn sample adjacent); version 1
-re-scored each resample in pick order, which differs only where equal scores mix a true and a
-false positive, so its entries are recomputed rather than trusted."""
+CACHE_VERSION = 3
+"""Part of a cached draw's key. 3: entries carry what identifies them without the boxes (mAP,
+val-sample keys digest, metric digest). 2: weighted_mAP (copies of a drawn sample adjacent);
+version 1 re-scored each resample in pick order, which differs only where equal scores mix a
+true and a false positive, so its entries are recomputed rather than trusted."""
 
 
 @dataclass
@@ -93,29 +96,62 @@ def mAP_draws(config: DetectionConfig):
     return score
 
 
+def _digest(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _read_cache(job_dir: Path) -> dict:
+    try:
+        cache = json.loads((job_dir / CACHE).read_text())
+    except (OSError, ValueError):
+        return {}
+    return cache if isinstance(cache, dict) else {}
+
+
 def job_draws(job: SavedJob, resamples: int = RESAMPLES, seed: int = BOOTSTRAP_SEED,
               config: DetectionConfig | None = None) -> np.ndarray:
     """The job's mAP (by ``config``, default its own) on each bootstrap draw, from its cache file
     when computed before."""
     config = config or job.config
+    keys = sorted(job.gt)
     blob = (job.job_dir / PREDICTIONS).read_bytes()
-    ident = hashlib.sha256(json.dumps(
-        {"version": CACHE_VERSION, "resamples": resamples, "seed": seed, "metric": config.to_dict(),
-         "pred": hashlib.sha256(blob).hexdigest(), "keys": sorted(job.gt)}, sort_keys=True).encode()
-    ).hexdigest()[:16]
-    path = job.job_dir / CACHE
-    try:
-        cache = json.loads(path.read_text())
-    except (OSError, ValueError):
-        cache = {}
-    if isinstance(cache, dict) and isinstance(cache.get(ident), list) and len(cache[ident]) == resamples:
-        return np.asarray(cache[ident], dtype=np.float64)
+    ident = _digest({"version": CACHE_VERSION, "resamples": resamples, "seed": seed,
+                     "metric": config.to_dict(), "pred": hashlib.sha256(blob).hexdigest(),
+                     "keys": keys})
+    cache = _read_cache(job.job_dir)
+    entry = cache.get(ident)
+    if isinstance(entry, dict) and isinstance(entry.get("draws"), list) and len(entry["draws"]) == resamples:
+        return np.asarray(entry["draws"], dtype=np.float64)
     draws = bootstrap_draws(job.gt, job.pred, mAP_draws(config), resamples, seed)
+    entry = {"draws": [round(float(d), 7) for d in draws], "resamples": resamples, "seed": seed,
+             "metric": _digest(config.to_dict()), "keys": _digest(keys), "samples": len(keys),
+             "mAP": job.record.metrics.get("mAP") if config == job.config else None}
     try:
-        write_json(path, {**(cache if isinstance(cache, dict) else {}), ident: draws.tolist()})
+        write_json(job.job_dir / CACHE, {**cache, ident: entry})
     except OSError:
         pass  # a read-only sweep: computed again next time
-    return draws
+    return np.asarray(entry["draws"], dtype=np.float64)
+
+
+def cached_draws(job_dir: str | Path, resamples: int = RESAMPLES,
+                 seed: int = BOOTSTRAP_SEED) -> dict | None:
+    """A job's cached draws by its own metric, found without its boxes: the entry whose
+    resamples, seed, metric digest and mAP match the record (None when there is none)."""
+    job_dir = Path(job_dir)
+    try:
+        record = JobRecord.read(job_dir)
+    except Exception:  # noqa: BLE001 - an unreadable record simply has no draws
+        return None
+    metric = (record.predictions or {}).get("metric")
+    mAP = (record.metrics or {}).get("mAP")
+    if metric is None or mAP is None:
+        return None
+    for entry in _read_cache(job_dir).values():
+        if (isinstance(entry, dict) and entry.get("resamples") == resamples
+                and entry.get("seed") == seed and entry.get("metric") == _digest(metric)
+                and entry.get("mAP") == mAP and len(entry.get("draws") or ()) == resamples):
+            return {**entry, "value": float(mAP)}
+    return None
 
 
 def cell_bootstrap(job_dirs: Sequence[str | Path], resamples: int = RESAMPLES,
@@ -127,20 +163,26 @@ def cell_bootstrap(job_dirs: Sequence[str | Path], resamples: int = RESAMPLES,
     if not job_dirs:
         return "no finished job"
     jobs: list[SavedJob] = []
+    cached: list[dict] = []
     for d in job_dirs:
         try:
             jobs.append(load_job(d))
         except ValueError:
-            return "no saved predictions"
+            entry = cached_draws(d, resamples, seed) if config is None else None
+            if entry is None:
+                return "no saved predictions"
+            cached.append(entry)
     if config is None and any(j.mAP_key != "mAP" for j in jobs):
         return "KITTI AP is not re-scorable from the saved LiDAR-frame boxes"
-    keys = sorted(jobs[0].gt)
-    if any(sorted(j.gt) != keys for j in jobs):
+    keys = {_digest(sorted(j.gt)) for j in jobs} | {e["keys"] for e in cached}
+    if len(keys) > 1:
         return "its jobs were evaluated on different val samples"
+    samples = len(jobs[0].gt) if jobs else int(cached[0]["samples"])
     values = [100.0 * (float(j.record.metrics["mAP"]) if config is None else mAP_score(config)(j.gt, j.pred))
-              for j in jobs]
-    draws = [100.0 * job_draws(j, resamples, seed, config) for j in jobs]
-    return bootstrap_interval(values, draws, len(keys), confidence)
+              for j in jobs] + [100.0 * e["value"] for e in cached]
+    draws = [100.0 * job_draws(j, resamples, seed, config) for j in jobs] + [
+        100.0 * np.asarray(e["draws"], dtype=np.float64) for e in cached]
+    return bootstrap_interval(values, draws, samples, confidence)
 
 
 def grid_noise(rows: Sequence[dict[str, Any]], resamples: int = RESAMPLES,
