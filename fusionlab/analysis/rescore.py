@@ -4,7 +4,7 @@ ranges) and the evaluation noise of a cell, a bootstrap over its val samples.
 A job's boxes are ``gt.json.gz`` and ``predictions.json.gz`` beside its metrics.json
 (``fusionlab.records``). Each job's bootstrap draws are cached in ``bootstrap.json`` beside them, so
 a document regenerates in seconds once they are computed. The cache also stands in for the boxes:
-committed records keep metrics.json and bootstrap.json (a few KB) but not the boxes (MBs), and
+committed records keep metrics.json and bootstrap.json (~20 KB) but not the boxes (~15 MB), and
 their cells still get an interval, from draws made on the same val samples with the same seed.
 """
 
@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..eval.nuscenes import DetectionConfig, evaluate, get_config, weighted_mAP, with_ranges
-from ..records import PREDICTIONS, JobRecord
+from ..records import PREDICTIONS, JobRecord, RecordError
 from ..utils import write_json
 from .stats import CONFIDENCE, Bootstrap, bootstrap_draws, bootstrap_interval
 
@@ -140,7 +140,7 @@ def cached_draws(job_dir: str | Path, resamples: int = RESAMPLES,
     job_dir = Path(job_dir)
     try:
         record = JobRecord.read(job_dir)
-    except Exception:  # noqa: BLE001 - an unreadable record simply has no draws
+    except RecordError:  # an unreadable record has no usable draws
         return None
     metric = (record.predictions or {}).get("metric")
     mAP = (record.metrics or {}).get("mAP")
