@@ -470,7 +470,7 @@ def test_table_iii_drops_beside_the_paper(tmp_path):
     text = "\n".join(table_iii_section(grid))
     mean = sum(drops) / 2
     std = stats.sample_std(drops)
-    assert f"| conv_se | " in text and f"-18.9 / {mean:+.1f} ± {std:.1f} (n=2)" in text
+    assert "| conv_se | " in text and f"-18.9 / {mean:+.1f} ± {std:.1f} (n=2)" in text
     assert "No misalignment sweep" in "\n".join(table_iii_section(None))
 
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..eval.nuscenes import DetectionConfig, evaluate, get_config, weighted_mAP, with_ranges
 from ..records import PREDICTIONS, JobRecord, RecordError
+from ..train.cache import config_hash
 from ..utils import write_json
 from .stats import CONFIDENCE, Bootstrap, bootstrap_draws, bootstrap_interval
 
@@ -96,10 +97,6 @@ def mAP_draws(config: DetectionConfig):
     return score
 
 
-def _digest(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:16]
-
-
 def _read_cache(job_dir: Path) -> dict:
     try:
         cache = json.loads((job_dir / CACHE).read_text())
@@ -115,7 +112,7 @@ def job_draws(job: SavedJob, resamples: int = RESAMPLES, seed: int = BOOTSTRAP_S
     config = config or job.config
     keys = sorted(job.gt)
     blob = (job.job_dir / PREDICTIONS).read_bytes()
-    ident = _digest({"version": CACHE_VERSION, "resamples": resamples, "seed": seed,
+    ident = config_hash({"version": CACHE_VERSION, "resamples": resamples, "seed": seed,
                      "metric": config.to_dict(), "pred": hashlib.sha256(blob).hexdigest(),
                      "keys": keys})
     cache = _read_cache(job.job_dir)
@@ -124,7 +121,7 @@ def job_draws(job: SavedJob, resamples: int = RESAMPLES, seed: int = BOOTSTRAP_S
         return np.asarray(entry["draws"], dtype=np.float64)
     draws = bootstrap_draws(job.gt, job.pred, mAP_draws(config), resamples, seed)
     entry = {"draws": [round(float(d), 7) for d in draws], "resamples": resamples, "seed": seed,
-             "metric": _digest(config.to_dict()), "keys": _digest(keys), "samples": len(keys),
+             "metric": config_hash(config.to_dict()), "keys": config_hash(keys), "samples": len(keys),
              "mAP": job.record.metrics.get("mAP") if config == job.config else None}
     try:
         write_json(job.job_dir / CACHE, {**cache, ident: entry})
@@ -148,7 +145,7 @@ def cached_draws(job_dir: str | Path, resamples: int = RESAMPLES,
         return None
     for entry in _read_cache(job_dir).values():
         if (isinstance(entry, dict) and entry.get("resamples") == resamples
-                and entry.get("seed") == seed and entry.get("metric") == _digest(metric)
+                and entry.get("seed") == seed and entry.get("metric") == config_hash(metric)
                 and entry.get("mAP") == mAP and len(entry.get("draws") or ()) == resamples):
             return {**entry, "value": float(mAP)}
     return None
@@ -174,7 +171,7 @@ def cell_bootstrap(job_dirs: Sequence[str | Path], resamples: int = RESAMPLES,
             cached.append(entry)
     if config is None and any(j.mAP_key != "mAP" for j in jobs):
         return "KITTI AP is not re-scorable from the saved LiDAR-frame boxes"
-    keys = {_digest(sorted(j.gt)) for j in jobs} | {e["keys"] for e in cached}
+    keys = {config_hash(sorted(j.gt)) for j in jobs} | {e["keys"] for e in cached}
     if len(keys) > 1:
         return "its jobs were evaluated on different val samples"
     samples = len(jobs[0].gt) if jobs else int(cached[0]["samples"])
