@@ -331,6 +331,72 @@ def test_motion_cue_measures_a_moving_cluster_and_ignores_the_ground():
         PillarFeatureNet(grid, 4, motion_cells=[0.7])
 
 
+
+def test_sweep_correlation_peaks_at_the_displacement():
+    """A shape seen at x in the oldest sweep and at x + (dy, dx) in the newest: at every cell of
+    the newest shape the whole window is explained by channel (dy + r, dx + r) and by no other."""
+    from fusionlab.model.lidar import sweep_correlation
+
+    old = torch.zeros(1, 1, 24, 24)
+    old[0, 0, 8, 6:10] = 1  # an L: its ends make the match unique
+    old[0, 0, 9:11, 6] = 1
+    new = torch.roll(old, shifts=(2, -3), dims=(2, 3))
+    r = 4
+    matches = sweep_correlation(new, old, r)
+    assert matches.shape == (1, (2 * r + 1) ** 2, 24, 24)
+    best = (2 + r) * (2 * r + 1) + (-3 + r)
+    for y, x in new[0, 0].nonzero().tolist():
+        assert matches[0, :, y, x].argmax() == best
+        assert matches[0, best, y, x] == pytest.approx(1.0)
+    assert torch.equal(matches[0, :, 0, 20], torch.zeros((2 * r + 1) ** 2))  # nothing new there
+
+
+def test_correlation_reads_a_moving_cluster_and_ignores_the_ground():
+    """backbone.lidar.correlation: with the 1x1 conv the identity, the PFN's correlation channels
+    are the matches themselves; a cluster moving 2 pillars in +x and 1 in -y over the sweeps'
+    0.45 s peaks at that displacement (its static ground, which would peak at 0, is left out), a
+    static one at 0, and a sample with one sweep has none."""
+    grid = BEVGrid(-8, -8, 8, 8, -3, 3, 1.0)  # 0.5 m pillars
+    r = 3
+    pfn = PillarFeatureNet(
+        grid, 4, correlation=[{"cell": 0.5, "radius": r}], correlation_channels=(2 * r + 1) ** 2
+    ).eval()
+    with torch.no_grad():
+        pfn.correlation_convs[0].weight.copy_(torch.eye((2 * r + 1) ** 2)[:, :, None, None])
+    shape = np.array([[0, 0], [0.5, 0], [1.0, 0], [1.5, 0], [0, 0.5], [0, 1.0]]) + 0.25
+    v = np.array([1.0 / 0.45, -0.5 / 0.45])  # (+1 m, -0.5 m) in 0.45 s: 2 pillars, -1 pillar
+    rows = []
+
+    steps = np.arange(-1.5, 3, 0.5)
+    ground = np.stack(np.meshgrid(steps, steps), -1).reshape(-1, 2)
+
+    def add(b, corner, velocity, dts):
+        for dt in dts:  # the object 0.8 m above its flat, static ground
+            for z, xy in ((-1.0, shape + corner - velocity * dt), (-1.8, ground + corner + 0.25)):
+                rows.append(np.c_[np.full(len(xy), b), xy, np.full(len(xy), z),
+                                  np.zeros(len(xy)), np.full(len(xy), dt)])
+
+    add(0, (1.0, 1.0), v, (0.0, 0.225, 0.45))
+    add(0, (-6.0, -6.0), 0 * v, (0.0, 0.225, 0.45))
+    add(1, (1.0, 1.0), v, (0.225,))
+    with torch.no_grad():
+        out = pfn(torch.tensor(np.concatenate(rows), dtype=torch.float32), 2)[:, -(2 * r + 1) ** 2:]
+
+    def best(b, x, y):  # (dy, dx) in pillars of the strongest match at the pillar of (x, y)
+        i = int(out[b, :, int((y + 8) / 0.5), int((x + 8) / 0.5)].argmax())
+        return i // (2 * r + 1) - r, i % (2 * r + 1) - r
+
+    assert best(0, 1.3, 1.3) == (-1, 2)
+    assert best(0, -5.7, -5.7) == (0, 0)
+    assert torch.equal(out[1], torch.zeros_like(out[1]))
+    for bad, match in (
+        ([{"cell": 0.7, "radius": 2}], r"correlation\[0\].cell"),
+        ([{"cell": 0.5, "radius": 0}], r"correlation\[0\].radius"),
+        ([{"cell": 0.5}], r"correlation\[0\] must have"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            PillarFeatureNet(grid, 4, correlation=bad)
+
 def test_pillar_gradient_reaches_the_points():
     grid = BEVGrid(-4, -4, 4, 4, -2, 2, 2.0)
     pfn = PillarFeatureNet(grid, 4).train()

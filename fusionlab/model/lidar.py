@@ -7,7 +7,7 @@ it to the output grid H x W; the FPN brings every stage back to H x W and concat
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 import torch.nn.functional as F  # noqa: N812
@@ -19,6 +19,28 @@ from .fusion import BN_EPS, BN_MOMENTUM, deconv_bn_relu, init_weights, second_st
 MOTION_SCALE = 2.0  # m/s that count as 1 in the motion cue
 MOTION_CLIP = 5.0  # |cue| limit (10 m/s): a car's cells mix its parts, not its speed
 MIN_TIME_SPREAD = 1e-3  # s^2 summed: below it a cell's points come from one sweep (no slope)
+SWEEP_TOLERANCE = 0.01  # s: points within this of a sample's newest (oldest) dt are that sweep's
+
+
+def sweep_correlation(
+    new: torch.Tensor, old: torch.Tensor, radius: int, window: int = 3
+) -> torch.Tensor:
+    """(B, 1, H, W) occupancy of the newest and the oldest sweep -> (B, (2r+1)^2, H, W) matches.
+
+    Channel (i, j), row-major, is the displacement d = (i - r, j - r) cells (rows = y, columns =
+    x): the share of the newest sweep's occupancy in a ``window`` x ``window`` neighbourhood that
+    the oldest sweep holds at the same cells minus d, i.e. what an object moved by d explains.
+    A cost volume, as optical flow's: a cell inside a moving car is covered at every sweep, so a
+    per-cell slope cannot read a vehicle's motion, but a match of the two sweeps' shapes can.
+    """
+    k = 2 * radius + 1
+    b, _, h, w = new.shape
+    # unfold's channel (i, j) holds old at (y + i - r, x + j - r); flipped, at (y - (i - r), ...)
+    shifted = F.unfold(F.pad(old, (radius,) * 4), k).view(b, k * k, h, w).flip(1)
+    pad = window // 2
+    matched = F.avg_pool2d(new * shifted, window, 1, pad, count_include_pad=True)
+    present = F.avg_pool2d(new, window, 1, pad, count_include_pad=True)
+    return matched / present.clamp_min(1e-6) * (present > 0)
 
 
 class _PillarMax(torch.autograd.Function):
@@ -59,6 +81,12 @@ class PillarFeatureNet(nn.Module):
     its motion only through a correlation of dt and offset that one max barely keeps; per bin, the
     convolutions see where each sweep's points lie (issue 13). T = 1 is the paper's HardVFE.
 
+    ``correlation`` (a list of {cell: m, radius: cells}) adds ``correlation_channels`` channels:
+    per pillar, which pillars the newest sweep's points above the ground occupy, matched against
+    the oldest sweep's at every displacement up to ``radius`` cells of ``cell`` metres
+    (``sweep_correlation``), through a learned 1x1 conv per entry, summed, BN and ReLU. The motion
+    cue reads a slope inside one cell, which a vehicle's cells do not show (issue 13).
+
     ``max_points_per_pillar``: None keeps every point (the default for small grids: nothing is
     thrown away and no sort is needed); an int keeps the first N points of each pillar in input
     order (the paper's 64), found with one stable sort. Unlike hard voxelisation there is no cap on
@@ -75,17 +103,31 @@ class PillarFeatureNet(nn.Module):
         time_bins: int = 1,
         motion_cells: Sequence[float] = (),
         motion_min_height: float = 0.3,
+        correlation: Sequence[Mapping] = (),
+        correlation_channels: int = 16,
     ):
         super().__init__()
-        self.motion_strides = []
-        for c in motion_cells or ():
-            stride = float(c) / grid.pillar
-            if not (stride >= 1 and abs(stride - round(stride)) < 1e-6):
+        self.grid = grid
+        self.motion_strides = [
+            self._stride(c, "backbone.lidar.motion_cells") for c in motion_cells or ()
+        ]
+        self.correlation = []  # (stride in pillars, radius in cells of that stride)
+        for i, c in enumerate(correlation or ()):
+            key = f"backbone.lidar.correlation[{i}]"
+            if set(c) != {"cell", "radius"}:
                 raise ValueError(
-                    f"backbone.lidar.motion_cells: {c} m is not a whole number of "
-                    f"{grid.pillar:g} m pillars"
+                    f"{key} must have exactly the keys cell (m) and radius (cells), got {dict(c)}"
                 )
-            self.motion_strides.append(int(round(stride)))
+            if not (int(c["radius"]) == c["radius"] and int(c["radius"]) >= 1):
+                raise ValueError(
+                    f"{key}.radius must be a whole number of cells >= 1, got {c['radius']}"
+                )
+            self.correlation.append((self._stride(c["cell"], f"{key}.cell"), int(c["radius"])))
+        if self.correlation and int(correlation_channels) < 1:
+            raise ValueError(
+                f"backbone.lidar.correlation_channels must be >= 1, got {correlation_channels}"
+            )
+        self.correlation_channels = int(correlation_channels) if self.correlation else 0
         if not motion_min_height >= 0:
             raise ValueError(
                 f"backbone.lidar.motion_min_height must be >= 0 (m), got {motion_min_height}"
@@ -102,11 +144,22 @@ class PillarFeatureNet(nn.Module):
                 f"backbone.lidar.max_points_per_pillar must be >= 1 or null, got "
                 f"{max_points_per_pillar}"
             )
-        self.grid = grid
         self.use_intensity = bool(use_intensity)
         self.max_points = max_points_per_pillar
         self.in_features = (5 if use_intensity else 4) + 6
-        self.out_channels = int(out_channels) * self.time_bins + 3 * len(self.motion_strides)
+        self.out_channels = (
+            int(out_channels) * self.time_bins + 3 * len(self.motion_strides)
+            + self.correlation_channels
+        )
+        # each stride's matches -> correlation_channels by a 1x1 conv, summed on the pillar canvas
+        self.correlation_convs = nn.ModuleList(
+            nn.Conv2d((2 * r + 1) ** 2, self.correlation_channels, 1, bias=False)
+            for _, r in self.correlation
+        )
+        self.correlation_norm = (
+            nn.BatchNorm2d(self.correlation_channels, eps=BN_EPS, momentum=BN_MOMENTUM)
+            if self.correlation else None
+        )
         self.linear = nn.Linear(self.in_features, out_channels, bias=False)
         self.norm = nn.BatchNorm1d(out_channels, eps=BN_EPS, momentum=BN_MOMENTUM)
         self.canvas_hw = (2 * grid.H, 2 * grid.W)
@@ -114,6 +167,15 @@ class PillarFeatureNet(nn.Module):
         own = [*half, 1.0, self.dt_scale] if use_intensity else [*half, self.dt_scale]
         scale = torch.tensor(own + [grid.pillar] * 6)
         self.register_buffer("feature_scale", 1.0 / scale, persistent=False)
+
+    def _stride(self, cell: float, key: str) -> int:
+        """A cell size in metres as a whole number of pillars; else an error naming ``key``."""
+        stride = float(cell) / self.grid.pillar
+        if not (stride >= 1 and abs(stride - round(stride)) < 1e-6):
+            raise ValueError(
+                f"{key}: {cell} m is not a whole number of {self.grid.pillar:g} m pillars"
+            )
+        return int(round(stride))
 
     def _cap(self, pid: torch.Tensor) -> torch.Tensor:
         """Mask keeping the first ``max_points`` points (input order) of every pillar."""
@@ -192,27 +254,70 @@ class PillarFeatureNet(nn.Module):
             h = self.norm(h)
         # max over points of ReLU(h) = ReLU(max over points of h): take the max first (empty
         # pillars give -inf -> 0), so the ReLU runs on the canvas, not on every point.
+        binned = pid
         if self.time_bins > 1:
             t = (points[:, 5] / self.dt_scale * self.time_bins).floor().long()
-            pid = pid * self.time_bins + t.clamp_(0, self.time_bins - 1)
-        canvas = F.relu(_PillarMax.apply(h, pid, n * self.time_bins))
+            binned = pid * self.time_bins + t.clamp_(0, self.time_bins - 1)
+        canvas = F.relu(_PillarMax.apply(h, binned, n * self.time_bins))
         canvas = canvas.view(batch_size, hp, wp, -1)
         if self.motion_strides:
             with torch.no_grad():
                 motion = [self._motion(points, b, px, py, batch_size, s) for s in self.motion_strides]
             canvas = torch.cat([canvas, *[m.to(canvas.dtype) for m in motion]], -1)
-        return canvas.permute(0, 3, 1, 2)
+        canvas = canvas.permute(0, 3, 1, 2)
+        if self.correlation:
+            corr = self._correlation(points, b, px, py, pid, batch_size)
+            canvas = torch.cat([canvas, corr.to(canvas.dtype)], 1)
+        return canvas
+
+    def _high(self, points, b, px, py, batch_size: int, stride: int):
+        """Cell ids of ``stride``-pillar cells and the mask of points ``motion_min_height`` above
+        their cell's lowest point (the ground's points would match themselves, as if static)."""
+        hp, wp = self.canvas_hw
+        hc, wc = -(-hp // stride), -(-wp // stride)
+        cx, cy = px // stride, py // stride
+        cid = (b * hc + cy) * wc + cx
+        z = points[:, 3].double()
+        zmin = z.new_full((batch_size * hc * wc,), float("inf")).scatter_reduce_(0, cid, z, "amin")
+        return cid, z > zmin[cid] + self.motion_min_height
+
+    def _correlation(self, points, b, px, py, pid, batch_size: int) -> torch.Tensor:
+        """(B, correlation_channels, 2H, 2W): the newest sweep's occupancy (points above the
+        ground, per pillar) matched against the oldest's (``sweep_correlation``) at each
+        configured cell size and radius, through a learned 1x1 conv; zero where a sample has one
+        sweep (nothing to match)."""
+        hp, wp = self.canvas_hw
+        with torch.no_grad():
+            cell = int(round(self.grid.cell / self.grid.pillar))
+            _, high = self._high(points, b, px, py, batch_size, cell)
+            dt = points[:, 5]
+            lo = dt.new_full((batch_size,), float("inf")).scatter_reduce_(0, b, dt, "amin")
+            hi = dt.new_full((batch_size,), float("-inf")).scatter_reduce_(0, b, dt, "amax")
+            spread = (hi - lo > SWEEP_TOLERANCE).to(dt.dtype).view(batch_size, 1, 1, 1)
+            occupancy = []
+            newest = high & (dt <= lo[b] + SWEEP_TOLERANCE)
+            oldest = high & (dt >= hi[b] - SWEEP_TOLERANCE)
+            for sweep in (newest, oldest):
+                occ = dt.new_zeros(batch_size * hp * wp).index_fill_(0, pid[sweep], 1.0)
+                occupancy.append(occ.view(batch_size, 1, hp, wp) * spread)
+        out = 0
+        for (stride, radius), conv in zip(self.correlation, self.correlation_convs):
+            with torch.no_grad():
+                new, old = (F.avg_pool2d(o, stride, ceil_mode=True) for o in occupancy)
+                matches = sweep_correlation(new, old, radius)
+            y = conv(matches.to(conv.weight.dtype))
+            if stride > 1:
+                y = y.repeat_interleave(stride, 2).repeat_interleave(stride, 3)[:, :, :hp, :wp]
+            out = out + y
+        return F.relu(self.correlation_norm(out))
 
     def _motion(self, points, b, px, py, batch_size: int, stride: int) -> torch.Tensor:
         """(B, 2H, 2W, 3) motion cue of ``stride`` x ``stride``-pillar cells (see the class)."""
         hp, wp = self.canvas_hw
         hc, wc = -(-hp // stride), -(-wp // stride)
         cx, cy = px // stride, py // stride
-        cid = (b * hc + cy) * wc + cx
         nc = batch_size * hc * wc
-        z = points[:, 3].double()
-        zmin = z.new_full((nc,), float("inf")).scatter_reduce_(0, cid, z, "amin")
-        high = z > zmin[cid] + self.motion_min_height
+        cid, high = self._high(points, b, px, py, batch_size, stride)
         # moments about the cell's centre keep the sums well conditioned
         size = stride * self.grid.pillar
         kept = points[high].double()
@@ -305,6 +410,8 @@ class LidarStream(nn.Module):
         time_bins: int = 1,
         motion_cells: Sequence[float] = (),
         motion_min_height: float = 0.3,
+        correlation: Sequence[Mapping] = (),
+        correlation_channels: int = 16,
         channels_last: bool = False,
     ):
         super().__init__()
@@ -326,7 +433,7 @@ class LidarStream(nn.Module):
         self.channels_last = channels_last
         self.pfn = PillarFeatureNet(
             grid, pfn_channels, use_intensity, max_points_per_pillar, dt_scale, time_bins,
-            motion_cells, motion_min_height,
+            motion_cells, motion_min_height, correlation, correlation_channels,
         )
         self.backbone = SECOND(
             self.pfn.out_channels, list(second_channels), list(second_layers), list(second_strides)
