@@ -332,6 +332,51 @@ def test_motion_cue_measures_a_moving_cluster_and_ignores_the_ground():
 
 
 
+def moving_cluster_points(v: np.ndarray) -> np.ndarray:
+    """Batch.points of two samples: in sample 0 an L of points 0.8 m above its static ground,
+    corner at (1, 1) in the newest of three sweeps 0.225 s apart and moving at ``v``, and a
+    static copy at (-6, -6); in sample 1 the moving one in one sweep only."""
+    shape = np.array([[0, 0], [0.5, 0], [1.0, 0], [1.5, 0], [0, 0.5], [0, 1.0]]) + 0.25
+    steps = np.arange(-1.5, 3, 0.5)
+    ground = np.stack(np.meshgrid(steps, steps), -1).reshape(-1, 2)
+    rows = []
+
+    def add(b, corner, velocity, dts):
+        for dt in dts:
+            for z, xy in ((-1.0, shape + corner - velocity * dt), (-1.8, ground + corner + 0.25)):
+                rows.append(np.c_[np.full(len(xy), b), xy, np.full(len(xy), z),
+                                  np.zeros(len(xy)), np.full(len(xy), dt)])
+
+    add(0, (1.0, 1.0), v, (0.0, 0.225, 0.45))
+    add(0, (-6.0, -6.0), 0 * v, (0.0, 0.225, 0.45))
+    add(1, (1.0, 1.0), v, (0.225,))
+    return np.concatenate(rows)
+
+
+def test_shift_window_reads_a_moving_cluster_and_ignores_the_ground():
+    """backbone.lidar.shift_windows: in a window holding all of a rigid cluster's points in the
+    newest and the oldest sweep, the shift of their mean over the 0.45 s is its velocity (the
+    static ground left out); 0 and valid for a static one; nothing where one sweep or none."""
+    from fusionlab.model.lidar import MOTION_SCALE
+
+    grid = BEVGrid(-8, -8, 8, 8, -3, 3, 1.0)  # 0.5 m pillars: a 3.5 m window is 7 of them
+    pfn = PillarFeatureNet(grid, 4, shift_windows=[3.5]).eval()
+    v = np.array([1.0 / 0.45, -0.5 / 0.45])
+    with torch.no_grad():
+        cue = pfn(torch.tensor(moving_cluster_points(v), dtype=torch.float32), 2)[:, -3:]
+
+    def at(b, x, y):
+        return cue[b, :, int((y + 8) / 0.5), int((x + 8) / 0.5)]
+
+    expected = torch.tensor([*(v / MOTION_SCALE), 1.0], dtype=torch.float32)
+    assert torch.allclose(at(0, 1.7, 1.7), expected, atol=1e-5)
+    assert torch.allclose(at(0, -5.0, -5.0), torch.tensor([0.0, 0.0, 1.0]), atol=1e-5)
+    assert torch.equal(at(1, 1.7, 1.7), torch.zeros(3))
+    assert torch.equal(at(0, 6.0, -6.0), torch.zeros(3))
+    with pytest.raises(ValueError, match="odd number"):
+        PillarFeatureNet(grid, 4, shift_windows=[1.0])
+
+
 def test_sweep_correlation_peaks_at_the_displacement():
     """A shape seen at x in the oldest sweep and at x + (dy, dx) in the newest: at every cell of
     the newest shape the whole window is explained by channel (dy + r, dx + r) and by no other."""
@@ -363,24 +408,10 @@ def test_correlation_reads_a_moving_cluster_and_ignores_the_ground():
     ).eval()
     with torch.no_grad():
         pfn.correlation_convs[0].weight.copy_(torch.eye((2 * r + 1) ** 2)[:, :, None, None])
-    shape = np.array([[0, 0], [0.5, 0], [1.0, 0], [1.5, 0], [0, 0.5], [0, 1.0]]) + 0.25
     v = np.array([1.0 / 0.45, -0.5 / 0.45])  # (+1 m, -0.5 m) in 0.45 s: 2 pillars, -1 pillar
-    rows = []
-
-    steps = np.arange(-1.5, 3, 0.5)
-    ground = np.stack(np.meshgrid(steps, steps), -1).reshape(-1, 2)
-
-    def add(b, corner, velocity, dts):
-        for dt in dts:  # the object 0.8 m above its flat, static ground
-            for z, xy in ((-1.0, shape + corner - velocity * dt), (-1.8, ground + corner + 0.25)):
-                rows.append(np.c_[np.full(len(xy), b), xy, np.full(len(xy), z),
-                                  np.zeros(len(xy)), np.full(len(xy), dt)])
-
-    add(0, (1.0, 1.0), v, (0.0, 0.225, 0.45))
-    add(0, (-6.0, -6.0), 0 * v, (0.0, 0.225, 0.45))
-    add(1, (1.0, 1.0), v, (0.225,))
     with torch.no_grad():
-        out = pfn(torch.tensor(np.concatenate(rows), dtype=torch.float32), 2)[:, -(2 * r + 1) ** 2:]
+        out = pfn(torch.tensor(moving_cluster_points(v), dtype=torch.float32), 2)
+    out = out[:, -(2 * r + 1) ** 2:]
 
     def best(b, x, y):  # (dy, dx) in pillars of the strongest match at the pillar of (x, y)
         i = int(out[b, :, int((y + 8) / 0.5), int((x + 8) / 0.5)].argmax())

@@ -23,6 +23,9 @@ lidar:
   motion_cells: [1.0, 2.0]      # m, multiples of the pillar (bev_cell / 2)
   # ++backbone.lidar.time_bins=3: one pillar max per third of [0, dt_scale) (default 1, the
   # paper's); tried for issue 13, README "Orientation and velocity"
+  # '++backbone.lidar.shift_windows=[2.5]': per pillar, the shift of the points' mean between the
+  # oldest and the newest sweep in a window of that size (m, odd pillars), as a velocity (3
+  # channels per window); default [] (off); tried for issue 13, README "Orientation and velocity"
   # '++backbone.lidar.correlation=[{cell:1.0,radius:7},{cell:0.5,radius:2}]': the newest sweep's
   # occupancy matched against the oldest's at every displacement up to radius cells (a cost
   # volume), backbone.lidar.correlation_channels (default 16) channels; default [] (off); tried

@@ -81,6 +81,10 @@ class PillarFeatureNet(nn.Module):
     its motion only through a correlation of dt and offset that one max barely keeps; per bin, the
     convolutions see where each sweep's points lie (issue 13). T = 1 is the paper's HardVFE.
 
+    ``shift_windows`` (window sizes in m, odd multiples of the pillar) adds 3 channels per window:
+    the displacement of the points' mean between the oldest and the newest sweep in a window
+    sliding over the pillars (``_shift``), as a velocity, and where it is valid.
+
     ``correlation`` (a list of {cell: m, radius: cells}) adds ``correlation_channels`` channels:
     per pillar, which pillars the newest sweep's points above the ground occupy, matched against
     the oldest sweep's at every displacement up to ``radius`` cells of ``cell`` metres
@@ -103,11 +107,21 @@ class PillarFeatureNet(nn.Module):
         time_bins: int = 1,
         motion_cells: Sequence[float] = (),
         motion_min_height: float = 0.3,
+        shift_windows: Sequence[float] = (),
         correlation: Sequence[Mapping] = (),
         correlation_channels: int = 16,
     ):
         super().__init__()
         self.grid = grid
+        self.shift_windows = []  # odd numbers of pillars
+        for w in shift_windows or ():
+            k = self._stride(w, "backbone.lidar.shift_windows")
+            if k % 2 == 0:
+                raise ValueError(
+                    f"backbone.lidar.shift_windows: {w} m must be an odd number of "
+                    f"{grid.pillar:g} m pillars (the window is centred on its pillar)"
+                )
+            self.shift_windows.append(k)
         self.motion_strides = [
             self._stride(c, "backbone.lidar.motion_cells") for c in motion_cells or ()
         ]
@@ -149,7 +163,7 @@ class PillarFeatureNet(nn.Module):
         self.in_features = (5 if use_intensity else 4) + 6
         self.out_channels = (
             int(out_channels) * self.time_bins + 3 * len(self.motion_strides)
-            + self.correlation_channels
+            + 3 * len(self.shift_windows) + self.correlation_channels
         )
         # each stride's matches -> correlation_channels by a 1x1 conv, summed on the pillar canvas
         self.correlation_convs = nn.ModuleList(
@@ -265,6 +279,10 @@ class PillarFeatureNet(nn.Module):
                 motion = [self._motion(points, b, px, py, batch_size, s) for s in self.motion_strides]
             canvas = torch.cat([canvas, *[m.to(canvas.dtype) for m in motion]], -1)
         canvas = canvas.permute(0, 3, 1, 2)
+        if self.shift_windows:
+            with torch.no_grad():
+                shift = self._shift(points, b, px, py, pid, batch_size)
+            canvas = torch.cat([canvas, shift.to(canvas.dtype)], 1)
         if self.correlation:
             corr = self._correlation(points, b, px, py, pid, batch_size)
             canvas = torch.cat([canvas, corr.to(canvas.dtype)], 1)
@@ -281,6 +299,48 @@ class PillarFeatureNet(nn.Module):
         zmin = z.new_full((batch_size * hc * wc,), float("inf")).scatter_reduce_(0, cid, z, "amin")
         return cid, z > zmin[cid] + self.motion_min_height
 
+    def _end_sweeps(self, points, b, px, py, batch_size: int):
+        """Masks of the points above the ground (``_high`` at the BEV cell) of each sample's
+        newest and oldest sweep, and (B,) the time between them (0 where a sample has one)."""
+        cell = round(self.grid.cell / self.grid.pillar)
+        _, high = self._high(points, b, px, py, batch_size, cell)
+        dt = points[:, 5]
+        lo = dt.new_full((batch_size,), float("inf")).scatter_reduce_(0, b, dt, "amin")
+        hi = dt.new_full((batch_size,), float("-inf")).scatter_reduce_(0, b, dt, "amax")
+        span = torch.where(hi - lo > SWEEP_TOLERANCE, hi - lo, torch.zeros_like(hi))
+        newest = high & (dt <= lo[b] + SWEEP_TOLERANCE)
+        oldest = high & (dt >= hi[b] - SWEEP_TOLERANCE)
+        return newest, oldest, span
+
+    def _shift(self, points, b, px, py, pid, batch_size: int) -> torch.Tensor:
+        """(B, 3 * len(shift_windows), 2H, 2W): per pillar and window, the mean x, y of the newest
+        sweep's points above the ground in the window around it minus the oldest sweep's, over
+        the time between them (MOTION_SCALE m/s = 1), and 1 where both sweeps have points there.
+
+        A window centred on a small object holds all its points in both sweeps, so this is its
+        displacement, where a fixed cell (the motion cue) splits a walker at the cell's edges."""
+        hp, wp = self.canvas_hw
+        newest, oldest, span = self._end_sweeps(points, b, px, py, batch_size)
+        xy = points[:, 1:3].double()
+        sums = []
+        for sweep in (newest, oldest):
+            terms = torch.cat([torch.ones_like(xy[sweep, :1]), xy[sweep]], 1)
+            m = xy.new_zeros(batch_size * hp * wp, 3).index_add_(0, pid[sweep], terms)
+            sums.append(m.view(batch_size, hp, wp, 3).permute(0, 3, 1, 2))
+        out = []
+        for k in self.shift_windows:
+            (n1, x1, y1), (n2, x2, y2) = (
+                (F.avg_pool2d(m, k, 1, k // 2, count_include_pad=True) * k * k).unbind(1)
+                for m in sums
+            )
+            valid = (n1 > 0.5) & (n2 > 0.5) & (span > 0).view(-1, 1, 1)
+            rate = 1.0 / (span.clamp_min(SWEEP_TOLERANCE) * MOTION_SCALE)
+            vx = (x1 / n1.clamp_min(1) - x2 / n2.clamp_min(1)) * rate.view(-1, 1, 1)
+            vy = (y1 / n1.clamp_min(1) - y2 / n2.clamp_min(1)) * rate.view(-1, 1, 1)
+            v = torch.stack([vx, vy], 1).clamp_(-MOTION_CLIP, MOTION_CLIP) * valid[:, None]
+            out += [v, valid[:, None].to(v.dtype)]
+        return torch.cat(out, 1).float()
+
     def _correlation(self, points, b, px, py, pid, batch_size: int) -> torch.Tensor:
         """(B, correlation_channels, 2H, 2W): the newest sweep's occupancy (points above the
         ground, per pillar) matched against the oldest's (``sweep_correlation``) at each
@@ -288,17 +348,11 @@ class PillarFeatureNet(nn.Module):
         sweep (nothing to match)."""
         hp, wp = self.canvas_hw
         with torch.no_grad():
-            cell = int(round(self.grid.cell / self.grid.pillar))
-            _, high = self._high(points, b, px, py, batch_size, cell)
-            dt = points[:, 5]
-            lo = dt.new_full((batch_size,), float("inf")).scatter_reduce_(0, b, dt, "amin")
-            hi = dt.new_full((batch_size,), float("-inf")).scatter_reduce_(0, b, dt, "amax")
-            spread = (hi - lo > SWEEP_TOLERANCE).to(dt.dtype).view(batch_size, 1, 1, 1)
+            newest, oldest, span = self._end_sweeps(points, b, px, py, batch_size)
+            spread = (span > 0).to(points.dtype).view(batch_size, 1, 1, 1)
             occupancy = []
-            newest = high & (dt <= lo[b] + SWEEP_TOLERANCE)
-            oldest = high & (dt >= hi[b] - SWEEP_TOLERANCE)
             for sweep in (newest, oldest):
-                occ = dt.new_zeros(batch_size * hp * wp).index_fill_(0, pid[sweep], 1.0)
+                occ = points.new_zeros(batch_size * hp * wp).index_fill_(0, pid[sweep], 1.0)
                 occupancy.append(occ.view(batch_size, 1, hp, wp) * spread)
         out = 0
         for (stride, radius), conv in zip(self.correlation, self.correlation_convs):
@@ -410,6 +464,7 @@ class LidarStream(nn.Module):
         time_bins: int = 1,
         motion_cells: Sequence[float] = (),
         motion_min_height: float = 0.3,
+        shift_windows: Sequence[float] = (),
         correlation: Sequence[Mapping] = (),
         correlation_channels: int = 16,
         channels_last: bool = False,
@@ -433,7 +488,7 @@ class LidarStream(nn.Module):
         self.channels_last = channels_last
         self.pfn = PillarFeatureNet(
             grid, pfn_channels, use_intensity, max_points_per_pillar, dt_scale, time_bins,
-            motion_cells, motion_min_height, correlation, correlation_channels,
+            motion_cells, motion_min_height, shift_windows, correlation, correlation_channels,
         )
         self.backbone = SECOND(
             self.pfn.out_channels, list(second_channels), list(second_layers), list(second_strides)
