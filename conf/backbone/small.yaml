@@ -1,5 +1,7 @@
-# The CPU default: the paper's model (backbone=paper) scaled down with the same ratios.
-# Cl = 3 x 32 = 96 (SECOND 16/32/64 + FPN 32 each), Cc = 64; 1 m BEV cells (64x64 over the
+# The CPU default: the paper's model (backbone=paper) scaled down.
+# Cl = 3 x 64 = 192 (SECOND 32/64/128 + FPN 64 each, half the paper's widths; at a quarter,
+# 16/32/64 + 32, it underfitted: the same mAP and mAVE on its training samples as on val; issue 13,
+# README "Orientation and velocity"), Cc = 64; 1 m BEV cells (64x64 over the
 # synthetic [-32, 32] m square), 0.5 m pillars; four 96x256 cameras. Speed and FLOPs per step:
 # benchmarks/bench_train.py.
 name: small
@@ -8,10 +10,10 @@ image_size: [96, 256]     # (H, W) the images are resized to; K is scaled with t
 channels_last: true       # channels-last convs are faster on CPU (oneDNN)
 lidar:
   pfn_channels: 32
-  second_channels: [16, 32, 64]
+  second_channels: [32, 64, 128]
   second_layers: [3, 5, 5]
   second_strides: [2, 2, 2]
-  fpn_channels: [32, 32, 32]
+  fpn_channels: [64, 64, 64]
   fpn_upsample: [1, 2, 4]
   use_intensity: false    # the paper uses x, y, z, dt only
   max_points_per_pillar: null   # keep every point (no sort); paper: 64
@@ -26,10 +28,14 @@ lidar:
   # '++backbone.lidar.shift_windows=[2.5]': per pillar, the shift of the points' mean between the
   # oldest and the newest sweep in a window of that size (m, odd pillars), as a velocity (3
   # channels per window); default [] (off); tried for issue 13, README "Orientation and velocity"
-  # '++backbone.lidar.correlation=[{cell:1.0,radius:7},{cell:0.5,radius:2}]': the newest sweep's
-  # occupancy matched against the oldest's at every displacement up to radius cells (a cost
-  # volume), backbone.lidar.correlation_channels (default 16) channels; default [] (off); tried
-  # for issue 13, README "Orientation and velocity"
+  # The sweep correlation (not the paper's; issue 13, README "Orientation and velocity"): the
+  # newest sweep's occupancy above the ground matched against the oldest's at every displacement
+  # up to radius cells of cell metres (a cost volume), into ++backbone.lidar.correlation_channels
+  # (default 16) channels; [] is off. 7 m covers 15 m/s over the sweeps' 0.45 s; 0.5 m cells
+  # resolve walkers.
+  correlation:
+    - {cell: 1.0, radius: 7}
+    - {cell: 0.5, radius: 2}
 camera:
   image_channels: [16, 32, 64, 128]   # stages at strides 2, 4, 8, 16
   image_blocks: [0, 1, 1, 1]          # extra 3x3 CBRs per stage
@@ -44,7 +50,9 @@ head:
   min_overlap: 0.1
   max_detections: 200
   score_threshold: 0.05
+  # The velocity output in units of 4 m/s (the head's default 1): vehicles reach 14 m/s where
+  # every other target is about 1 (issue 13, README "Orientation and velocity").
+  velocity_unit: 4.0
   # ++backbone.head.regression_radius=1: box regression at every cell within 1 of the centre
-  # (default 0, CenterPoint's centre cell only); ++backbone.head.velocity_unit=4.0: the velocity
-  # output in 4 m/s (default 1); ++backbone.head.separate_regression=true: a branch per
-  # regression term (default one shared branch); each tried for issue 13, README
+  # (default 0, CenterPoint's centre cell only); ++backbone.head.separate_regression=true: a
+  # branch per regression term (default one shared branch); each tried for issue 13, README
