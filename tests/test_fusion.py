@@ -101,14 +101,17 @@ def test_shapes_at_small_size(name):
     cfg = backbone("small")
     cl = sum(cfg["lidar"]["fpn_channels"])
     cc = cfg["camera"]["bev_channels"][-1]
-    assert (cl, cc) == (96, 64)  # the paper's 384:256 ratio, scaled by 1/4
+    # half the paper's LiDAR width, a quarter of its camera's: at a quarter of both (96, the
+    # paper's ratio) the LiDAR stream underfitted (conf/backbone/small.yaml, issue 13)
+    assert (cl, cc) == (CL // 2, CC // 4)
     step = FUSION_STEPS[name](cc, cl).eval()
     torch.manual_seed(0)
     cam, lid = torch.randn(1, cc, 64, 64), torch.randn(1, cl, 64, 64)
     with torch.no_grad():
         out = step(cam, lid)
     assert tuple(out.shape) == (1, step.out_channels, 64, 64)
-    assert step.out_channels == (cc if name == "camera_only" else PAPER_OUT[name] * cl // CL)
+    expected = {"camera_only": cc, "concat": cc + cl}.get(name, PAPER_OUT[name] * cl // CL)
+    assert step.out_channels == expected
     assert torch.isfinite(out).all()
     if name == "lidar_only":
         assert torch.equal(out, lid)
