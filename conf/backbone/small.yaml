@@ -31,8 +31,8 @@ lidar:
   # The sweep correlation (not the paper's; issue 13, README "Orientation and velocity"): the
   # newest sweep's occupancy above the ground matched against the oldest's at every displacement
   # up to radius cells of cell metres (a cost volume), into ++backbone.lidar.correlation_channels
-  # (default 16) channels; [] is off. 7 m covers 15 m/s over the sweeps' 0.45 s; 0.5 m cells
-  # resolve walkers.
+  # (default 16) channels; [] is off. 7 m covers 15 m/s over the sweeps' 0.45 s; the 0.5 m
+  # cells are for walkers' shorter moves (0.5 m at 1.2 m/s).
   correlation:
     - {cell: 1.0, radius: 7}
     - {cell: 0.5, radius: 2}

@@ -140,8 +140,9 @@ class CenterHead(nn.Module):
             raise ValueError(f"backbone.head.velocity_unit must be > 0 (m/s), got {velocity_unit}")
         # The velocity channels predict in units of velocity_unit m/s: targets reach 14 m/s where
         # every other target is about 1, and Adam moves an output weight by about lr per step,
-        # so a unit of u m/s reaches a speed with 1/u of the weight. Tried for issue 13 (u = 4):
-        # mAVE fell early in training but hardly at the end (README), so the default is 1.
+        # so a unit of u m/s reaches a speed with 1/u of the weight. Alone (u = 4, issue 13) it
+        # lowered mAVE early in training, hardly at the end; backbone=small uses it beside the
+        # sweep correlation (README "Orientation and velocity"); the default stays 1.
         self.velocity_unit = float(velocity_unit)
         self.separate_regression = bool(separate_regression)
         self.weights = {**DEFAULT_WEIGHTS, **dict(weights or {})}

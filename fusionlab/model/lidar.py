@@ -274,17 +274,25 @@ class PillarFeatureNet(nn.Module):
             binned = pid * self.time_bins + t.clamp_(0, self.time_bins - 1)
         canvas = F.relu(_PillarMax.apply(h, binned, n * self.time_bins))
         canvas = canvas.view(batch_size, hp, wp, -1)
+        # each cue's points above the ground, one scatter per cell size however many cues read it
+        cell = round(self.grid.cell / self.grid.pillar)  # the sweep cues' ground cell
+        sweep_cues = bool(self.shift_windows or self.correlation)
+        with torch.no_grad():
+            highs = {s: self._high(points, b, px, py, batch_size, s)
+                     for s in {*self.motion_strides, *([cell] if sweep_cues else [])}}
+            ends = self._end_sweeps(points, b, batch_size, highs[cell][1]) if sweep_cues else None
         if self.motion_strides:
             with torch.no_grad():
-                motion = [self._motion(points, b, px, py, batch_size, s) for s in self.motion_strides]
+                motion = [self._motion(points, px, py, batch_size, s, *highs[s])
+                          for s in self.motion_strides]
             canvas = torch.cat([canvas, *[m.to(canvas.dtype) for m in motion]], -1)
         canvas = canvas.permute(0, 3, 1, 2)
         if self.shift_windows:
             with torch.no_grad():
-                shift = self._shift(points, b, px, py, pid, batch_size)
+                shift = self._shift(points, pid, batch_size, ends)
             canvas = torch.cat([canvas, shift.to(canvas.dtype)], 1)
         if self.correlation:
-            corr = self._correlation(points, b, px, py, pid, batch_size)
+            corr = self._correlation(points, pid, batch_size, ends)
             canvas = torch.cat([canvas, corr.to(canvas.dtype)], 1)
         return canvas
 
@@ -299,11 +307,10 @@ class PillarFeatureNet(nn.Module):
         zmin = z.new_full((batch_size * hc * wc,), float("inf")).scatter_reduce_(0, cid, z, "amin")
         return cid, z > zmin[cid] + self.motion_min_height
 
-    def _end_sweeps(self, points, b, px, py, batch_size: int):
-        """Masks of the points above the ground (``_high`` at the BEV cell) of each sample's
-        newest and oldest sweep, and (B,) the time between them (0 where a sample has one)."""
-        cell = round(self.grid.cell / self.grid.pillar)
-        _, high = self._high(points, b, px, py, batch_size, cell)
+    def _end_sweeps(self, points, b, batch_size: int, high: torch.Tensor):
+        """Masks of the points above the ground (``high``: ``_high`` at the BEV cell) of each
+        sample's newest and oldest sweep, and (B,) the time between them (0 where a sample has
+        one)."""
         dt = points[:, 5]
         lo = dt.new_full((batch_size,), float("inf")).scatter_reduce_(0, b, dt, "amin")
         hi = dt.new_full((batch_size,), float("-inf")).scatter_reduce_(0, b, dt, "amax")
@@ -312,7 +319,7 @@ class PillarFeatureNet(nn.Module):
         oldest = high & (dt >= hi[b] - SWEEP_TOLERANCE)
         return newest, oldest, span
 
-    def _shift(self, points, b, px, py, pid, batch_size: int) -> torch.Tensor:
+    def _shift(self, points, pid, batch_size: int, ends) -> torch.Tensor:
         """(B, 3 * len(shift_windows), 2H, 2W): per pillar and window, the mean x, y of the newest
         sweep's points above the ground in the window around it minus the oldest sweep's, over
         the time between them (MOTION_SCALE m/s = 1), and 1 where both sweeps have points there.
@@ -320,7 +327,7 @@ class PillarFeatureNet(nn.Module):
         A window centred on a small object holds all its points in both sweeps, so this is its
         displacement, where a fixed cell (the motion cue) splits a walker at the cell's edges."""
         hp, wp = self.canvas_hw
-        newest, oldest, span = self._end_sweeps(points, b, px, py, batch_size)
+        newest, oldest, span = ends
         xy = points[:, 1:3].double()
         sums = []
         for sweep in (newest, oldest):
@@ -341,14 +348,14 @@ class PillarFeatureNet(nn.Module):
             out += [v, valid[:, None].to(v.dtype)]
         return torch.cat(out, 1).float()
 
-    def _correlation(self, points, b, px, py, pid, batch_size: int) -> torch.Tensor:
+    def _correlation(self, points, pid, batch_size: int, ends) -> torch.Tensor:
         """(B, correlation_channels, 2H, 2W): the newest sweep's occupancy (points above the
         ground, per pillar) matched against the oldest's (``sweep_correlation``) at each
         configured cell size and radius, through a learned 1x1 conv; zero where a sample has one
         sweep (nothing to match)."""
         hp, wp = self.canvas_hw
+        newest, oldest, span = ends
         with torch.no_grad():
-            newest, oldest, span = self._end_sweeps(points, b, px, py, batch_size)
             spread = (span > 0).to(points.dtype).view(batch_size, 1, 1, 1)
             occupancy = []
             for sweep in (newest, oldest):
@@ -365,13 +372,13 @@ class PillarFeatureNet(nn.Module):
             out = out + y
         return F.relu(self.correlation_norm(out))
 
-    def _motion(self, points, b, px, py, batch_size: int, stride: int) -> torch.Tensor:
-        """(B, 2H, 2W, 3) motion cue of ``stride`` x ``stride``-pillar cells (see the class)."""
+    def _motion(self, points, px, py, batch_size: int, stride: int, cid, high) -> torch.Tensor:
+        """(B, 2H, 2W, 3) motion cue of ``stride`` x ``stride``-pillar cells (see the class);
+        ``cid``, ``high``: ``_high`` at that stride."""
         hp, wp = self.canvas_hw
         hc, wc = -(-hp // stride), -(-wp // stride)
         cx, cy = px // stride, py // stride
         nc = batch_size * hc * wc
-        cid, high = self._high(points, b, px, py, batch_size, stride)
         # moments about the cell's centre keep the sums well conditioned
         size = stride * self.grid.pillar
         kept = points[high].double()
