@@ -56,3 +56,8 @@ head:
   # ++backbone.head.regression_radius=1: box regression at every cell within 1 of the centre
   # (default 0, CenterPoint's centre cell only); ++backbone.head.separate_regression=true: a
   # branch per regression term (default one shared branch); each tried for issue 13, README
+  # "Orientation and velocity"
+  # The moving gate (not the paper's; issue 13, README "Orientation and velocity"): a logit that
+  # the object moves, the velocity regressed for moving objects only and decoded as 0 where the
+  # gate says still; false is CenterPoint's single velocity regression.
+  moving_gate: true

@@ -80,7 +80,8 @@ class Detector(nn.Module):
         return out
 
     def forward(self, batch) -> dict[str, torch.Tensor]:
-        """Named, weighted losses (heatmap, offset, z, size, yaw, velocity) and their ``total``."""
+        """Named, weighted losses (heatmap, offset, z, size, yaw, velocity; moving with the gate)
+        and their ``total``."""
         losses = self.head.loss(self.bev_features(batch)["fused"], batch)
         losses["total"] = torch.stack(list(losses.values())).sum()
         return losses

@@ -3,8 +3,9 @@
 The paper's code uses an anchor head; fusionlab uses a centre head because it needs no anchor
 tuning per dataset and decodes without NMS. Per class a Gaussian heatmap marks object centres
 (penalty-reduced focal loss, CenterNet); at each object's centre cell the head regresses the
-sub-cell offset, z, log size, yaw as (sin, cos) (L1) and velocity (smooth L1). Decoding keeps 3x3 max-pool
-peaks, takes the top k over classes and cells and drops scores below a threshold.
+sub-cell offset, z, log size, yaw as (sin, cos) (L1) and velocity (smooth L1), and with
+``moving_gate`` whether the object moves. Decoding keeps 3x3 max-pool peaks, takes the top k over
+classes and cells and drops scores below a threshold.
 """
 
 from __future__ import annotations
@@ -29,7 +30,9 @@ REG_SLICES = {
     "velocity": slice(8, 10),
 }
 REG_CHANNELS = 10
-LOSS_TERMS = ("heatmap", "offset", "z", "size", "yaw", "velocity")
+# With ``moving_gate`` the regression has one more channel, the logit that the object moves.
+MOVING_CHANNEL = REG_CHANNELS
+LOSS_TERMS = ("heatmap", "offset", "z", "size", "yaw", "velocity", "moving")
 # CenterPoint's weighting: heatmap 1, box regression 0.25 per term. CenterPoint also scales
 # velocity by 0.2 (0.05 in all); at this training length (a few thousand steps) that left the
 # velocity term unlearned even on 2 overfitted scenes (issue 13), so it weighs like the others.
@@ -44,6 +47,7 @@ DEFAULT_WEIGHTS = {
     "size": 0.25,
     "yaw": 0.25,
     "velocity": 0.25,
+    "moving": 0.25,  # binary cross-entropy, only with moving_gate
 }
 
 # Attributes from predicted speed, as nuScenes methods (mmdet3d's CenterPoint/PointPillars export)
@@ -94,7 +98,8 @@ def gaussian_radius(length: torch.Tensor, width: torch.Tensor, min_overlap: floa
 
 
 class CenterHead(nn.Module):
-    """Fused BEV (B, in_channels, H, W) -> heatmap logits (B, K, H, W) and regression (B, 10, H, W).
+    """Fused BEV (B, in_channels, H, W) -> heatmap logits (B, K, H, W) and regression
+    (B, reg_channels, H, W): REG_SLICES' 10, and the moving logit with ``moving_gate``.
 
     Layers: a shared 3x3 CBR, then one 3x3 CBR + 1x1 conv per output (heatmap, regression);
     with ``separate_regression`` one such branch per regression term (CenterPoint's SeparateHead).
@@ -115,6 +120,7 @@ class CenterHead(nn.Module):
         regression_radius: int = 0,
         velocity_unit: float = 1.0,
         separate_regression: bool = False,
+        moving_gate: bool = False,
     ):
         super().__init__()
         if not classes:
@@ -145,6 +151,14 @@ class CenterHead(nn.Module):
         # sweep correlation (README "Orientation and velocity"); the default stays 1.
         self.velocity_unit = float(velocity_unit)
         self.separate_regression = bool(separate_regression)
+        # The moving gate (not CenterPoint's): a logit per object that it moves faster than
+        # MOVING_SPEED, trained with binary cross-entropy; the velocity is regressed for moving
+        # objects only and decoded as 0 where the gate says still. Without it one regression
+        # serves a mixture of still objects (most parked cars and bicycles, standing people) and
+        # moving ones: it predicted 0.2-0.5 m/s for still objects of every class and shrank
+        # walkers' speeds towards the still ones' 0 (issue 13, README "Orientation and velocity").
+        self.moving_gate = bool(moving_gate)
+        self.reg_channels = REG_CHANNELS + int(self.moving_gate)
         self.weights = {**DEFAULT_WEIGHTS, **dict(weights or {})}
         # Classes that look the same turned by pi (the devkit scores barrier yaw modulo pi): their
         # yaw target is folded into [-pi/2, pi/2), else a flipped copy of the same barrier asks
@@ -164,10 +178,13 @@ class CenterHead(nn.Module):
                                     nn.Conv2d(channels, sl.stop - sl.start, 1))
                 for name, sl in REG_SLICES.items()
             })
+            if self.moving_gate:
+                self.regression["moving"] = nn.Sequential(cbr(channels, channels, 3),
+                                                          nn.Conv2d(channels, 1, 1))
             outputs = [branch[-1] for branch in self.regression.values()]
         else:
             self.regression = nn.Sequential(
-                cbr(channels, channels, 3), nn.Conv2d(channels, REG_CHANNELS, 1)
+                cbr(channels, channels, 3), nn.Conv2d(channels, self.reg_channels, 1)
             )
             outputs = [self.regression[-1]]
         init_weights(self)
@@ -200,8 +217,8 @@ class CenterHead(nn.Module):
 
         Returns heatmap (B, K, H, W); and per kept object (centre inside the grid, known label):
         ``batch`` (N,), ``cell`` (N,) flat y * W + x index, ``label`` (N,), ``reg`` (N, 10) targets
-        [dx, dy, z, log l, log w, log h, sin yaw, cos yaw, vx, vy] and ``vel_ok`` (N,) (finite
-        velocity; nuScenes has NaN velocities).
+        [dx, dy, z, log l, log w, log h, sin yaw, cos yaw, vx, vy], ``vel_ok`` (N,) (finite
+        velocity; nuScenes has NaN velocities) and ``moving`` (N,) (faster than MOVING_SPEED).
         """
         g = self.grid
         k = len(self.classes)
@@ -275,6 +292,7 @@ class CenterHead(nn.Module):
         )
         vel_ok = torch.isfinite(boxes[:, 7:9]).all(1)
         return {
+            "moving": vel_ok & (torch.hypot(reg[:, 8], reg[:, 9]) > MOVING_SPEED),
             "heatmap": heat,
             "batch": batch,
             "cell": iy * g.W + ix,
@@ -348,6 +366,7 @@ class CenterHead(nn.Module):
             "cell": cell,
             "reg": reg,
             "vel_ok": targets["vel_ok"][obj],
+            "moving": targets["moving"][obj],
             "weight": weight,
         }
 
@@ -377,15 +396,19 @@ class CenterHead(nn.Module):
 
         rows = self.regression_rows(targets, bsz, h, wd)
         weight = rows["weight"]
-        flat = reg.float().permute(0, 2, 3, 1).reshape(bsz * h * wd, REG_CHANNELS)
-        pred = flat[rows["batch"] * h * wd + rows["cell"]]  # (R, 10)
-        err = (pred - rows["reg"]).abs()
-        for name, sl in REG_SLICES.items():
-            e = err[:, sl].sum(1)
-            if name == "velocity":
-                e = F.smooth_l1_loss(pred[:, sl], rows["reg"][:, sl], reduction="none",
-                                     beta=VELOCITY_BETA).sum(1)
-                e = e * rows["vel_ok"].to(e.dtype)
+        flat = reg.float().permute(0, 2, 3, 1).reshape(bsz * h * wd, self.reg_channels)
+        pred = flat[rows["batch"] * h * wd + rows["cell"]]  # (R, reg_channels)
+        err = (pred[:, :REG_CHANNELS] - rows["reg"]).abs()
+        moving = rows["moving"].to(err.dtype)
+        terms = {name: err[:, sl].sum(1) for name, sl in REG_SLICES.items()}
+        v = REG_SLICES["velocity"]
+        terms["velocity"] = rows["vel_ok"].to(err.dtype) * F.smooth_l1_loss(
+            pred[:, v], rows["reg"][:, v], reduction="none", beta=VELOCITY_BETA).sum(1)
+        if self.moving_gate:
+            terms["velocity"] = terms["velocity"] * moving  # still objects: the gate's alone
+            terms["moving"] = rows["vel_ok"].to(err.dtype) * F.binary_cross_entropy_with_logits(
+                pred[:, MOVING_CHANNEL], moving, reduction="none")
+        for name, e in terms.items():
             # `+ 0 * reg.sum()` keeps the graph connected when a batch has no objects.
             out[name] = w[name] * (weight * e).sum() / weight.sum().clamp(min=1.0) + 0.0 * reg.sum()
         return out
@@ -417,17 +440,17 @@ class CenterHead(nn.Module):
         peaks = heat * (F.max_pool2d(heat, 3, stride=1, padding=1) == heat)
         scores, idx = peaks.reshape(bsz, -1).topk(min(kmax, k * h * w), dim=1)
         label, cell = idx // (h * w), idx % (h * w)
-        r = (
-            reg.float()
-            .reshape(bsz, REG_CHANNELS, h * w)
-            .gather(2, cell.unsqueeze(1).expand(-1, REG_CHANNELS, -1))
-        )  # (B, 10, K)
+        c = reg.shape[1]
+        r = reg.float().reshape(bsz, c, h * w).gather(2, cell.unsqueeze(1).expand(-1, c, -1))
+        # (B, reg_channels, K)
         cx = ((cell % w).float() + r[:, 0]) * g.cell + g.x_min
         cy = ((cell // w).float() + r[:, 1]) * g.cell + g.y_min
         center = torch.stack([cx, cy, r[:, 2]], -1)
         size = torch.exp(r[:, 3:6].clamp(max=10)).permute(0, 2, 1)
         yaw = torch.atan2(r[:, 6], r[:, 7])
         vel = r[:, 8:10].permute(0, 2, 1)
+        if self.moving_gate:  # still where the gate's logit is not above 0 (p <= 0.5)
+            vel = vel * (r[:, MOVING_CHANNEL] > 0).unsqueeze(-1).to(vel.dtype)
         out = []
         for i in range(bsz):
             m = scores[i] >= thr
