@@ -2,7 +2,8 @@
 
 For the cached model of the config (``fusion=``, ``seed=`` and the rest, as a job would use it;
 nothing is trained here), per class: AP, AOE and AVE, and the error breakdown of
-``fusionlab.eval.errors`` (front/back flips, velocity sign, axis swap, scale), on
+``fusionlab.eval.errors`` (front/back flips, velocity sign, axis swap, scale, still against
+moving objects), on
 
 - ``val``: the val split, clean (what every job scores);
 - ``val_no_dt``: the same with every sweep's time offset set to 0 (what the LiDAR stream takes
@@ -21,13 +22,13 @@ from dataclasses import replace
 from pathlib import Path
 
 import hydra
-import numpy as np
 import torch
 from omegaconf import DictConfig
 
 from .data.batch import collate
 from .data.sample import Sample
 from .data.transforms import resize_images
+from .eval.errors import format_breakdown
 from .utils import CONFIG_DIR
 
 
@@ -55,25 +56,6 @@ def score(ctx, detector, keys: list[str], transform=None, batch_size: int = 4) -
     return evaluator(gt, pred)
 
 
-def table(name: str, metrics: dict) -> str:
-    """One Markdown table: a row per class with AP, AOE, AVE and the breakdown's figures."""
-    def f(v, digits=2):
-        return "–" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{digits}f}"
-
-    lines = [f"### {name}: mAP {metrics['mAP']:.4f}, NDS {metrics['NDS']:.4f}, "
-             f"mAOE {metrics['mAOE']:.3f}, mAVE {metrics['mAVE']:.3f}", "",
-             "| class | AP | AOE | AVE | matches | yaw flips | yaw < pi/8 | vel slope | vel err | "
-             "negated | swapped | zero |", "|---|" + "---:|" * 11]
-    for cls, row in metrics["per_class"].items():
-        e = metrics["errors"].get(cls, {})
-        lines.append(
-            f"| {cls} | {f(row['AP'], 3)} | {f(row.get('AOE'))} | {f(row.get('AVE'))} | {e.get('n', 0)} | "
-            f"{f(e.get('yaw_flip'))} | {f(e.get('yaw_good'))} | {f(e.get('vel_slope'))} | "
-            f"{f(e.get('vel_err'))} | {f(e.get('vel_err_negated'))} | {f(e.get('vel_err_swapped'))} | "
-            f"{f(e.get('vel_err_zero'))} |")
-    return "\n".join(lines)
-
-
 def diagnose(cfg: DictConfig, out_dir: Path) -> dict:
     from . import experiment
     from .corrupt import build_augment
@@ -99,7 +81,7 @@ def diagnose(cfg: DictConfig, out_dir: Path) -> dict:
                             for name, m in sets.items()}}
     (out_dir / "diagnose.json").write_text(json.dumps(out, indent=1, default=float))
     for name, m in sets.items():
-        print(table(name, m), end="\n\n")
+        print(format_breakdown(name, m), end="\n\n")
     return out
 
 

@@ -14,7 +14,7 @@ from fusionlab.data.batch import collate
 from fusionlab.data.sample import Boxes, Sample, Sweep
 from fusionlab.grid import BEVGrid
 from fusionlab.model import FUSION_STEPS, build_detector
-from fusionlab.model.head import ATTRIBUTES, MOVING_SPEED
+from fusionlab.model.head import ATTRIBUTES, MOVING_CHANNEL, MOVING_SPEED
 from fusionlab.model.lidar import PillarFeatureNet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -506,6 +506,43 @@ def test_velocity_unit_scales_only_the_velocity_output_and_round_trips():
     torch.testing.assert_close(r2[:, 8:10], 4.0 * r1[:, 8:10])
     with pytest.raises(ValueError, match="backbone.head.velocity_unit"):
         build("lidar_only", head={**head_cfg, "velocity_unit": 0.0})
+
+
+@pytest.mark.parametrize("separate", [False, True])
+def test_moving_gate_decodes_still_objects_at_zero_and_trains_velocity_on_movers_only(separate):
+    """With ``moving_gate`` the head has an 11th channel, the moving logit: its target is speed >
+    MOVING_SPEED, decoding zeroes the velocity where the logit is not above 0, and the velocity
+    loss ignores still objects (the gate's cross-entropy is theirs)."""
+    head_cfg = {**tiny_cfg()["head"], "moving_gate": True, "separate_regression": separate}
+    head = build("conv_se", head=head_cfg).head
+    boxes, labels = separated_boxes()
+    t = head.targets(boxes, labels)
+    speed = torch.hypot(t["reg"][:, 8], t["reg"][:, 9])
+    torch.testing.assert_close(t["moving"], speed > MOVING_SPEED)
+    assert t["moving"].any() and not t["moving"].all()
+    logits = torch.logit(t["heatmap"].clamp(1e-6, 1 - 1e-6))
+    reg = torch.zeros(2, 11, GRID.H * GRID.W)
+    reg[t["batch"], :10, t["cell"]] = t["reg"]
+    # the still objects' velocity channels hold a wrong speed the gate must hide
+    reg[t["batch"], 8, t["cell"]] = torch.where(t["moving"], t["reg"][:, 8], 3.0)
+    reg[t["batch"], MOVING_CHANNEL, t["cell"]] = torch.where(t["moving"], 5.0, -5.0)
+    reg = reg.view(2, 11, GRID.H, GRID.W)
+    for p, b in zip(head.decode_maps(logits, reg, score_threshold=0.5), boxes):
+        b = b[(b[:, 0].abs() < 32) & (b[:, 1].abs() < 32)].numpy()
+        still = np.hypot(b[:, 7], b[:, 8]) <= MOVING_SPEED
+        want = np.where(still[:, None], 0.0, b[:, 7:9])
+        np.testing.assert_allclose(p["velocity"][np.argsort(p["center"][:, 0])],
+                                   want[np.argsort(b[:, 0])], atol=1e-5)
+    perfect = head.loss_maps(logits, reg, t)
+    assert float(perfect["velocity"]) < 1e-6  # the still objects' wrong 3 m/s is not a loss
+    assert float(perfect["moving"]) < 0.01
+    flipped = reg.clone()
+    flipped[:, MOVING_CHANNEL] *= -1
+    assert float(head.loss_maps(logits, flipped, t)["moving"]) > 1.0
+    hm, out = head(torch.randn(2, head.in_channels, GRID.H, GRID.W))
+    assert out.shape[1] == 11
+    assert set(head.loss_maps(hm, out, t)) == {"heatmap", "offset", "z", "size", "yaw",
+                                               "velocity", "moving"}
 
 
 def test_separate_regression_gives_each_term_its_own_branch(batch):

@@ -5,6 +5,8 @@ the kind of error."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -258,6 +260,45 @@ def test_error_breakdown_names_flips_signs_swaps_and_shrinkage():
     car = error_breakdown(gt, pred, CLASSES)["car"]
     assert car["vel_slope"] == pytest.approx(0.3)
     assert car["vel_err"] < car["vel_err_zero"]
+
+
+def test_eval_cli_errors_breaks_down_a_saved_jobs_boxes(tmp_path, capsys):
+    """``python -m fusionlab.eval --errors`` adds the breakdown of saved boxes, printed and in
+    ``--out``, the same as the evaluator's."""
+    from fusionlab.eval.__main__ import main
+    from fusionlab.eval.io import save_boxes
+
+    gt, pred = _records(lambda y: y + np.pi, lambda v: 0.5 * v)
+    save_boxes(tmp_path / "gt.json.gz", gt)
+    save_boxes(tmp_path / "pred.json.gz", pred)
+    args = ["--gt", str(tmp_path / "gt.json.gz"), "--pred", str(tmp_path / "pred.json.gz"),
+            "--preset", "synthetic"]
+    assert main([*args, "--errors", "--out", str(tmp_path / "m.json")]) == 0
+    assert "still share" in capsys.readouterr().out
+    got = json.loads((tmp_path / "m.json").read_text())["errors"]["car"]
+    want = error_breakdown(gt, pred, CLASSES)["car"]
+    assert got["n"] == want["n"] and got["yaw_flip"] == 1.0
+    assert got["vel_slope"] == pytest.approx(0.5) and got["vel_err"] == pytest.approx(want["vel_err"])
+    assert main([*args, "--errors", "--kitti"]) == 2
+    assert "--errors" in capsys.readouterr().err
+
+
+def test_error_breakdown_separates_a_floor_on_still_objects_from_the_moving_error():
+    """A prediction right for moving objects and 0.5 m/s for still ones: the moving error is 0,
+    the still error and the still objects' median predicted speed 0.5."""
+    gt, pred = _records(lambda y: y, lambda v: v)
+    (key,) = gt
+    cars = np.flatnonzero(np.asarray(gt[key]["name"]) == "car")
+    still = cars[::2]
+    gt[key]["velocity"][still] = 0.0
+    pred[key]["velocity"] = gt[key]["velocity"].copy()
+    pred[key]["velocity"][still] = [0.3, 0.4]
+    car = error_breakdown(gt, pred, CLASSES)["car"]
+    assert car["still_share"] == pytest.approx(len(still) / len(cars))
+    assert car["vel_err_still"] == pytest.approx(0.5)
+    assert car["still_speed_median"] == pytest.approx(0.5)
+    assert car["vel_err_moving"] == pytest.approx(0.0, abs=1e-9)
+    assert car["vel_err"] == pytest.approx(0.5 * len(still) / len(cars))
 
 
 def test_dense_regression_rows_point_at_the_same_box_and_nearer_centre_wins():

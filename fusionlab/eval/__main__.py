@@ -1,6 +1,8 @@
 """``python -m fusionlab.eval --gt GT.json --pred PRED.json [--preset synthetic]``: print metrics.
 
 A job's saved ``gt.json.gz`` and ``predictions.json.gz`` are read as they are (gzip by the name).
+``--errors`` adds the kind of yaw and velocity errors per class (``fusionlab.eval.errors``: flips,
+sign, scale, still against moving objects), so a saved job can be diagnosed without its model.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import os
 import sys
 from pathlib import Path
 
+from .errors import error_breakdown, format_breakdown
 from .io import load_boxes
 from .nuscenes import PRESETS, evaluate, format_table, with_ranges
 
@@ -47,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="KITTI AP_R40/AP_R11 instead (boxes in the KITTI camera-frame fields)")
     ap.add_argument("--truncate", action="store_true",
                     help="keep the top max_boxes_per_sample predictions instead of failing")
+    ap.add_argument("--errors", action="store_true",
+                    help="also the yaw and velocity error breakdown per class (nuScenes-style only)")
     ap.add_argument("--out", help="also write the metrics as JSON here")
     args = ap.parse_args(argv)
     try:
@@ -56,8 +61,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.kitti:
             from .kitti import evaluate_kitti, format_kitti_table
 
-            if args.class_range:
-                raise ValueError("--class-range changes the nuScenes-style metrics, not --kitti")
+            if args.class_range or args.errors:
+                raise ValueError("--class-range and --errors are for the nuScenes-style metrics, "
+                                 "not --kitti")
             metrics = evaluate_kitti(gt, pred)
             text = format_kitti_table(metrics)
         else:
@@ -66,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
             config = with_ranges(PRESETS[args.preset], args.class_range)
             metrics = evaluate(gt, pred, config, truncate=args.truncate)
             text = format_table(metrics)
+            if args.errors:
+                metrics["errors"] = error_breakdown(gt, pred, list(config.classes),
+                                                    float(config.dist_th_tp))
+                text += "\n\n" + format_breakdown(args.pred, metrics)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

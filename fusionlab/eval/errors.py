@@ -12,7 +12,11 @@ ranges are not applied), and for each class:
   error (m/s) as predicted (``vel_err``), negated (``vel_err_negated``), with x/y swapped
   (``vel_err_swapped``) and if zero were predicted (``vel_err_zero``). A sign or axis defect shows
   as a much smaller error under that hypothesis; ``moving_opposite`` is the share of moving
-  objects (over 1 m/s) whose predicted velocity points backwards.
+  objects (over 1 m/s) whose predicted velocity points backwards;
+- ``vel_err_moving`` and ``vel_err_still``, the mean velocity error over moving objects and over
+  still ones (at most 0.2 m/s, the attributes' threshold), with ``still_share`` and
+  ``still_speed_median``, the median speed predicted for still objects: one regression serving
+  both can hold a floor of speed on every still object while it shrinks the moving ones.
 
 Inputs are the evaluator's per-sample dicts (``center``, ``yaw``, ``velocity``, ``name``, and
 ``score`` for predictions), as ``fusionlab.train.evaluation`` builds them.
@@ -23,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 MOVING = 1.0  # m/s: a labelled speed above this counts as moving for ``moving_opposite``
+STILL = 0.2  # m/s: a labelled speed at most this counts as still (model.head.MOVING_SPEED)
 
 
 def _matches(gt: dict, pred: dict, cls: str, dist: float) -> list[tuple[dict, int, dict, int]]:
@@ -73,7 +78,8 @@ def error_breakdown(gt: dict, pred: dict, classes: list[str], dist: float = 2.0)
             gv, pv = gv[ok], pv[ok]
             if len(gv):
                 denom = float((gv * gv).sum())
-                moving = np.linalg.norm(gv, axis=1) > MOVING
+                speed = np.linalg.norm(gv, axis=1)
+                moving, still = speed > MOVING, speed <= STILL
                 row.update(
                     n_velocity=int(len(gv)),
                     vel_slope=float((pv * gv).sum() / denom) if denom > 0 else None,
@@ -82,6 +88,33 @@ def error_breakdown(gt: dict, pred: dict, classes: list[str], dist: float = 2.0)
                     vel_err_zero=_mean_err(np.zeros_like(pv), gv),
                     moving_opposite=(float(np.mean((pv[moving] * gv[moving]).sum(1) < 0))
                                      if moving.any() else None),
+                    vel_err_moving=_mean_err(pv[moving], gv[moving]) if moving.any() else None,
+                    vel_err_still=_mean_err(pv[still], gv[still]) if still.any() else None,
+                    still_share=float(still.mean()),
+                    still_speed_median=(float(np.median(np.linalg.norm(pv[still], axis=1)))
+                                        if still.any() else None),
                 )
         out[cls] = row
     return out
+
+
+def format_breakdown(name: str, metrics: dict) -> str:
+    """One Markdown table: a row per class with AP, AOE, AVE and ``metrics["errors"]`` (this
+    module's breakdown) figures."""
+    def f(v, digits=2):
+        return "–" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{digits}f}"
+
+    lines = [f"### {name}: mAP {metrics['mAP']:.4f}, NDS {metrics['NDS']:.4f}, "
+             f"mAOE {metrics['mAOE']:.3f}, mAVE {metrics['mAVE']:.3f}", "",
+             "| class | AP | AOE | AVE | matches | yaw flips | yaw < pi/8 | vel slope | vel err | "
+             "negated | swapped | zero | still share | still err | still speed | moving err |",
+             "|---|" + "---:|" * 15]
+    for cls, row in metrics["per_class"].items():
+        e = metrics["errors"].get(cls, {})
+        lines.append(
+            f"| {cls} | {f(row['AP'], 3)} | {f(row.get('AOE'))} | {f(row.get('AVE'))} | {e.get('n', 0)} | "
+            f"{f(e.get('yaw_flip'))} | {f(e.get('yaw_good'))} | {f(e.get('vel_slope'))} | "
+            f"{f(e.get('vel_err'))} | {f(e.get('vel_err_negated'))} | {f(e.get('vel_err_swapped'))} | "
+            f"{f(e.get('vel_err_zero'))} | {f(e.get('still_share'))} | {f(e.get('vel_err_still'))} | "
+            f"{f(e.get('still_speed_median'))} | {f(e.get('vel_err_moving'))} |")
+    return "\n".join(lines)
