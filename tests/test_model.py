@@ -545,6 +545,20 @@ def test_moving_gate_decodes_still_objects_at_zero_and_trains_velocity_on_movers
                                                "velocity", "moving"}
 
 
+def test_moving_gate_trains_and_predicts_in_the_detector(batch):
+    """The whole detector with the gate: its loss term is in the total and reaches the weights,
+    and predictions come out with (B, 2) velocities."""
+    det = build("conv_se", head={**tiny_cfg()["head"], "moving_gate": True})
+    det.train()
+    losses = det(batch)
+    assert "moving" in losses and torch.isfinite(losses["moving"])
+    torch.testing.assert_close(losses["total"], sum(v for k, v in losses.items() if k != "total"))
+    losses["moving"].backward()
+    assert float(det.head.regression[-1].weight.grad[MOVING_CHANNEL].abs().sum()) > 0
+    preds = det.eval().predict(batch)
+    assert len(preds) == batch.size and preds[0]["velocity"].shape[1:] == (2,)
+
+
 def test_separate_regression_gives_each_term_its_own_branch(batch):
     """With ``separate_regression`` a term's loss trains its own branch and no other term's."""
     det = build("lidar_only", head={**tiny_cfg()["head"], "separate_regression": True})
