@@ -155,8 +155,8 @@ class CenterHead(nn.Module):
         # MOVING_SPEED, trained with binary cross-entropy; the velocity is regressed for moving
         # objects only and decoded as 0 where the gate says still. Without it one regression
         # serves a mixture of still objects (most parked cars and bicycles, standing people) and
-        # moving ones: it predicted 0.2-0.5 m/s for still objects of every class and shrank
-        # walkers' speeds towards the still ones' 0 (issue 13, README "Orientation and velocity").
+        # moving ones, and it predicted 0.15-0.5 m/s for still objects of every class, cones and
+        # barriers included (issue 13, README "Orientation and velocity").
         self.moving_gate = bool(moving_gate)
         self.reg_channels = REG_CHANNELS + int(self.moving_gate)
         self.weights = {**DEFAULT_WEIGHTS, **dict(weights or {})}
@@ -292,13 +292,13 @@ class CenterHead(nn.Module):
         )
         vel_ok = torch.isfinite(boxes[:, 7:9]).all(1)
         return {
-            "moving": vel_ok & (torch.hypot(reg[:, 8], reg[:, 9]) > MOVING_SPEED),
             "heatmap": heat,
             "batch": batch,
             "cell": iy * g.W + ix,
             "label": labels,
             "reg": reg,
             "vel_ok": vel_ok,
+            "moving": vel_ok & (torch.hypot(reg[:, 8], reg[:, 9]) > MOVING_SPEED),
         }
 
     def _heatmap(self, boxes, labels, batch, ix, iy, bsz: int, dev) -> torch.Tensor:
