@@ -57,13 +57,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.out:
             check_writable(Path(args.out))
+        if args.kitti and (args.class_range or args.errors):
+            raise ValueError("--class-range and --errors are for the nuScenes-style metrics, "
+                             "not --kitti")
         gt, pred = load_boxes(args.gt), load_boxes(args.pred)
         if args.kitti:
             from .kitti import evaluate_kitti, format_kitti_table
 
-            if args.class_range or args.errors:
-                raise ValueError("--class-range and --errors are for the nuScenes-style metrics, "
-                                 "not --kitti")
             metrics = evaluate_kitti(gt, pred)
             text = format_kitti_table(metrics)
         else:

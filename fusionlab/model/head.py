@@ -399,14 +399,15 @@ class CenterHead(nn.Module):
         flat = reg.float().permute(0, 2, 3, 1).reshape(bsz * h * wd, self.reg_channels)
         pred = flat[rows["batch"] * h * wd + rows["cell"]]  # (R, reg_channels)
         err = (pred[:, :REG_CHANNELS] - rows["reg"]).abs()
-        moving = rows["moving"].to(err.dtype)
         terms = {name: err[:, sl].sum(1) for name, sl in REG_SLICES.items()}
         v = REG_SLICES["velocity"]
-        terms["velocity"] = rows["vel_ok"].to(err.dtype) * F.smooth_l1_loss(
+        vel_ok = rows["vel_ok"].to(err.dtype)
+        terms["velocity"] = vel_ok * F.smooth_l1_loss(
             pred[:, v], rows["reg"][:, v], reduction="none", beta=VELOCITY_BETA).sum(1)
         if self.moving_gate:
+            moving = rows["moving"].to(err.dtype)
             terms["velocity"] = terms["velocity"] * moving  # still objects: the gate's alone
-            terms["moving"] = rows["vel_ok"].to(err.dtype) * F.binary_cross_entropy_with_logits(
+            terms["moving"] = vel_ok * F.binary_cross_entropy_with_logits(
                 pred[:, MOVING_CHANNEL], moving, reduction="none")
         for name, e in terms.items():
             # `+ 0 * reg.sum()` keeps the graph connected when a batch has no objects.
@@ -440,7 +441,7 @@ class CenterHead(nn.Module):
         peaks = heat * (F.max_pool2d(heat, 3, stride=1, padding=1) == heat)
         scores, idx = peaks.reshape(bsz, -1).topk(min(kmax, k * h * w), dim=1)
         label, cell = idx // (h * w), idx % (h * w)
-        c = reg.shape[1]
+        c = self.reg_channels
         r = reg.float().reshape(bsz, c, h * w).gather(2, cell.unsqueeze(1).expand(-1, c, -1))
         # (B, reg_channels, K)
         cx = ((cell % w).float() + r[:, 0]) * g.cell + g.x_min
