@@ -559,6 +559,28 @@ def test_moving_gate_trains_and_predicts_in_the_detector(batch):
     assert len(preds) == batch.size and preds[0]["velocity"].shape[1:] == (2,)
 
 
+def test_the_detector_reads_velocities_from_the_sweeps_only_with_lidar(batch):
+    """``backbone.point_velocity``: the LiDAR models' decoded boxes get the sweeps' velocities,
+    exactly as ``PointVelocity.refine`` gives them; camera_only keeps the head's."""
+    node = {"speeds": {"car": [16.0, 2.5]}, "min_score": 0.0, "gated": False}
+    det = build("lidar_only", point_velocity=node).eval()
+    plain = build("lidar_only").eval()
+    plain.load_state_dict(det.state_dict())
+    pts = batch.points
+    want = [
+        det.point_velocity.refine(pts[pts[:, 0] == i, 1:], p, CLASSES)
+        for i, p in enumerate(plain.predict(batch))
+    ]
+    got = det.predict(batch)
+    assert any((w["label"] == 0).any() for w in want)
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(g["velocity"], w["velocity"])
+    assert build("camera_only", point_velocity=node).point_velocity is None
+    cam = build("camera_only")
+    with pytest.raises(ValueError, match="point_velocity"):
+        type(det)(None, cam.camera, cam.fusion, cam.head, det.point_velocity)
+
+
 def test_separate_regression_gives_each_term_its_own_branch(batch):
     """With ``separate_regression`` a term's loss trains its own branch and no other term's."""
     det = build("lidar_only", head={**tiny_cfg()["head"], "separate_regression": True})

@@ -61,3 +61,25 @@ head:
   # the object moves, the velocity regressed for moving objects only and decoded as 0 where the
   # gate says still; false is CenterPoint's single velocity regression.
   moving_gate: true
+# The boxes' velocities read from the sweeps (not the paper's; issue 13, README "Orientation and
+# velocity"): each box's keyframe points matched against the earlier sweeps' by a vote over
+# velocities, in place of the head's; null keeps the head's. Decoding only: it trains nothing and
+# is not part of the model-cache key. speeds: per class, the vote's [along, across] range in m/s
+# around the box's heading (classes not listed keep the head's velocity); the nuScenes names
+# are listed too. Boxes scoring under min_score, decoded still by the gate, or with fewer than 3
+# points keep the head's velocity.
+point_velocity:
+  speeds:
+    car: [16.0, 2.5]
+    truck: [16.0, 2.5]
+    bus: [16.0, 2.5]
+    trailer: [16.0, 2.5]
+    construction_vehicle: [8.0, 2.5]
+    motorcycle: [12.0, 2.5]
+    bicycle: [10.0, 2.5]
+    pedestrian: [3.0, 3.0]
+  step: 0.2          # m/s, the vote's bins
+  tolerance: 0.15    # m: how far an earlier point may lie from a keyframe point's moved position
+  max_points: 64     # keyframe points per box that vote (4x as many earlier points per sweep)
+  min_score: 0.2
+  gated: true        # boxes the moving gate decodes as still keep 0

@@ -1,7 +1,7 @@
 """The detector and its parts; ``build_detector`` composes one from the config nodes.
 
 ``backbone_cfg`` is a node of ``conf/backbone/<size>.yaml`` (sections ``lidar``, ``camera``,
-``head``, plus ``bev_cell``, ``image_size``, ``channels_last``); the fusion step is a
+``head``, ``point_velocity``, plus ``bev_cell``, ``image_size``, ``channels_last``); the fusion step is a
 ``conf/fusion/<name>.yaml`` node (its class in ``_target_``) or a built-in name of ``FUSION_STEPS``.
 """
 
@@ -19,6 +19,7 @@ from .detector import Detector
 from .fusion import FUSION_STEPS, FusionStep, build_fusion
 from .head import CenterHead
 from .lidar import LidarStream
+from .point_velocity import PointVelocity
 
 __all__ = [
     "FUSION_STEPS",
@@ -121,7 +122,11 @@ def build_detector(
         fusion_step.name = name
     kw = _kwargs(CenterHead, cfg.get("head"), "backbone.head", ("in_channels", "grid", "classes"))
     head = CenterHead(fusion_step.out_channels, grid, list(classes), **kw)
-    model = Detector(lidar, camera, fusion_step, head)
+    point_velocity = None
+    if lidar is not None and cfg.get("point_velocity") is not None:  # camera_only keeps the head's
+        kw = _kwargs(PointVelocity, cfg["point_velocity"], "backbone.point_velocity", ())
+        point_velocity = PointVelocity(**kw)
+    model = Detector(lidar, camera, fusion_step, head, point_velocity)
     if cl:
         model = model.to(memory_format=torch.channels_last)
     return model

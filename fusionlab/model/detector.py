@@ -17,6 +17,7 @@ from .camera import CameraStream
 from .fusion import FusionStep
 from .head import CenterHead
 from .lidar import LidarStream
+from .point_velocity import PointVelocity
 
 
 class Detector(nn.Module):
@@ -24,6 +25,8 @@ class Detector(nn.Module):
 
     ``lidar`` is None for ``camera_only`` and ``camera`` is None for ``lidar_only``; a stream the
     fusion step does not read must not be passed (it would be trained for nothing).
+    ``point_velocity`` (decoding only, nothing to train) reads the boxes' velocities from the
+    sweeps; it needs the LiDAR stream, since a model without it must not read points.
     """
 
     def __init__(
@@ -32,6 +35,7 @@ class Detector(nn.Module):
         camera: CameraStream | None,
         fusion: FusionStep,
         head: CenterHead,
+        point_velocity: PointVelocity | None = None,
     ):
         super().__init__()
         name = fusion.name
@@ -62,6 +66,12 @@ class Detector(nn.Module):
         self.camera = camera
         self.fusion = fusion
         self.head = head
+        if point_velocity is not None and lidar is None:
+            raise ValueError(
+                f"fusion {name!r} reads no LiDAR, so backbone.point_velocity cannot read the sweeps; "
+                "set it to null"
+            )
+        self.point_velocity = point_velocity
         self.camera_frozen = False
 
     # ---------------------------------------------------------------- features
@@ -88,8 +98,17 @@ class Detector(nn.Module):
 
     @torch.no_grad()
     def predict(self, batch, **decode_kw) -> list[dict]:
-        """Boxes per sample (numpy dicts, ``CenterHead.decode_maps``); call ``.eval()`` first."""
-        return self.head.decode(self.bev_features(batch)["fused"], **decode_kw)
+        """Boxes per sample (numpy dicts, ``CenterHead.decode_maps``, their velocities from the
+        sweeps with ``point_velocity``); call ``.eval()`` first."""
+        preds = self.head.decode(self.bev_features(batch)["fused"], **decode_kw)
+        if self.point_velocity is None:
+            return preds
+        points = batch.points.float().cpu()
+        owner = points[:, 0].long()
+        return [
+            self.point_velocity.refine(points[owner == i, 1:], pred, self.head.classes)
+            for i, pred in enumerate(preds)
+        ]
 
     # ---------------------------------------------------------------- compilation
     def compile_parts(self, **compile_kw) -> list[str]:

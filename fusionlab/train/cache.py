@@ -39,6 +39,9 @@ STREAMS = ("lidar_only", "camera_only")  # the single-sensor models a fusion mod
 NOT_TRAINING_DATA_KEYS = (
     "num_workers", "progress", "verbose", "index_dir", "lidar_sensor", "depth", "val_during_training",
 )
+DECODING_ONLY_BACKBONE_KEYS = ("point_velocity",)
+"""Backbone keys that act after the network, on its decoded boxes: they train nothing, so a change
+reuses the trained model."""
 VAL_SPLIT_IN_KEY = 100
 """What every key holds for ``splits.val``, whatever the config asks: the val split trains nothing,
 and models trained while it was in the key (at its default, 100) keep their keys."""
@@ -81,8 +84,11 @@ def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -
         for k in ("lidar_pretrain_epochs", "camera_pretrain_epochs", "freeze_camera"):
             schedule.pop(k, None)
         schedule["epochs"] = own
+    backbone = OmegaConf.to_container(cfg.backbone, resolve=True)
+    for key in DECODING_ONLY_BACKBONE_KEYS:
+        backbone.pop(key, None)
     return {
-        "data": data, "backbone": OmegaConf.to_container(cfg.backbone, resolve=True), "fusion": fusion,
+        "data": data, "backbone": backbone, "fusion": fusion,
         "augment": aug, "schedule": schedule,
         "seed": int(cfg.seed), "precision": str(cfg.trainer.precision),
         "training_version": TRAINING_VERSION,
