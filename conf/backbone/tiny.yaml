@@ -28,3 +28,6 @@ head:
   min_overlap: 0.1
   max_detections: 50
   score_threshold: 0.05
+# The boxes' velocities from the sweeps (conf/backbone/small.yaml has the settings); null keeps the
+# head's, as the paper does.
+point_velocity: null
