@@ -166,20 +166,22 @@ class PointVelocity:
         ia = torch.round(d[..., 0] / lag / self.step).long() + a
         ic = torch.round(d[..., 1] / lag / self.step).long() + c
         ok &= (ia >= 0) & (ia < na) & (ic >= 0) & (ic < nc)
-        hit = torch.zeros(k * m, na * nc)
-        row = torch.arange(k * m).view(k, m, 1).expand_as(ia)
-        hit[row[ok], (ia * nc + ic)[ok]] = 1.0
+        rows = torch.arange(k * m).view(k, m, 1).expand_as(ia)[ok]
+        used, row = torch.unique(rows, return_inverse=True)  # only keyframe points with a hit
+        hit = torch.zeros(len(used), na * nc, dtype=torch.int16)  # int16: half of float's traffic
+        hit[row, (ia * nc + ic)[ok]] = 1
         # a point within the tolerance of the predicted position counts: widen each hit by it
         # (a box filter by running sums, whose cost does not grow with the width)
         r = max(1, int(round(self.tolerance / lag / self.step)))
-        hit = hit.view(k * m, na, nc)
+        hit = hit.view(len(used), na, nc)
         for dim in (1, 2):
-            run = F.pad(hit, (r + 1, r) if dim == 2 else (0, 0, r + 1, r)).cumsum(dim)
-            hit = (
-                run.narrow(dim, 2 * r + 1, hit.shape[dim]) - run.narrow(dim, 0, hit.shape[dim])
-                > 0.5
-            ).float()
-        return hit.view(k, m, na, nc).sum(1)
+            pad = (r + 1, r) if dim == 2 else (0, 0, r + 1, r)
+            run = F.pad(hit, pad).cumsum(dim, dtype=torch.int16)
+            n = hit.shape[dim]
+            hit = (run.narrow(dim, 2 * r + 1, n) - run.narrow(dim, 0, n) > 0).to(torch.int16)
+        votes = torch.zeros(k, na, nc)
+        votes.index_add_(0, used // m, hit.float())
+        return votes
 
     def _peak(self, score, lags):
         """(K,) bins along and across of each box's best velocity, and its vote: the centre of the
