@@ -2,7 +2,7 @@ hydra:
   run:
     dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:
-    dir: outputs/sweeps/v3_rob_c
+    dir: outputs/sweeps/v4_rob_ours_a
     subdir: ${hydra:job.num}_${hydra:job.override_dirname}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -115,17 +115,18 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=outputs/sweeps/v3_rob_c
+    - hydra.sweep.dir=outputs/sweeps/v4_rob_ours_a
     - hydra.mode=MULTIRUN
     task:
     - experiment=robustness_grid
     - seed=0
     - method=ours
+    - corruption=none,layers16,layers4,layers1
     - trainer.num_threads=1
   job:
     name: fusionlab
     chdir: false
-    override_dirname: experiment=robustness_grid,method=ours,seed=0,trainer.num_threads=1
+    override_dirname: corruption=none,layers16,layers4,layers1,experiment=robustness_grid,method=ours,seed=0,trainer.num_threads=1
     id: ???
     num: ???
     config_name: config
@@ -304,6 +305,37 @@ backbone:
     score_threshold: 0.05
     velocity_unit: 4.0
     moving_gate: true
+  point_velocity:
+    speeds:
+      car:
+      - 16.0
+      - 2.5
+      truck:
+      - 16.0
+      - 2.5
+      bus:
+      - 16.0
+      - 2.5
+      trailer:
+      - 16.0
+      - 2.5
+      construction_vehicle:
+      - 8.0
+      - 2.5
+      motorcycle:
+      - 12.0
+      - 2.5
+      bicycle:
+      - 10.0
+      - 2.5
+      pedestrian:
+      - 3.0
+      - 3.0
+    step: 0.2
+    tolerance: 0.15
+    max_points: 64
+    min_score: 0.2
+    gated: true
 fusion:
   _target_: fusionlab.model.fusion.Ours
   name: ours
