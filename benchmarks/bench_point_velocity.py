@@ -57,7 +57,8 @@ def main() -> None:
             errors.setdefault((names[i], "moving" if speed[i] > 1 else "still"), []).append(err[i])
     n = len(samples)
     print(f"{n} samples, {boxes / n:.1f} voting boxes per sample, {args.threads} thread(s)")
-    print(f"time: {1e3 * seconds / n:.1f} ms per sample, {1e3 * seconds / max(boxes, 1):.2f} ms per box")
+    per_box = 1e3 * seconds / max(boxes, 1)
+    print(f"time: {1e3 * seconds / n:.1f} ms per sample, {per_box:.2f} ms per box")
     print("| class | kind | boxes | median error (m/s) | mean error (m/s) |")
     print("|---|---|---:|---:|---:|")
     for (name, kind), e in sorted(errors.items()):

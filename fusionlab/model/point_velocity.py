@@ -34,9 +34,9 @@ class PointVelocity:
     around the box keyframe points are read, ``min_height`` how far (m) above the box's bottom
     (the ground's points match at any velocity along the road). ``max_points`` keyframe points
     per box vote (and 4x as many earlier points per sweep), drawn with a fixed seed so results
-    repeat. Boxes scoring under ``min_score`` keep the head's velocity (on the synthetic val split
-    mAVE is the same from 0 to 0.3, at a third of the cost), and so do, with ``gated``, the boxes
-    the head's moving gate decodes as still (0 m/s).
+    repeat. Boxes scoring under ``min_score`` keep the head's velocity (on 100 synthetic val
+    samples mAVE is the same within 0.002 from 0 to 0.3, at half the cost at 0.2), and so do,
+    with ``gated``, the boxes the head's moving gate decodes as still (0 m/s).
     """
 
     def __init__(
@@ -186,7 +186,8 @@ class PointVelocity:
     def _peak(self, score, lags):
         """(K,) bins along and across of each box's best velocity, and its vote: the centre of the
         bins near the best one within ``PLATEAU`` of its vote (a hit widened by the tolerance
-        makes a plateau whose centre is the velocity, where the plain argmax takes any bin of it)."""
+        makes a plateau whose centre is the velocity, where the plain argmax takes any bin of
+        it)."""
         flat = score.flatten(1).argmax(1)
         nc = score.shape[2]
         ia, ic = flat // nc, flat % nc
