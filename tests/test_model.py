@@ -560,21 +560,25 @@ def test_moving_gate_trains_and_predicts_in_the_detector(batch):
 
 
 def test_the_detector_reads_velocities_from_the_sweeps_only_with_lidar(batch):
-    """``backbone.point_velocity``: the LiDAR models' decoded boxes get the sweeps' velocities,
-    exactly as ``PointVelocity.refine`` gives them; camera_only keeps the head's."""
-    node = {"speeds": {"car": [16.0, 2.5]}, "min_score": 0.0, "gated": False}
+    """``backbone.point_velocity``: predict hands every sample's own points and decoded boxes to
+    ``PointVelocity.refine`` and returns what it gives; camera_only gets none."""
+    node = {"speeds": {"car": [16.0, 2.5]}, "min_score": 0.0}
     det = build("lidar_only", point_velocity=node).eval()
     plain = build("lidar_only").eval()
     plain.load_state_dict(det.state_dict())
-    pts = batch.points
-    want = [
-        det.point_velocity.refine(pts[pts[:, 0] == i, 1:], p, CLASSES)
-        for i, p in enumerate(plain.predict(batch))
-    ]
+    seen = []
+
+    def refine(points, pred, classes):
+        seen.append(points.clone())
+        return {**pred, "velocity": np.full_like(pred["velocity"], len(seen))}
+
+    det.point_velocity.refine = refine
     got = det.predict(batch)
-    assert any((w["label"] == 0).any() for w in want)
-    for g, w in zip(got, want):
-        np.testing.assert_array_equal(g["velocity"], w["velocity"])
+    pts = batch.points
+    for i, (g, h) in enumerate(zip(got, plain.predict(batch))):
+        torch.testing.assert_close(seen[i], pts[pts[:, 0] == i, 1:])
+        assert (g["velocity"] == i + 1).all()
+        np.testing.assert_array_equal(g["center"], h["center"])
     assert build("camera_only", point_velocity=node).point_velocity is None
     cam = build("camera_only")
     with pytest.raises(ValueError, match="point_velocity"):
