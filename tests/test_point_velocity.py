@@ -1,8 +1,11 @@
 """Velocities read from the sweeps (``fusionlab.model.point_velocity``): hand-made moving boxes
 are recovered, still and unlisted boxes keep what the head said, the world's moving vehicles
-are read at their labelled speed, and the detector applies it only where it reads LiDAR."""
+are read at their labelled speed, and the setting stays out of the model key (the detector's use
+of it: tests/test_model.py)."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +16,7 @@ from fusionlab.data.synthetic import SyntheticReader
 from fusionlab.model.point_velocity import PointVelocity
 from fusionlab.train.cache import model_key
 
+ROOT = Path(__file__).resolve().parents[1]
 SPEEDS = {"car": [16.0, 2.5], "pedestrian": [3.0, 3.0]}
 CLASSES = ["car", "pedestrian", "traffic_cone"]
 LAGS = (0.0, 0.225, 0.45)
@@ -104,7 +108,7 @@ def test_the_worlds_moving_vehicles_are_read_at_their_labelled_speed():
     points get their velocity from the sweeps within a few tenths of a m/s (median)."""
     reader = SyntheticReader()
     classes = reader.classes
-    node = yaml.safe_load(open("conf/backbone/small.yaml"))["point_velocity"]
+    node = yaml.safe_load((ROOT / "conf" / "backbone" / "small.yaml").read_text())["point_velocity"]
     pv = PointVelocity(**node)
     errors = []
     for i in range(12):

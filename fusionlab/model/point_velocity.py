@@ -35,7 +35,7 @@ class PointVelocity:
     (the ground's points match at any velocity along the road). ``max_points`` keyframe points
     per box vote (and 4x as many earlier points per sweep), drawn with a fixed seed so results
     repeat. Boxes scoring under ``min_score`` keep the head's velocity (on 100 synthetic val
-    samples mAVE is the same within 0.002 from 0 to 0.3, at half the cost at 0.2), and so do,
+    samples mAVE is the same within 0.002 at 0, 0.2 and 0.3, at half the cost at 0.2), and so do,
     with ``gated``, the boxes the head's moving gate decodes as still (0 m/s).
     """
 
@@ -96,36 +96,39 @@ class PointVelocity:
     # ---------------------------------------------------------------- the vote
     def vote(self, points, center, size, yaw, limits, chunk: int = 16):
         """(K, 2) velocities in the keyframe frame and (K,) whether each box had a vote (boxes in
-        chunks, which bounds the vote's memory)."""
+        chunks, which bounds the vote's memory). The points are split by sweep once here."""
         vel, ok = torch.zeros(len(center), 2), torch.zeros(len(center), dtype=torch.bool)
+        dt = points[:, 4]
+        key_dt = dt.min()
+        keyframe = points[dt <= key_dt + 1e-4]
+        earlier = [
+            (lag - float(key_dt), points[dt == lag])
+            for lag in torch.unique(dt[dt > key_dt + 1e-4]).tolist()
+        ]
+        if not earlier:  # a keyframe alone shows no motion
+            return vel, ok
         for lim in torch.unique(limits, dim=0):  # one grid per speed range: walkers' is small
             group = torch.nonzero((limits == lim).all(1)).squeeze(1)
             for part in group.split(chunk):
-                vel[part], ok[part] = self._vote(points, center[part], size[part], yaw[part], lim)
+                vel[part], ok[part] = self._vote(
+                    keyframe, earlier, center[part], size[part], yaw[part], lim
+                )
         return vel, ok
 
-    def _vote(self, points, center, size, yaw, limit):
-        """``vote`` for boxes sharing one speed range ``limit`` (along, across)."""
-        dt = points[:, 4]
-        key_dt = dt.min()
+    def _vote(self, keyframe, earlier, center, size, yaw, limit):
+        """``vote`` for boxes sharing one speed range ``limit`` (along, across); ``earlier`` holds
+        (lag in s, points) per earlier sweep."""
         gen = torch.Generator().manual_seed(0)
         half = size[:, :2] / 2 + self.margin
         bottom = center[:, 2] - size[:, 2] / 2 + self.min_height
-        new, new_ok = self._select(
-            points[dt <= key_dt + 1e-4], center, yaw, half, bottom, self.max_points, gen
-        )
+        new, new_ok = self._select(keyframe, center, yaw, half, bottom, self.max_points, gen)
         a, c = (int(math.ceil(float(v) / self.step - 1e-6)) for v in limit)  # bins each side of 0
         score = torch.zeros(len(center), 2 * a + 1, 2 * c + 1)
-        lags = [1.0]  # a keyframe alone: no vote (peak 0), any width will do
-        for lag in torch.unique(dt[dt > key_dt + 1e-4]).tolist():
-            lag_s = lag - float(key_dt)
-            lags.append(lag_s)
-            reach = half + limit * lag_s
-            old, old_ok = self._select(
-                points[dt == lag], center, yaw, reach, bottom, 4 * self.max_points, gen
-            )
-            score += self._sweep_votes(new, new_ok, old, old_ok, lag_s, a, c)
-        ia, ic, peak = self._peak(score, lags)
+        for lag, pts in earlier:
+            reach = half + limit * lag
+            old, old_ok = self._select(pts, center, yaw, reach, bottom, 4 * self.max_points, gen)
+            score += self._sweep_votes(new, new_ok, old, old_ok, lag, a, c)
+        ia, ic, peak = self._peak(score, min(lag for lag, _ in earlier))
         along = (ia - a) * self.step
         across = (ic - c) * self.step
         cy, sy = torch.cos(yaw), torch.sin(yaw)
@@ -183,7 +186,7 @@ class PointVelocity:
         votes.index_add_(0, used // m, hit.float())
         return votes
 
-    def _peak(self, score, lags):
+    def _peak(self, score, shortest_lag):
         """(K,) bins along and across of each box's best velocity, and its vote: the centre of the
         bins near the best one within ``PLATEAU`` of its vote (a hit widened by the tolerance
         makes a plateau whose centre is the velocity, where the plain argmax takes any bin of
@@ -192,7 +195,7 @@ class PointVelocity:
         nc = score.shape[2]
         ia, ic = flat // nc, flat % nc
         peak = score.flatten(1).gather(1, flat[:, None]).squeeze(1)
-        r = 2 * max(1, int(round(self.tolerance / min(lags) / self.step)))
+        r = 2 * max(1, int(round(self.tolerance / shortest_lag / self.step)))
         ga = torch.arange(score.shape[1])[None, :, None]
         gc = torch.arange(nc)[None, None, :]
         near = ((ga - ia[:, None, None]).abs() <= r) & ((gc - ic[:, None, None]).abs() <= r)
