@@ -109,6 +109,8 @@ class PointVelocity:
             return vel, ok
         for lim in torch.unique(limits, dim=0):  # one grid per speed range: walkers' is small
             group = torch.nonzero((limits == lim).all(1)).squeeze(1)
+            # neighbours in x share a chunk, so its points fall in a narrow strip (``_select``)
+            group = group[torch.argsort(center[group, 0], stable=True)]
             for part in group.split(chunk):
                 vel[part], ok[part] = self._vote(
                     keyframe, earlier, center[part], size[part], yaw[part], lim
@@ -139,20 +141,28 @@ class PointVelocity:
     @staticmethod
     def _select(pts, center, yaw, half, bottom, count, gen):
         """Up to ``count`` points per box within ``half`` (K, 2) of its centre along/across its
-        heading and above ``bottom``, in the box frame: (K, count, 3) and their validity."""
+        heading and above ``bottom``, in the box frame: (K, count, 3) and their validity. Each
+        point's draw key comes from ``gen`` over all of ``pts``, so which points a box keeps does
+        not depend on the other boxes of its chunk."""
         k = len(center)
+        keys = torch.rand(len(pts), generator=gen)
+        # only the points in the chunk's bounding square can lie in one of its boxes
+        radius = half.norm(dim=1)
+        lo = (center[:, :2] - radius[:, None]).amin(0)
+        hi = (center[:, :2] + radius[:, None]).amax(0)
+        near = ((pts[:, :2] >= lo) & (pts[:, :2] <= hi)).all(1)
+        pts, keys = pts[near], keys[near]
         if len(pts) == 0:
             return torch.zeros(k, count, 3), torch.zeros(k, count, dtype=torch.bool)
         d = pts[None, :, :2] - center[:, None, :2]
         cy, sy = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
         u = d[..., 0] * cy + d[..., 1] * sy
         w = -d[..., 0] * sy + d[..., 1] * cy
-        z = pts[None, :, 2].expand(k, -1)
-        mask = (u.abs() < half[:, :1]) & (w.abs() < half[:, 1:]) & (z > bottom[:, None])
-        keys = torch.rand(len(pts), generator=gen)
+        mask = (u.abs() < half[:, :1]) & (w.abs() < half[:, 1:]) & (pts[None, :, 2] > bottom[:, None])
         take = min(count, len(pts))
         order = torch.where(mask, keys[None], torch.full_like(u, -1.0)).topk(take, dim=1).indices
-        local = torch.stack([u, w, z], -1).gather(1, order[..., None].expand(-1, -1, 3))
+        z = pts[:, 2][order]
+        local = torch.stack([u.gather(1, order), w.gather(1, order), z], -1)
         ok = mask.gather(1, order)
         if take < count:
             local = F.pad(local, (0, 0, 0, count - take))
@@ -164,27 +174,28 @@ class PointVelocity:
         sweep explains at each velocity bin (each keyframe point counted once per bin)."""
         na, nc = 2 * a + 1, 2 * c + 1
         k, m = new.shape[:2]
-        d = new[:, :, None, :] - old[:, None, :, :]  # (K, M, 4M, 3): keyframe - earlier
-        ok = new_ok[:, :, None] & old_ok[:, None, :] & (d[..., 2].abs() < self.tolerance)
-        ia = torch.round(d[..., 0] / lag / self.step).long() + a
-        ic = torch.round(d[..., 1] / lag / self.step).long() + c
-        ok &= (ia >= 0) & (ia < na) & (ic >= 0) & (ic < nc)
-        rows = torch.arange(k * m).view(k, m, 1).expand_as(ia)[ok]
+        # pairs (box, keyframe point, earlier point) at about the same height, then their bins
+        dz = new[:, :, None, 2] - old[:, None, :, 2]
+        pair = torch.nonzero(new_ok[:, :, None] & old_ok[:, None, :] & (dz.abs() < self.tolerance))
+        box, kp, op = pair.unbind(1)
+        d = new[box, kp, :2] - old[box, op, :2]  # keyframe - earlier
+        ia = torch.round(d[:, 0] / lag / self.step).long() + a
+        ic = torch.round(d[:, 1] / lag / self.step).long() + c
+        inside = (ia >= 0) & (ia < na) & (ic >= 0) & (ic < nc)
+        rows, ia, ic = (box * m + kp)[inside], ia[inside], ic[inside]
         used, row = torch.unique(rows, return_inverse=True)  # only keyframe points with a hit
-        hit = torch.zeros(len(used), na * nc, dtype=torch.int16)  # int16: half of float's traffic
-        hit[row, (ia * nc + ic)[ok]] = 1
-        # a point within the tolerance of the predicted position counts: widen each hit by it
-        # (a box filter by running sums, whose cost does not grow with the width)
+        # a point within the tolerance of the predicted position counts: each hit marks every
+        # bin within r of it (marking twice is marking once, so a keyframe point counts once),
+        # on a grid padded by r so that no mark needs a bounds check
         r = max(1, int(round(self.tolerance / lag / self.step)))
-        hit = hit.view(len(used), na, nc)
-        for dim in (1, 2):
-            pad = (r + 1, r) if dim == 2 else (0, 0, r + 1, r)
-            run = F.pad(hit, pad).cumsum(dim, dtype=torch.int16)
-            n = hit.shape[dim]
-            hit = (run.narrow(dim, 2 * r + 1, n) - run.narrow(dim, 0, n) > 0).to(torch.int16)
-        votes = torch.zeros(k, na, nc)
-        votes.index_add_(0, used // m, hit.float())
-        return votes
+        pa, pc = na + 2 * r, nc + 2 * r
+        off = torch.arange(2 * r + 1)
+        cell = (row * pa + ia)[:, None, None] + off[:, None]  # (hits, 2r + 1, 1): padded rows
+        cell = cell * pc + (ic[:, None, None] + off)  # (hits, 2r + 1, 2r + 1): padded bins
+        hit = torch.zeros(len(used), pa, pc)
+        hit.view(-1)[cell.view(-1)] = 1.0
+        votes = torch.zeros(k, pa, pc).index_add_(0, used // m, hit)
+        return votes[:, r:r + na, r:r + nc]
 
     def _peak(self, score, shortest_lag):
         """(K,) bins along and across of each box's best velocity, and its vote: the centre of the
