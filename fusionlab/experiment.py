@@ -504,7 +504,7 @@ def _module(ctx: Context, detector, fusion: str, epochs: int, key: str, augment)
     """The module with what its checkpoint records: the cache key, the signature, the training config."""
     return build_module(ctx, detector, epochs, {
         "fusion": fusion, "cache_key": key, "signature": detector.signature(), "choices": choices_of(ctx.cfg),
-        "training_config": training_config(ctx.cfg, fusion, augment)})
+        "training_config": training_config(ctx.cfg, fusion, augment)}, noise=build_augment(augment))
 
 
 def train_model(ctx: Context, fusion: str, augment, out: Path, key: str, extra_callbacks=()) -> None:

@@ -14,6 +14,7 @@ import torch
 from fusionlab import experiment
 from fusionlab.corrupt import build_augment
 from fusionlab.data.datamodule import FusionDataModule
+from fusionlab.train.cache import model_key
 from fusionlab.train.callbacks import LastEpochNoise
 from fusionlab.train.schedule import lr_factor
 
@@ -96,6 +97,39 @@ def test_augmented_model_resumes_clean_checkpoint(compose_cfg, tmp_path):
     assert info["resumed_from"].endswith("before_final.ckpt")
     assert Path(info["resumed_from"]).parent == Path(clean["checkpoint"]).parent
     assert aug["checkpoint"] != clean["checkpoint"]
+
+
+def test_noisy_epochs_train_at_augment_lr(compose_cfg, tmp_path, monkeypatch):
+    """``augment.lr`` replaces the schedule's lr in the noisy epochs only; ``augment.lr: null``
+    keeps the model's cache key."""
+    cfg = compose_cfg("experiment=smoke", "fusion=lidar_only", "schedule.epochs=4", "schedule.pretrain=false",
+                      "schedule.warmup_epochs=0", "augment=last_epoch_noise", "augment.epochs=2", "augment.lr=5e-4")
+    ctx = experiment.make_context(cfg, tmp_path)
+    rec = LRRecorder()
+    monkeypatch.setattr(experiment, "SaveBeforeFinalEpoch", lambda path: rec)
+    experiment.train_model(ctx, "lidar_only", cfg.augment, tmp_path, "lr-test")
+    for epoch, expected in enumerate([1e-3, 1e-3, 5e-4, 5e-4]):  # the schedule's: 1e-3, 1e-3, 1e-4, 1e-5
+        assert rec.lrs[epoch] == pytest.approx([expected] * len(rec.lrs[epoch])), epoch
+    keys = {lr: model_key(compose_cfg("augment=last_epoch_noise", f"augment.lr={lr}"), "ours",
+                          compose_cfg("augment=last_epoch_noise", f"augment.lr={lr}").augment)
+            for lr in ("null", "1e-4")}
+    assert keys["null"] == model_key(compose_cfg("augment=last_epoch_noise"), "ours",
+                                     compose_cfg("augment=last_epoch_noise").augment) != keys["1e-4"]
+
+
+def test_resumed_noisy_epoch_starts_at_augment_lr(compose_cfg, tmp_path):
+    """The augmented variant resumes the clean model's checkpoint before its final epoch, whose
+    run had scheduled 1e-5 for the next step; with ``augment.lr`` every step of it takes that."""
+    base = ("experiment=smoke", "fusion=lidar_only", "schedule.epochs=3", "schedule.pretrain=false",
+            "schedule.warmup_epochs=0")
+    assert experiment.run(compose_cfg(*base), tmp_path / "a")["status"] == "ok"
+    cfg = compose_cfg(*base, "augment=last_epoch_noise", "augment.lr=2e-4")
+    ctx = experiment.make_context(cfg, tmp_path / "b")
+    rec = LRRecorder()
+    experiment.train_model(ctx, "lidar_only", cfg.augment, tmp_path / "b", "resume-test", extra_callbacks=[rec])
+    info = json.loads((tmp_path / "b" / "train.json").read_text())
+    assert info["resumed_from"].endswith("before_final.ckpt")
+    assert list(rec.lrs) == [2] and rec.lrs[2] == pytest.approx([2e-4] * len(rec.lrs[2]))
 
 
 def test_non_finite_loss_names_step_and_term(compose_cfg, tmp_path, monkeypatch):

@@ -38,7 +38,7 @@ LABEL_KEYS = {"label", "tex", "tick", "family", "severity", "clean_tick", "famil
 MISALIGN_KEYS = {"trans", "rot", "space"}
 BEAMS_KEYS = {"keep", "sensor"}
 POINTS_KEYS = {"keep"}
-AUGMENT_KEYS = {"name", "epochs", "misalign", "purpose", "label"}
+AUGMENT_KEYS = {"name", "epochs", "misalign", "purpose", "label", "lr"}
 
 
 def _plain(cfg: Any, where: str) -> dict:
@@ -261,12 +261,14 @@ class Augmentation:
 
     ``corruption`` is the noise itself (a misalignment-only Corruption whose purpose tag is the
     config's ``purpose``: with 'misalign' every training sample gets exactly the draws the
-    evaluation would make for it, as in the authors' code).
+    evaluation would make for it, as in the authors' code). ``lr``: the learning rate of the noisy
+    epochs in place of the schedule's (None: the schedule's, the paper's protocol).
     """
 
     name: str
     epochs: int
     corruption: Corruption
+    lr: float | None = None
 
     @property
     def is_identity(self) -> bool:
@@ -293,8 +295,12 @@ def validate_augment(cfg: Any, where: str = "augment") -> Augmentation:
     purpose = cfg.get("purpose", "misalign")
     if not isinstance(purpose, str) or not purpose:
         raise ValueError(f"{where}.purpose: expected a non-empty string, got {purpose!r}")
+    lr = cfg.get("lr")
+    if lr is not None and (isinstance(lr, bool) or not isinstance(lr, numbers.Real) or not lr > 0):
+        raise ValueError(f"{where}.lr: expected null or a learning rate > 0, got {lr!r}")
     spec = _misalign_spec(cfg, where, purpose)
-    return Augmentation(name, int(epochs), Corruption(name=f"augment:{name}", misalign=spec))
+    return Augmentation(name, int(epochs), Corruption(name=f"augment:{name}", misalign=spec),
+                        None if lr is None else float(lr))
 
 
 def build_augment(cfg: Any) -> Augmentation:

@@ -11,6 +11,7 @@ from pathlib import Path
 import lightning.pytorch as pl
 from omegaconf import DictConfig, OmegaConf
 
+from ..corrupt import Augmentation
 from ..data.cache import SampleCache
 from ..data.datamodule import FusionDataModule
 from ..data.transforms import GlobalAugmentation
@@ -53,10 +54,13 @@ def new_detector(ctx: Context, fusion: str):
     return build_detector(ctx.cfg.backbone, fusion_node(ctx.cfg, fusion), ctx.grid, ctx.classes)
 
 
-def build_module(ctx: Context, detector, epochs: int, hparams: dict) -> DetectorModule:
+def build_module(ctx: Context, detector, epochs: int, hparams: dict,
+                 noise: Augmentation | None = None) -> DetectorModule:
     """The LightningModule around ``detector`` with the job's schedule; ``hparams`` go into its
-    checkpoint (what the model is and the config that trained it)."""
+    checkpoint (what the model is and the config that trained it). ``noise`` with an ``lr`` sets
+    the learning rate of its noisy epochs."""
     s = ctx.cfg.schedule
+    final = None if noise is None or noise.is_identity or noise.lr is None else (noise.epochs, noise.lr)
     return DetectorModule(
         detector, ctx.classes, str(ctx.cfg.data.eval), lr=float(s.lr), betas=list(s.betas),
         weight_decay=float(s.weight_decay), epochs=epochs, milestones=list(s.milestones),
@@ -64,7 +68,7 @@ def build_module(ctx: Context, detector, epochs: int, hparams: dict) -> Detector
         channels_last=bool(ctx.cfg.trainer.get("channels_last", False)),
         compile=bool(ctx.cfg.trainer.get("compile", False)),
         evaluator=make_evaluator(str(ctx.cfg.data.eval), ctx.classes, ctx.reader),
-        hparams=hparams,
+        hparams=hparams, final_lr=final,
     )
 
 

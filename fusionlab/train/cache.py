@@ -76,6 +76,8 @@ def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -
             node["splits"]["val"] = VAL_SPLIT_IN_KEY
     aug = build_augment(augment)
     aug = "none" if aug.is_identity else asdict(aug)
+    if isinstance(aug, dict) and aug["lr"] is None:
+        del aug["lr"]  # the schedule's lr, as before the key existed: those models keep their keys
     schedule = OmegaConf.to_container(cfg.schedule, resolve=True)
     if fusion in STREAMS and schedule.get("pretrain"):
         # a pretrained stream depends on its own epoch count only, not on the other stream's,

@@ -27,7 +27,7 @@ class DetectorModule(pl.LightningModule):
     def __init__(self, detector: torch.nn.Module, classes: list[str], eval_preset: str, *, lr: float,
                  betas, weight_decay: float, epochs: int, milestones, gamma: float, warmup_epochs: float,
                  warmup_ratio: float, hparams: dict | None = None, channels_last: bool = False,
-                 compile: bool = False, evaluator=None):
+                 compile: bool = False, evaluator=None, final_lr: tuple[int, float] | None = None):
         super().__init__()
         self.detector = detector
         self.classes, self.eval_preset = list(classes), eval_preset
@@ -35,7 +35,7 @@ class DetectorModule(pl.LightningModule):
         self.evaluator = evaluator if evaluator is not None else make_evaluator(eval_preset, self.classes)
         self.opt = dict(lr=lr, betas=tuple(betas), weight_decay=weight_decay, epochs=epochs,
                         milestones=list(milestones), gamma=gamma, warmup_epochs=warmup_epochs,
-                        warmup_ratio=warmup_ratio)
+                        warmup_ratio=warmup_ratio, final_lr=final_lr)
         self.channels_last = channels_last
         self.compile_detector = bool(compile)
         self.compiled: list[str] = []
@@ -53,6 +53,14 @@ class DetectorModule(pl.LightningModule):
             self.compiled = self.detector.compile_parts()
 
     # -- training --------------------------------------------------------------------------
+    def on_train_start(self) -> None:
+        """Set each group's lr from this module's schedule at the step the fit starts from: a fit
+        resumed from a checkpoint would otherwise take its first step at the lr the checkpoint's
+        run had scheduled for it (another ``augment.lr``'s, say). A no-op for a fresh fit."""
+        sched = self.lr_schedulers()
+        for group, base, fn in zip(self.trainer.optimizers[0].param_groups, sched.base_lrs, sched.lr_lambdas):
+            group["lr"] = base * fn(sched.last_epoch)
+
     def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
         losses = self.detector(batch)
         for name, value in losses.items():
@@ -76,7 +84,8 @@ class DetectorModule(pl.LightningModule):
         steps_per_epoch = max(1, math.ceil(total / max_epochs))
         warmup = int(round(o["warmup_epochs"] * steps_per_epoch))
         sched = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: lr_factor(
-            step, steps_per_epoch, max_epochs, o["milestones"], o["gamma"], warmup, o["warmup_ratio"]))
+            step, steps_per_epoch, max_epochs, o["milestones"], o["gamma"], warmup, o["warmup_ratio"],
+            None if o["final_lr"] is None else (o["final_lr"][0], o["final_lr"][1] / o["lr"])))
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
     # -- evaluation ------------------------------------------------------------------------
