@@ -10,6 +10,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from .ablation import ABLATIONS
 from .document import write_results
 from .report import write_report
 from .rescore import RESAMPLES, cell_bootstrap, metric_config, rescore
@@ -46,6 +47,9 @@ def _results_args(sub) -> None:
                    help="experiment=robustness_grid sweep directories (Tables I and IV)")
     p.add_argument("--suite", nargs="+", type=Path, default=[], metavar="SWEEP_DIR",
                    help="experiment=corruption_suite sweep directories (robustness scores)")
+    p.add_argument("--ablation", nargs="+", action="append", default=[], metavar=("NAME", "SWEEP_DIR"),
+                   help=f"an ablation's sweeps, repeatable: NAME ({', '.join(ABLATIONS)}) then its "
+                        "sweep directories; the misalignment sweeps give its reference rows")
     p.add_argument("--baseline", default=DEFAULT_BASELINE,
                    help="the suite's baseline for RRA and CE (default: %(default)s)")
     p.add_argument("--out", type=Path, default=Path("docs/results.md"),
@@ -94,10 +98,22 @@ def _results_command(args) -> str:
                        ("--suite", args.suite)):
         if dirs:
             words += [flag] + [str(d) for d in dirs]
+    for name, *dirs in args.ablation:
+        words += ["--ablation", name, *dirs]
     if args.suite and args.baseline != DEFAULT_BASELINE:
         words += ["--baseline", args.baseline]
     words += ["--out", str(args.out)] + (["--img-dir", str(args.img_dir)] if args.img_dir else [])
     return shlex.join(words + (["--bootstrap", str(args.bootstrap)] if args.bootstrap != RESAMPLES else []))
+
+
+def _ablations(given: list[list[str]]) -> dict[str, list[Path]]:
+    """``--ablation NAME DIR...`` (repeatable) -> name -> its directories, pooled per name."""
+    out: dict[str, list[Path]] = {}
+    for name, *dirs in given:
+        if not dirs:
+            raise ValueError(f"--ablation {name}: give its sweep directories after the name")
+        out.setdefault(name, []).extend(Path(d) for d in dirs)
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -117,7 +133,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             path = write_results(args.misalignment, args.robustness, args.out, args.img_dir,
                                  command=_results_command(args), resamples=args.bootstrap,
-                                 suite=args.suite, baseline=args.baseline)
+                                 suite=args.suite, baseline=args.baseline,
+                                 ablations=_ablations(args.ablation))
             print(f"wrote {path}")
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

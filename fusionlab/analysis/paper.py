@@ -8,9 +8,9 @@ each misalignment, (mAP_c - mAP_clean) / mAP_clean, is what the study reproduces
 from __future__ import annotations
 
 from ..eval.nuscenes import RANGE_BANDS
-from .claims import AUGMENTED, Grid
+from .claims import AUGMENTED, ONE_SEED_CLAIM_MARGIN, Grid
 from .labels import CLEAN
-from .stats import sample_std
+from .stats import compare, sample_std
 from .sweep import range_key
 
 MISALIGNMENTS = ("trans10", "trans100", "rot1", "rot3", "trans10_rot1")
@@ -37,14 +37,20 @@ def paper_drop(fusion: str, augment: str, corruption: str) -> float | None:
     return 100.0 * (value - clean) / clean
 
 
+def seed_drops(grid: Grid, fusion: str, augment: str, corruption: str,
+               key: str = "mAP") -> dict:
+    """seed -> this grid's relative change of ``key`` in % (seeds with both cells finished)."""
+    method = grid.method(fusion, augment)
+    if method is None:
+        return {}
+    clean, cell = grid.per_seed(method, CLEAN, key), grid.per_seed(method, corruption, key)
+    return {s: 100.0 * (cell[s] - clean[s]) / clean[s] for s in clean if s in cell and clean[s]}
+
+
 def grid_drops(grid: Grid, fusion: str, augment: str, corruption: str,
                key: str = "mAP") -> list[float]:
     """Per seed, this grid's relative drop of ``key`` in % (seeds with both cells finished)."""
-    method = grid.method(fusion, augment)
-    if method is None:
-        return []
-    clean, cell = grid.per_seed(method, CLEAN, key), grid.per_seed(method, corruption, key)
-    return [100.0 * (cell[s] - clean[s]) / clean[s] for s in clean if s in cell and clean[s]]
+    return list(seed_drops(grid, fusion, augment, corruption, key).values())
 
 
 def _mean_std(values: list[float], fmt: str = "+.1f") -> str:
@@ -77,6 +83,7 @@ def table_iii_section(mis: Grid | None) -> list[str]:
 
 
 RANGE_CORRUPTIONS = ("rot3", "trans100")
+GROWS = {1: "grows with range", -1: "shrinks with range", 0: "undecided"}
 RANGE_METHODS = (("conv_se", "none"), ("ours", "none"), ("ours", AUGMENTED))
 
 
@@ -109,5 +116,15 @@ def range_section(mis: Grid | None) -> list[str]:
             drops = [_mean_std(grid_drops(mis, fusion, augment, c, key)) for c in RANGE_CORRUPTIONS]
             out.append(f"| {mis.label(method)} | {band} | {_mean_std(clean, '.2f')} | "
                        + " | ".join(drops) + " |")
+    near, far = range_key(bands[0]), range_key(bands[-1])
+    out += ["", f"Does the cost grow with range? Per seed, the change in the nearest band ({bands[0]}) "
+            f"minus the farthest ({bands[-1]}), in points of %: > 0 when the far band loses more.", ""]
+    for fusion, augment in RANGE_METHODS:
+        method = mis.method(fusion, augment)
+        for c in RANGE_CORRUPTIONS if method is not None else ():
+            comp = compare(seed_drops(mis, fusion, augment, c, near), seed_drops(mis, fusion, augment, c, far),
+                           ONE_SEED_CLAIM_MARGIN)
+            word = GROWS[comp.side]
+            out.append(f"- {mis.label(method)}, {c}: {comp.margin:+.2f} ({comp.test}): **{word}**")
     out.append("")
     return out

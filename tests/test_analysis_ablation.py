@@ -1,0 +1,116 @@
+"""The issue-18 ablation sections on hand-made sweeps: variants told apart by their records'
+config, each against its reference row by seed, and the range check of the misalignment grid."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from test_analysis_results import good_world, make_sweep
+
+from fusionlab.analysis import claims as judge
+from fusionlab.analysis.ablation import ABLATIONS, ablation_section
+from fusionlab.analysis.cli import main as analysis_main
+
+AUG = {"name": "last_epoch_noise", "epochs": 1, "lr": None, "misalign": {"trans": 0.1, "rot": 1.0}}
+SEED_OFFSETS = (-0.5, 0.0, 0.5)
+
+
+def reference_sweeps(tmp: Path) -> list[Path]:
+    """The misalignment grid at seeds 0-2: ours keeps 92.5 % at rot3, conv_se 85 %."""
+    w = good_world()["misalignment"]
+    return [make_sweep(tmp / f"mis{s}", "misalignment", w, s, off) for s, off in enumerate(SEED_OFFSETS)]
+
+
+def ablation_sweep(root: Path, method: str, config: dict, maps: dict[str, float], seeds=(0, 1, 2),
+                   noise: dict | None = None) -> Path:
+    """One variant's jobs at clean, rot3 and trans100; ``noise[seed]`` adds points to its rot3."""
+    root.mkdir(parents=True)
+    (root / "multirun.yaml").write_text(json.dumps({"hydra": {"overrides": {"task": [f"method={method}"]}}}))
+    fusion, augment = (method[:-4], "last_epoch_noise") if method.endswith("_aug") else (method, "none")
+    for seed in seeds:
+        for corruption, value in maps.items():
+            job = root / f"{seed}_{corruption}"
+            (job / ".hydra").mkdir(parents=True)
+            (job / ".hydra" / "overrides.yaml").write_text(
+                f"- method={method}\n- corruption={corruption}\n- seed={seed}\n")
+            extra = (noise or {}).get(seed, 0.0) if corruption == "rot3" else 0.0
+            mAP = (value + SEED_OFFSETS[seed] + extra) / 100
+            (job / "metrics.json").write_text(json.dumps({
+                "status": "ok", "git_commit": "abc123", "config": config, "metrics": {"mAP": mAP, "NDS": mAP},
+                "choices": {"data": "synthetic", "backbone": "small", "fusion": fusion,
+                            "corruption": corruption, "augment": augment, "seed": seed}}))
+    return root
+
+
+def test_a_variant_that_keeps_more_is_more_robust_and_defaults_are_not_labelled(tmp_path):
+    ref = judge.load_grid("misalignment", reference_sweeps(tmp_path))
+    ours = good_world()["misalignment"]
+    clean = ours[("ours", "none")]
+    # noise in 3 epochs: the same clean mAP, half ours' loss at both cells; a larger lr: worse
+    three = ablation_sweep(tmp_path / "e3", "ours_aug", {"augment": {**AUG, "epochs": 3}},
+                           {"none": clean, "rot3": clean * (1 - 0.0375), "trans100": clean * (1 - 0.05)})
+    lr = ablation_sweep(tmp_path / "lr", "ours_aug", {"augment": {**AUG, "lr": 1e-4}},
+                        {"none": clean, "rot3": clean * (1 - 0.2), "trans100": clean * (1 - 0.15)})
+    text = "\n".join(ablation_section(ABLATIONS["augmentation"],
+                                      judge.load_grid("ablation augmentation", [three, lr]), ref))
+    assert "| ours + aug (augment.epochs=3) | " in text and "| ours + aug (augment.lr=0.0001) | " in text
+    assert "| ours + aug | " in text  # the grid's own ours + aug: every key at its default
+    assert "ours + aug (augment.epochs=3) vs ours, rot3:" in text
+    lines = {line.split(":")[0]: line for line in text.splitlines() if line.startswith("- ")}
+    assert lines["- ours + aug (augment.epochs=3) vs ours, rot3"].endswith("**more robust**")
+    assert lines["- ours + aug (augment.lr=0.0001) vs ours, trans100"].endswith("**less robust**")
+    assert "paired over 3 seeds" in lines["- ours + aug (augment.epochs=3) vs ours, rot3"]
+    answer = next(line for line in text.splitlines() if line.startswith("**Answer**"))
+    assert "at both rot3 and trans100: ours + aug, ours + aug (augment.epochs=3);" in answer
+    assert "less robust in at least one: ours + aug (augment.lr=0.0001)" in answer
+
+
+def test_seed_noise_the_pairs_do_not_cancel_leaves_it_undecided(tmp_path):
+    ref = judge.load_grid("misalignment", reference_sweeps(tmp_path))
+    clean = good_world()["misalignment"][("conv_se", "none")]
+    unfrozen = ablation_sweep(tmp_path / "uf", "conv_se", {"schedule": {"freeze_camera": False}},
+                              {"none": clean, "rot3": clean * (1 - 0.14), "trans100": clean * (1 - 0.2)},
+                              noise={0: -6.0, 1: 5.0, 2: -1.0})
+    text = "\n".join(ablation_section(ABLATIONS["frozen_camera"],
+                                      judge.load_grid("ablation frozen_camera", [unfrozen]), ref))
+    line = next(x for x in text.splitlines() if x.startswith("- conv_se (schedule.freeze_camera=False) vs conv_se, rot3"))
+    assert line.endswith("**undecided**")
+    assert "ours + aug" not in text  # the frozen-camera ablation compares plain steps only
+    assert "no variant is decisively more robust" in text
+
+
+def test_document_has_each_ablation_section_and_the_cli_takes_them(tmp_path):
+    mis = reference_sweeps(tmp_path)
+    clean = good_world()["misalignment"][("ours", "none")]
+    three = ablation_sweep(tmp_path / "e3", "ours_aug", {"augment": {**AUG, "epochs": 3}},
+                           {"none": clean, "rot3": clean, "trans100": clean})
+    out = tmp_path / "docs" / "results.md"
+    assert analysis_main(["results", "--misalignment", *map(str, mis), "--ablation", "augmentation",
+                          str(three), "--out", str(out), "--bootstrap", "0"]) == 0
+    text = out.read_text()
+    assert "## Ablation: the last-epoch augmentation" in text and "--ablation augmentation" in text
+    assert "## Ablation: the frozen camera" in text and "No sweep of this ablation was given" in text
+    assert analysis_main(["results", "--misalignment", str(mis[0]), "--ablation", "nonesuch", str(three),
+                          "--out", str(out)]) == 2
+
+
+def test_range_check_pairs_the_bands_by_seed(tmp_path):
+    """rot3 costs the far band 4 points more than the near one at every seed: it grows with range."""
+    from fusionlab.analysis.paper import range_section
+
+    roots = reference_sweeps(tmp_path)
+    for seed, root in enumerate(roots):
+        for job in root.iterdir():
+            if not (job / "metrics.json").is_file():
+                continue
+            doc = json.loads((job / "metrics.json").read_text())
+            rot3 = doc["choices"]["corruption"] == "rot3"
+            doc["metrics"]["by_range"] = {
+                band: {"mAP": (50 - (loss + 0.3 * seed if rot3 else 0.0)) / 100.0}
+                for band, loss in (("0-10m", 1), ("10-20m", 2), ("20m+", 5))}
+            (job / "metrics.json").write_text(json.dumps(doc))
+    text = "\n".join(range_section(judge.load_grid("misalignment", roots)))
+    line = next(x for x in text.splitlines() if x.startswith("- conv_se, rot3"))
+    assert "paired over 3 seeds" in line and line.endswith("**grows with range**")
+    assert next(x for x in text.splitlines() if x.startswith("- conv_se, trans100")).endswith("**undecided**")
