@@ -53,7 +53,7 @@ def test_a_variant_that_keeps_more_is_more_robust_and_defaults_are_not_labelled(
     lr = ablation_sweep(tmp_path / "lr", "ours_aug", {"augment": {**AUG, "lr": 1e-4}},
                         {"none": clean, "rot3": clean * (1 - 0.2), "trans100": clean * (1 - 0.15)})
     text = "\n".join(ablation_section(ABLATIONS["augmentation"],
-                                      judge.load_grid("ablation augmentation", [three, lr]), ref))
+                                      judge.load_grid("ablation augmentation", [three, lr]), [ref]))
     assert "| ours + aug (augment.epochs=3) | " in text and "| ours + aug (augment.lr=0.0001) | " in text
     assert "| ours + aug | " in text  # the grid's own ours + aug: every key at its default
     assert "ours + aug (augment.epochs=3) vs ours, rot3:" in text
@@ -73,11 +73,40 @@ def test_seed_noise_the_pairs_do_not_cancel_leaves_it_undecided(tmp_path):
                               {"none": clean, "rot3": clean * (1 - 0.14), "trans100": clean * (1 - 0.2)},
                               noise={0: -6.0, 1: 5.0, 2: -1.0})
     text = "\n".join(ablation_section(ABLATIONS["frozen_camera"],
-                                      judge.load_grid("ablation frozen_camera", [unfrozen]), ref))
+                                      judge.load_grid("ablation frozen_camera", [unfrozen]), [ref]))
     line = next(x for x in text.splitlines() if x.startswith("- conv_se (schedule.freeze_camera=False) vs conv_se, rot3"))
     assert line.endswith("**undecided**")
     assert "ours + aug" not in text  # the frozen-camera ablation compares plain steps only
     assert "no variant is decisively more robust" in text
+
+
+def test_precision_check_asks_every_cell_to_stay_within_the_seed_noise(tmp_path):
+    """fp32 from the grids (seed std 0.5 points everywhere); bf16 within 0.2 of it, but at
+    conv_se's layers4 2 points above: that cell differs, the others are equal."""
+    w = good_world()
+    refs = [judge.load_grid(kind, [make_sweep(tmp_path / f"{kind}{s}", kind, w[kind], s, off)
+                                   for s, off in enumerate(SEED_OFFSETS)])
+            for kind in ("misalignment", "robustness")]
+    bf16 = {"trainer": {"precision": "bf16-mixed"}}
+    sweeps = []
+    for fusion in ("lidar_only", "conv_se"):
+        kind = "robustness"
+        maps = {c: w[kind][(fusion, c)] + 0.2 for c in ("none", "layers4")}
+        maps["rot3"] = w["misalignment"].get((fusion, "rot3"), maps["none"]) + 0.2
+        if fusion == "conv_se":
+            maps["layers4"] += 1.8
+        sweeps.append(ablation_sweep(tmp_path / f"bf16_{fusion}", fusion, bf16, maps))
+    text = "\n".join(ablation_section(ABLATIONS["precision"],
+                                      judge.load_grid("ablation precision", sweeps), refs))
+    lines = {line.split(":")[0]: line for line in text.splitlines() if line.startswith("- ")}
+    assert lines["- conv_se (trainer.precision=bf16-mixed) vs conv_se, none"].endswith(
+        "seed noise 0.50: **equal within the seed noise**")
+    assert lines["- conv_se (trainer.precision=bf16-mixed) vs conv_se, layers4"].endswith(
+        "**differs by more than the seed noise**")
+    assert "- lidar_only (trainer.precision=bf16-mixed) vs lidar_only, rot3" not in lines  # no fp32 rot3 cell
+    answer = next(line for line in text.splitlines() if line.startswith("**Answer**"))
+    assert "not equal: conv_se (trainer.precision=bf16-mixed) at layers4" in answer
+    assert "drop %" not in text  # an equality check shows mAP only
 
 
 def test_document_has_each_ablation_section_and_the_cli_takes_them(tmp_path):

@@ -1,10 +1,11 @@
-"""The issue-18 ablations: training variants of a fusion step, each compared with its reference
-row by seed at the clean, rot3 and trans100 cells (does the variant keep more of its mAP?).
+"""Training variants of a model, each compared with its reference row by seed: issue 18's
+ablations (does the variant keep more of its mAP at rot3 and trans100?) and issue 16's precision
+check (is bf16's mAP that of fp32 within the seed noise?).
 
 A variant is told apart by the values its jobs' records hold for the ablation's config keys
 (``augment.epochs=3``), not by the sweep's overrides, so one ablation pools sweeps launched in
-any way, and the misalignment grid's sweeps supply the reference rows (ours, ours + aug,
-conv_se with the camera frozen) without being run again.
+any way, and the grids' sweeps supply the reference rows (ours, ours + aug, conv_se with the
+camera frozen, every fp32 cell) without being run again.
 """
 
 from __future__ import annotations
@@ -20,10 +21,15 @@ from .stats import Comparison, compare, sample_std
 from .sweep import finite
 
 CELLS = (CLEAN, "rot3", "trans100")
-CORRUPTED = CELLS[1:]
 ONE_SEED_MARGIN = 1.0
 """Unpaired cells of one seed each: points (or points of relative drop) a difference must reach."""
+ROBUSTNESS, EQUALITY = "robustness", "equality"
+"""What an ablation asks: whether a variant drops less under a corruption than its reference
+(paired rule on the relative drops), or whether its mAP equals the reference's in every cell
+within the between-seed noise (the reference cell's seed std)."""
 ROBUST_WORDS = {REPRODUCED: "more robust", NOT_REPRODUCED: "less robust", UNCLEAR: "undecided"}
+EQUAL, DIFFERS = "equal within the seed noise", "differs by more than the seed noise"
+NO_NOISE = "undecided (one seed: no seed noise to compare with)"
 
 
 @dataclass(frozen=True)
@@ -40,6 +46,9 @@ class Ablation:
     fusions: tuple[str, ...]
     augments: tuple[str, ...] | None = None
     command: str = ""
+    cells: tuple[str, ...] = CELLS
+    """The clean cell first, then the corrupted ones."""
+    test: str = ROBUSTNESS
 
 
 ABLATIONS = {
@@ -62,6 +71,18 @@ ABLATIONS = {
         defaults=(("schedule.freeze_camera", True),), fusions=("conv_se", "ours"), augments=NO_AUGMENT,
         command=("python -m fusionlab -m method=conv_se,ours schedule.freeze_camera=false "
                  "corruption=none,rot3,trans100 seed=0,1,2"),
+    ),
+    "precision": Ablation(
+        "precision", "bf16 against fp32 (issue 16)",
+        "Does training and evaluating in bf16 autocast (trainer.precision=bf16-mixed) give fp32's "
+        "mAP? The default moves to bf16 only if no paired difference exceeds the between-seed "
+        "noise (the fp32 cell's std over seeds).",
+        defaults=(("trainer.precision", "32-true"),),
+        fusions=("lidar_only", "camera_only", "conv_se", "ours"), augments=NO_AUGMENT,
+        cells=(CLEAN, "rot3", "layers4"), test=EQUALITY,
+        command=("python -m fusionlab -m method=lidar_only,camera_only,conv_se,ours "
+                 "corruption=none,rot3,layers4 seed=0,1,2 trainer.precision=bf16-mixed, and the "
+                 "same without the precision for fp32 seeds the grids lack"),
     ),
 }
 
@@ -117,7 +138,7 @@ def per_seed(rows: Sequence[Mapping], ablation: Ablation) -> dict[Variant, dict[
     out: dict[Variant, dict[str, dict[Any, float]]] = {}
     for r in rows:
         cell = str(r.get("corruption"))
-        if (str(r.get("fusion")) not in ablation.fusions or cell not in CELLS or r["status"] != "ok"
+        if (str(r.get("fusion")) not in ablation.fusions or cell not in ablation.cells or r["status"] != "ok"
                 or not finite(r.get("mAP"))
                 or (ablation.augments is not None and str(r.get("augment")) not in ablation.augments)):
             continue
@@ -146,33 +167,49 @@ def _decide(c: Comparison) -> str:
 
 @dataclass(frozen=True)
 class Finding:
-    """A variant against its reference at one corrupted cell."""
+    """A variant against its reference at one cell."""
 
     variant: Variant
     reference: Variant
     corruption: str
+    test: str
     mAP: Comparison
     """variant − reference mAP at the cell, points."""
-    drop: Comparison
-    """reference's relative drop − the variant's, points of %: > 0 = the variant keeps more."""
+    noise: float
+    """The reference cell's std over seeds, points (nan below 2 seeds)."""
+    drop: Comparison | None = None
+    """reference's relative drop − the variant's, points of %: > 0 = the variant keeps more
+    (corrupted cells only)."""
 
     @property
     def verdict(self) -> str:
-        return _decide(self.drop)
+        if self.test == ROBUSTNESS:
+            return ROBUST_WORDS[_decide(self.drop)]
+        if not math.isfinite(self.noise) or self.mAP.n < 1:
+            return NO_NOISE
+        return EQUAL if abs(self.mAP.margin) <= self.noise else DIFFERS
 
 
-def findings(table: Mapping[Variant, Mapping[str, Mapping[Any, float]]]) -> list[Finding]:
-    """Every variant against the reference row of its fusion step, at each corrupted cell."""
+def findings(table: Mapping[Variant, Mapping[str, Mapping[Any, float]]], ablation: Ablation) -> list[Finding]:
+    """Every variant against the reference row of its fusion step: at each corrupted cell (a
+    robustness ablation) or at every cell (an equality check)."""
     out = []
     references = {v.fusion: v for v in table if _is_reference(v)}
+    cells = ablation.cells[1:] if ablation.test == ROBUSTNESS else ablation.cells
     for v in sorted(table, key=_order):
         ref = references.get(v.fusion)
         if ref is None or v == ref:
             continue
-        for c in CORRUPTED:
-            out.append(Finding(v, ref, c,
+        for c in cells:
+            if not table[v].get(c) or not table[ref].get(c):
+                continue  # the section lists it as not compared
+            seeds = list(table[ref].get(c, {}).values())
+            noise = sample_std(seeds) if len(seeds) > 1 else math.nan
+            drop = (compare(drops(table[ref], c), drops(table[v], c), ONE_SEED_MARGIN)
+                    if c != CLEAN else None)
+            out.append(Finding(v, ref, c, ablation.test,
                                compare(table[v].get(c, {}), table[ref].get(c, {}), ONE_SEED_MARGIN),
-                               compare(drops(table[ref], c), drops(table[v], c), ONE_SEED_MARGIN)))
+                               noise, drop))
     return out
 
 
@@ -184,50 +221,78 @@ def _fmt(x: float) -> str:
     return f"{x:+.2f}" if math.isfinite(x) else "n/a"
 
 
-def ablation_section(ablation: Ablation, grid: Grid | None, reference: Grid | None) -> list[str]:
-    """Markdown: the ablation's variants (mean ± std over seeds), then each variant against its
-    reference at rot3 and trans100, by the paired rule, and the answer to the question."""
-    out = [f"## {ablation.title}", "", ablation.question, ""]
-    if ablation.command:
-        out += [f"Run as `{ablation.command}`; the reference rows come from the misalignment grid's "
-                "sweeps where the ablation's own do not hold them.", ""]
-    rows = [r for g in (grid, reference) if g is not None for r in g.rows]
-    table = per_seed(rows, ablation)
-    if grid is None or not any(not _is_reference(v) for v in table):
-        return out + ["No sweep of this ablation was given (`--ablation "
-                      f"{ablation.name} SWEEP_DIR...`), or its sweeps hold no variant yet.", ""]
-    references = {v.fusion: v for v in table if _is_reference(v)}
-    out += ["| variant | " + " | ".join(f"{'clean' if c == CLEAN else c} mAP" for c in CELLS) + " | "
-            + " | ".join(f"{c} drop %" for c in CORRUPTED) + " |",
-            "|---|" + "---:|" * (len(CELLS) + len(CORRUPTED))]
-    for v in sorted(table, key=_order):
-        cells = table[v]
-        out.append(f"| {v.label()} | "
-                   + " | ".join(_stat(cells.get(c, {})) for c in CELLS) + " | "
-                   + " | ".join(_stat(drops(cells, c), ".1f") for c in CORRUPTED) + " |")
-    out += ["", "Drop: (clean − corrupted) / clean mAP in %, per seed. Each variant against its "
-            "reference (the row without the change): the difference of the drops, reference − "
-            "variant (> 0: the variant keeps more of its mAP), decided by the paired rule below.", ""]
-    found = findings(table)
-    for f in found:
-        ref = f.reference.label()
-        out.append(f"- {f.variant.label()} vs {ref}, {f.corruption}: mAP "
-                   f"{_fmt(f.mAP.margin)} ({f.mAP.test}); drop {_fmt(f.drop.margin)} "
-                   f"({f.drop.test}): **{ROBUST_WORDS[f.verdict]}**")
-    missing = [v.label() for v in table if not _is_reference(v) and v.fusion not in references]
-    if missing:
-        out.append(f"- no reference row for {', '.join(missing)}: not compared")
+def _answer(found: list[Finding], ablation: Ablation) -> str:
     verdicts: dict[Variant, list[str]] = {}
     for f in found:
         verdicts.setdefault(f.variant, []).append(f.verdict)
-    both = " and ".join(CORRUPTED)
-    winners = [v.label() for v, vs in verdicts.items() if all(x == REPRODUCED for x in vs)]
-    losers = [v.label() for v, vs in verdicts.items() if NOT_REPRODUCED in vs]
+    if ablation.test == EQUALITY:
+        differ = sorted({f"{f.variant.label()} at {f.corruption}" for f in found if f.verdict == DIFFERS})
+        open_ = sorted({f.variant.label() for f in found if f.verdict == NO_NOISE})
+        if differ:
+            return f"not equal: {', '.join(differ)} differ by more than the seed noise"
+        if open_:
+            return f"no cell differs by more than the seed noise, but {', '.join(open_)} lack seeds to tell"
+        return "every cell is equal within the seed noise"
+    both = " and ".join(ablation.cells[1:])
+    winners = [v.label() for v, vs in verdicts.items() if all(x == ROBUST_WORDS[REPRODUCED] for x in vs)]
+    losers = [v.label() for v, vs in verdicts.items() if ROBUST_WORDS[NOT_REPRODUCED] in vs]
     answer = (f"more robust than its reference at both {both}: {', '.join(winners)}" if winners
               else f"no variant is decisively more robust than its reference at both {both}")
     if losers:
         answer += f"; decisively less robust in at least one: {', '.join(losers)}"
-    return out + ["", f"**Answer** (at this seed count): {answer}.", ""]
+    return answer
+
+
+def ablation_section(ablation: Ablation, grid: Grid | None, references: Sequence[Grid | None]) -> list[str]:
+    """Markdown: the ablation's variants (mean ± std over seeds), then each variant against its
+    reference row by seed, and the answer to the question. ``references``: the grids whose rows
+    may be reference rows (or variants) too."""
+    out = [f"## {ablation.title}", "", ablation.question, ""]
+    if ablation.command:
+        out += [f"Run as `{ablation.command}`; the reference rows come from the grids' sweeps "
+                "where the ablation's own do not hold them.", ""]
+    rows = [r for g in (grid, *references) if g is not None for r in g.rows]
+    table = per_seed(rows, ablation)
+    if grid is None or not any(not _is_reference(v) for v in table):
+        return out + ["No sweep of this ablation was given (`--ablation "
+                      f"{ablation.name} SWEEP_DIR...`), or its sweeps hold no variant yet.", ""]
+    corrupted = ablation.cells[1:]
+    robustness = ablation.test == ROBUSTNESS
+    shown = corrupted if robustness else ()
+    out += ["| variant | " + " | ".join(f"{'clean' if c == CLEAN else c} mAP" for c in ablation.cells)
+            + "".join(f" | {c} drop %" for c in shown) + " |",
+            "|---|" + "---:|" * (len(ablation.cells) + len(shown))]
+    for v in sorted(table, key=_order):
+        cells = table[v]
+        out.append(f"| {v.label()} | " + " | ".join(_stat(cells.get(c, {})) for c in ablation.cells)
+                   + "".join(f" | {_stat(drops(cells, c), '.1f')}" for c in shown) + " |")
+    if robustness:
+        out += ["", "Drop: (clean − corrupted) / clean mAP in %, per seed. Each variant against its "
+                "reference (the row without the change): the difference of the drops, reference − "
+                "variant (> 0: the variant keeps more of its mAP), decided by the paired rule.", ""]
+    else:
+        out += ["", "Each variant against its reference (the row without the change), per cell: the "
+                "paired difference of mAP, variant − reference, against the reference cell's std "
+                "over seeds (the between-seed noise).", ""]
+    found = findings(table, ablation)
+    for f in found:
+        what = f"- {f.variant.label()} vs {f.reference.label()}, {f.corruption}: mAP {_fmt(f.mAP.margin)} ({f.mAP.test})"
+        if robustness:
+            what += f"; drop {_fmt(f.drop.margin)} ({f.drop.test})"
+        else:
+            what += f"; seed noise {f.noise:.2f}" if math.isfinite(f.noise) else ""
+        out.append(f"{what}: **{f.verdict}**")
+    references_of = {v.fusion for v in table if _is_reference(v)}
+    missing = [v.label() for v in table if not _is_reference(v) and v.fusion not in references_of]
+    if missing:
+        out.append(f"- no reference row for {', '.join(missing)}: not compared")
+    asked = ablation.cells[1:] if robustness else ablation.cells
+    done = {(f.variant, f.corruption) for f in found}
+    gaps = [f"{v.label()} at {c}" for v in sorted(table, key=_order)
+            if not _is_reference(v) and v.fusion in references_of for c in asked if (v, c) not in done]
+    if gaps:
+        out.append(f"- not compared (the variant or its reference lacks the cell): {', '.join(gaps)}")
+    return out + ["", f"**Answer** (at this seed count): {_answer(found, ablation)}.", ""]
 
 
 def load_ablations(given: Mapping[str, Sequence]) -> dict[str, Grid | None]:

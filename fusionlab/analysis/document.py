@@ -183,8 +183,8 @@ def render(mis: Grid | None, rob: Grid | None, img_dir: Path, out_path: Path,
         out += _grid_section(kind, grids[kind], img_dir, out_path.parent, resamples)
         if kind == "misalignment":
             out += table_iii_section(mis) + range_section(mis)
-            for name, ablation in ABLATIONS.items():
-                out += ablation_section(ablation, ablations.get(name), mis)
+    for name, ablation in ABLATIONS.items():
+        out += ablation_section(ablation, ablations.get(name), (mis, rob))
     if suite is not None:
         out += document_section(suite, img_dir, out_path.parent, baseline)
     out += ["## Rules used below", "", RULES_TEXT]
