@@ -396,6 +396,28 @@ def test_sweep_correlation_peaks_at_the_displacement():
     assert torch.equal(matches[0, :, 0, 20], torch.zeros((2 * r + 1) ** 2))  # nothing new there
 
 
+@pytest.mark.parametrize("stride, radius", [(2, 7), (1, 2)])
+def test_sweep_correlation_is_the_pooled_formula_bit_for_bit(stride, radius):
+    """The window means come from a depthwise conv, not avg_pool2d: on occupancies as the PFN
+    makes them (0/1 per pillar, averaged over stride x stride cells) the two agree exactly, so
+    the trained models' features did not change."""
+    import torch.nn.functional as F
+
+    from fusionlab.model.lidar import sweep_correlation
+
+    g = torch.Generator().manual_seed(stride)
+    new, old = (F.avg_pool2d((torch.rand(2, 1, 64, 64, generator=g) < 0.2).float(), stride, ceil_mode=True)
+                for _ in range(2))
+    k = 2 * radius + 1
+    shifted = F.unfold(F.pad(old, (radius,) * 4), k).view(2, k * k, *new.shape[2:]).flip(1)
+    matched = F.avg_pool2d(new * shifted, 3, 1, 1, count_include_pad=True)
+    present = F.avg_pool2d(new, 3, 1, 1, count_include_pad=True)
+    expected = matched / present.clamp_min(1e-6) * (present > 0)
+    assert torch.equal(sweep_correlation(new, old, radius), expected)
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # trainer.precision=bf16-mixed
+        assert torch.equal(sweep_correlation(new, old, radius), expected)
+
+
 def test_correlation_reads_a_moving_cluster_and_ignores_the_ground():
     """backbone.lidar.correlation: with the 1x1 conv the identity, the PFN's correlation channels
     are the matches themselves; a cluster moving 2 pillars in +x and 1 in -y over the sweeps'

@@ -37,10 +37,19 @@ def sweep_correlation(
     b, _, h, w = new.shape
     # unfold's channel (i, j) holds old at (y + i - r, x + j - r); flipped, at (y - (i - r), ...)
     shifted = F.unfold(F.pad(old, (radius,) * 4), k).view(b, k * k, h, w).flip(1)
-    pad = window // 2
-    matched = F.avg_pool2d(new * shifted, window, 1, pad, count_include_pad=True)
-    present = F.avg_pool2d(new, window, 1, pad, count_include_pad=True)
+    matched = _window_mean(new * shifted, window)
+    present = _window_mean(new, window)
     return matched / present.clamp_min(1e-6) * (present > 0)
+
+
+def _window_mean(x: torch.Tensor, window: int) -> torch.Tensor:
+    """``avg_pool2d(x, window, 1, window // 2, count_include_pad=True)`` as a depthwise conv with
+    ones, 2-4x faster on CPU: the window sums of occupancies (multiples of 1/16 here) are exact
+    in any order, so the mean is the pool's bit for bit (``tests/test_model.py``). Autocast is
+    off: the pool it replaces ran in the input's precision, and so does this."""
+    ones = x.new_ones(x.shape[1], 1, window, window)
+    with torch.autocast(x.device.type, enabled=False):
+        return F.conv2d(x, ones, padding=window // 2, groups=x.shape[1]) / (window * window)
 
 
 class _PillarMax(torch.autograd.Function):
