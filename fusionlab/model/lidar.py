@@ -69,7 +69,8 @@ class _PillarMax(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
         h, pid, out = ctx.saved_tensors
-        return grad[pid] * (h == out[pid]).to(grad.dtype), None, None
+        # index_select: the same gather as grad[pid], several times faster on CPU for (P, C)
+        return grad.index_select(0, pid) * (h == out.index_select(0, pid)).to(grad.dtype), None, None
 
 
 class PillarFeatureNet(nn.Module):
@@ -248,7 +249,7 @@ class PillarFeatureNet(nn.Module):
             0, pid, torch.ones_like(pid, dtype=xyz.dtype)
         )
         sums = torch.zeros(n, 3, device=points.device, dtype=xyz.dtype).index_add_(0, pid, xyz)
-        mean = sums[pid] / counts[pid, None]
+        mean = sums.index_select(0, pid) / counts.index_select(0, pid)[:, None]
         centre = torch.stack(
             [
                 (px.to(xyz.dtype) + 0.5) * g.pillar + g.x_min,
