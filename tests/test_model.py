@@ -723,3 +723,24 @@ def test_bad_input_and_config_raise_clear_errors(batch):
     cam = build("camera_only")
     with pytest.raises(ValueError, match="Batch.lidar2img"):
         cam.camera(batch.images, batch.lidar2img[:, :1])
+
+
+def test_pillar_max_gradient_goes_to_each_pillars_max_point():
+    """The pillar max's own backward (torch's scatter_reduce amax backward is slow on CPU): each
+    pillar's gradient reaches the point holding its max, per channel, and no other point."""
+    from fusionlab.model.lidar import _PillarMax
+
+    g = torch.Generator().manual_seed(0)
+    h = torch.randn(50, 4, generator=g, requires_grad=True)  # no ties: random floats
+    pid = torch.randint(0, 7, (50,), generator=g)
+    out = _PillarMax.apply(h, pid, 9)
+    upstream = torch.randn(9, 4, generator=g)
+    (out * upstream).sum().backward()
+    expected = torch.zeros(50, 4)
+    for p in range(9):
+        rows = (pid == p).nonzero().squeeze(1)
+        if len(rows):
+            best = rows[h.detach()[rows].argmax(0)]
+            expected[best, torch.arange(4)] = upstream[p]
+    assert torch.equal(h.grad, expected)
+    assert torch.isinf(out[7:]).all() and (out[7:] < 0).all()  # empty pillars: -inf
