@@ -46,6 +46,9 @@ class Ablation:
     fusions: tuple[str, ...]
     augments: tuple[str, ...] | None = None
     command: str = ""
+    """A command that runs one variant (or all of them)."""
+    others: str = ""
+    """How the other variants differ from ``command``, in words."""
     cells: tuple[str, ...] = CELLS
     """The clean cell first, then the corrupted ones."""
     test: str = ROBUSTNESS
@@ -61,8 +64,9 @@ ABLATIONS = {
                   ("augment.misalign.rot", 1.0)),
         fusions=("ours",),
         command=("python -m fusionlab -m method=ours_aug corruption=none,rot3,trans100 seed=0,1,2 "
-                 "augment.epochs=3 (then augment.epochs=6; augment.lr=1e-4; "
-                 "augment.misalign.trans=0.3 augment.misalign.rot=3), one sweep per variant"),
+                 "augment.epochs=3"),
+        others=("then the same with `augment.epochs=6`, with `augment.lr=1e-4` and with "
+                "`augment.misalign.trans=0.3 augment.misalign.rot=3`, one sweep per variant"),
     ),
     "frozen_camera": Ablation(
         "frozen_camera", "Ablation: the frozen camera",
@@ -81,8 +85,8 @@ ABLATIONS = {
         fusions=("lidar_only", "camera_only", "conv_se", "ours"), augments=NO_AUGMENT,
         cells=(CLEAN, "rot3", "layers4"), test=EQUALITY,
         command=("python -m fusionlab -m method=lidar_only,camera_only,conv_se,ours "
-                 "corruption=none,rot3,layers4 seed=0,1,2 trainer.precision=bf16-mixed, and the "
-                 "same without the precision for fp32 seeds the grids lack"),
+                 "corruption=none,rot3,layers4 seed=0,1,2 trainer.precision=bf16-mixed"),
+        others="and the same without the precision for the fp32 seeds the grids lack",
     ),
 }
 
@@ -249,8 +253,9 @@ def ablation_section(ablation: Ablation, grid: Grid | None, references: Sequence
     may be reference rows (or variants) too."""
     out = [f"## {ablation.title}", "", ablation.question, ""]
     if ablation.command:
-        out += [f"Run as `{ablation.command}`; the reference rows come from the grids' sweeps "
-                "where the ablation's own do not hold them.", ""]
+        others = f", {ablation.others}" if ablation.others else ""
+        out += [f"Run as `{ablation.command}`{others}; the reference rows come from the grids' "
+                "sweeps where the ablation's own do not hold them.", ""]
     rows = [r for g in (grid, *references) if g is not None for r in g.rows]
     table = per_seed(rows, ablation)
     if grid is None or not any(not _is_reference(v) for v in table):
