@@ -534,14 +534,16 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str, extra_c
     augmentation = global_augmentation(ctx.cfg)
     dm = build_datamodule(ctx, train_noise=None if noise.is_identity else noise,
                      augmentation=augmentation if augmentation.enabled else None, training=True)
-    if augmentation.enabled:
-        callbacks.append(AugmentationEpoch(dm))
     if not noise.is_identity:
-        callbacks.append(LastEpochNoise(dm, noise.epochs))
         clean_key = model_key(ctx.cfg, fusion, _no_augment())
         clean = ctx.models.entry(clean_key) / BEFORE_FINAL
         if noise.epochs == 1 and clean.is_file() and ctx.models.has(clean_key):
             resume = clean  # the authors' procedure: clean model after epoch E-1, train epoch E only
+    start = epochs - 1 if resume else 0  # set on the samples now: a resumed fit iterates before its hooks
+    if augmentation.enabled:
+        callbacks.append(AugmentationEpoch(dm, start))
+    if not noise.is_identity:
+        callbacks.append(LastEpochNoise(dm, noise.epochs, start, epochs))
     module = _module(ctx, detector, fusion, epochs, key, augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir / "tb"), name=f"train_{key}", version="",
                                default_hp_metric=False)

@@ -99,6 +99,32 @@ def test_augmented_model_resumes_clean_checkpoint(compose_cfg, tmp_path):
     assert aug["checkpoint"] != clean["checkpoint"]
 
 
+class MisalignSeen(pl.Callback):
+    """Per epoch, whether the training batches carried misalignment."""
+
+    def __init__(self):
+        self.seen: dict[int, set[bool]] = {}
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        flags = {bool(s.applied.get("misalign")) for s in batch.samples}
+        self.seen.setdefault(trainer.current_epoch, set()).update(flags)
+
+
+def test_resumed_noisy_epoch_gets_the_noise(compose_cfg, tmp_path):
+    """The augmented model resumes the clean model before its final epoch and trains that epoch
+    with the noise, through a DataLoader worker. It used to train it clean: a resumed fit makes
+    its first iterator before any hook, and at fit start its epoch counter still read 0."""
+    base = ("experiment=smoke", "fusion=lidar_only", "schedule.epochs=3", "schedule.pretrain=false",
+            "data.num_workers=1")
+    assert experiment.run(compose_cfg(*base), tmp_path / "a")["status"] == "ok"
+    cfg = compose_cfg(*base, "augment=last_epoch_noise")
+    ctx = experiment.make_context(cfg, tmp_path / "b")
+    seen = MisalignSeen()
+    experiment.train_model(ctx, "lidar_only", cfg.augment, tmp_path / "b", "noise-test", extra_callbacks=[seen])
+    assert json.loads((tmp_path / "b" / "train.json").read_text())["resumed_from"].endswith("before_final.ckpt")
+    assert seen.seen == {2: {True}}
+
+
 def test_noisy_epochs_train_at_augment_lr(compose_cfg, tmp_path, monkeypatch):
     """``augment.lr`` replaces the schedule's lr in the noisy epochs only; ``augment.lr: null``
     keeps the model's cache key."""

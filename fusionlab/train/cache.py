@@ -76,8 +76,12 @@ def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -
             node["splits"]["val"] = VAL_SPLIT_IN_KEY
     aug = build_augment(augment)
     aug = "none" if aug.is_identity else asdict(aug)
-    if isinstance(aug, dict) and aug["lr"] is None:
-        del aug["lr"]  # the schedule's lr, as before the key existed: those models keep their keys
+    if isinstance(aug, dict):
+        if aug["lr"] is None:
+            del aug["lr"]  # the schedule's lr, as before the key existed
+        # before this, an augmented model that resumed the clean checkpoint trained its final
+        # epoch without the noise: those models retrain, and no other model does
+        aug["noise_on_resume"] = True
     schedule = OmegaConf.to_container(cfg.schedule, resolve=True)
     if fusion in STREAMS and schedule.get("pretrain"):
         # a pretrained stream depends on its own epoch count only, not on the other stream's,

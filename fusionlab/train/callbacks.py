@@ -15,11 +15,13 @@ class AugmentationEpoch(pl.Callback):
     iterator exists before ``on_train_epoch_start``); a resumed fit starts at its own epoch.
     """
 
-    def __init__(self, datamodule):
-        self.datamodule = datamodule
+    def __init__(self, datamodule, start_epoch: int = 0):
+        self.datamodule, self.start_epoch = datamodule, int(start_epoch)
+        datamodule.set_train_epoch(self.start_epoch)
 
     def on_fit_start(self, trainer, pl_module) -> None:
-        self.datamodule.set_train_epoch(trainer.current_epoch)
+        # a resumed fit's epoch counter still reads 0 here: ``start_epoch`` is the resumed one
+        self.datamodule.set_train_epoch(max(trainer.current_epoch, self.start_epoch))
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:
         self.datamodule.set_train_epoch(trainer.current_epoch + 1)
@@ -34,14 +36,17 @@ class LastEpochNoise(pl.Callback):
     Validation samples never get it: the flag lives on the training dataset only.
     """
 
-    def __init__(self, datamodule, epochs: int = 1):
-        self.datamodule, self.epochs = datamodule, int(epochs)
+    def __init__(self, datamodule, epochs: int = 1, start_epoch: int = 0, max_epochs: int | None = None):
+        self.datamodule, self.epochs, self.start_epoch = datamodule, int(epochs), int(start_epoch)
+        if max_epochs is not None:  # a resumed fit makes its first iterator before any hook
+            datamodule.set_train_noise(self.start_epoch >= max_epochs - self.epochs)
 
     def _noisy(self, trainer: pl.Trainer, epoch: int) -> bool:
         return epoch >= trainer.max_epochs - self.epochs
 
     def on_fit_start(self, trainer, pl_module) -> None:
-        self.datamodule.set_train_noise(self._noisy(trainer, trainer.current_epoch))
+        # a resumed fit's epoch counter still reads 0 here: ``start_epoch`` is the resumed one
+        self.datamodule.set_train_noise(self._noisy(trainer, max(trainer.current_epoch, self.start_epoch)))
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:
         self.datamodule.set_train_noise(self._noisy(trainer, trainer.current_epoch + 1))
