@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from .claims import NOT_REPRODUCED, REPRODUCED, UNCLEAR, Grid, load_grid
+from .claims import NOT_REPRODUCED, REPRODUCED, UNCLEAR, Grid, decide, fmt_margin, load_grid
 from .labels import CLEAN, NO_AUGMENT, augment_label, fusion_info
 from .stats import Comparison, compare, sample_std
 from .sweep import finite
@@ -165,10 +165,6 @@ def _stat(values: Mapping[Any, float], fmt: str = ".2f") -> str:
     return f"{mean:{fmt}} (n=1)" if len(v) == 1 else f"{mean:{fmt}} ± {sample_std(v):.2f} (n={len(v)})"
 
 
-def _decide(c: Comparison) -> str:
-    return REPRODUCED if c.side > 0 else NOT_REPRODUCED if c.side < 0 else UNCLEAR
-
-
 @dataclass(frozen=True)
 class Finding:
     """A variant against its reference at one cell."""
@@ -188,7 +184,7 @@ class Finding:
     @property
     def verdict(self) -> str:
         if self.test == ROBUSTNESS:
-            return ROBUST_WORDS[_decide(self.drop)]
+            return ROBUST_WORDS[decide(self.drop)]
         if not math.isfinite(self.noise) or self.mAP.n < 1:
             return NO_NOISE
         return EQUAL if abs(self.mAP.margin) <= self.noise else DIFFERS
@@ -219,10 +215,6 @@ def findings(table: Mapping[Variant, Mapping[str, Mapping[Any, float]]], ablatio
 
 def _order(v: Variant) -> tuple:
     return (fusion_info(v.fusion)["order"], v.fusion, v.augmented, bool(v.changed), repr(v.changed))
-
-
-def _fmt(x: float) -> str:
-    return f"{x:+.2f}" if math.isfinite(x) else "n/a"
 
 
 def _answer(found: list[Finding], ablation: Ablation) -> str:
@@ -281,9 +273,9 @@ def ablation_section(ablation: Ablation, grid: Grid | None, references: Sequence
                 "over seeds (the between-seed noise).", ""]
     found = findings(table, ablation)
     for f in found:
-        what = f"- {f.variant.label()} vs {f.reference.label()}, {f.corruption}: mAP {_fmt(f.mAP.margin)} ({f.mAP.test})"
+        what = f"- {f.variant.label()} vs {f.reference.label()}, {f.corruption}: mAP {fmt_margin(f.mAP.margin)} ({f.mAP.test})"
         if robustness:
-            what += f"; drop {_fmt(f.drop.margin)} ({f.drop.test})"
+            what += f"; drop {fmt_margin(f.drop.margin)} ({f.drop.test})"
         else:
             what += f"; seed noise {f.noise:.2f}" if math.isfinite(f.noise) else ""
         out.append(f"{what}: **{f.verdict}**")

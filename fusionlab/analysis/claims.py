@@ -146,7 +146,7 @@ def _missing(grid: Grid | None, what: str) -> str:
     return f"missing in the {what} grid"
 
 
-def _fmt(x: float) -> str:
+def fmt_margin(x: float) -> str:
     return f"{x:+.2f}" if math.isfinite(x) else "n/a"
 
 
@@ -168,7 +168,7 @@ def check_fusion_helps(rob: Grid | None) -> Verdict:
         one_seed |= c.n < 2
         ok_noise &= c.side > 0
         ok_margin &= c.margin >= SENSOR_MARGIN
-        lines.append(f"conv_se {fused.text()} − {name} {ref.text()}: {_fmt(c.margin)} points "
+        lines.append(f"conv_se {fused.text()} − {name} {ref.text()}: {fmt_margin(c.margin)} points "
                      f"(needs >= {SENSOR_MARGIN:g}); {c.test}")
     if not ok_margin:
         verdict = FAIL
@@ -268,7 +268,7 @@ def sensor_checks(mis: Grid | None, rob: Grid | None) -> list[Verdict]:
     return [check_fusion_helps(rob), check_misalignment_hurts(mis), check_lidar_degradation(rob)]
 
 
-def _decide(c: Comparison) -> str:
+def decide(c: Comparison) -> str:
     """The stated rule: the comparison's side of zero, inconclusive when it has none."""
     return {1: REPRODUCED, -1: NOT_REPRODUCED}.get(c.side, UNCLEAR)
 
@@ -303,8 +303,8 @@ def _rank_claim(grid: Grid | None, key: str, title: str, subject: str, pool: Seq
     mine, theirs = grid.per_seed(target, CLEAN), grid.per_seed(rival, CLEAN)
     c = compare(mine, theirs, ONE_SEED_CLAIM_MARGIN) if highest else \
         compare(theirs, mine, ONE_SEED_CLAIM_MARGIN)
-    verdict = _decide(c)
-    summary = (f"margin {_fmt(c.margin)} points: {subject} {me.mean:.2f} vs "
+    verdict = decide(c)
+    summary = (f"margin {fmt_margin(c.margin)} points: {subject} {me.mean:.2f} vs "
                f"{'next best' if highest else 'next worst'} {grid.label(rival)} {rivals[rival].mean:.2f}; "
                f"{c.test}")
     if absent:
@@ -361,8 +361,8 @@ def claim_ours_most_robust(mis: Grid | None) -> Verdict:
     clean_ours = mis.stat(target, CLEAN).mean
     one_seed_thr = 100.0 * ONE_SEED_CLAIM_MARGIN / clean_ours if clean_ours > 0 else math.inf
     c = compare(per_seed[rival], per_seed[target], one_seed_thr)
-    verdict = _decide(c)
-    summary = (f"margin {_fmt(c.margin)} points of relative drop: ours drops "
+    verdict = decide(c)
+    summary = (f"margin {fmt_margin(c.margin)} points of relative drop: ours drops "
                f"{drops[target]:.2f} % of its clean mAP, "
                f"the least-dropping other step {mis.label(rival)} {rivals[rival]:.2f} %; {c.test}")
     if skipped and verdict == REPRODUCED:
@@ -393,12 +393,12 @@ def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
                 continue
             diff = a.mean - b.mean
             comp = compare(grid.per_seed(aug, c), grid.per_seed(plain, c), ONE_SEED_CLAIM_MARGIN)
-            verdict = _decide(comp)
+            verdict = decide(comp)
             decided.append(verdict)
             if worst is None or diff < worst[0]:
                 worst = (diff, f"{name}/{c}")
             lines.append(f"{name} / {c}: ours + aug {a.mean:.2f} − ours {b.mean:.2f} = "
-                         f"{_fmt(diff)}: {AUG_WORDS[verdict]} ({comp.test})")
+                         f"{fmt_margin(diff)}: {AUG_WORDS[verdict]} ({comp.test})")
     if not decided:
         return Verdict("aug", title, UNCLEAR, "; ".join(gaps) or "no columns", lines)
     if NOT_REPRODUCED in decided:
@@ -410,7 +410,7 @@ def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
     counts = Counter(decided)
     summary = (f"{len(decided)} columns: {counts[REPRODUCED]} helped, "
                f"{counts[NOT_REPRODUCED]} hurt, {counts[UNCLEAR]} undecided; "
-               f"smallest gain {_fmt(worst[0])} points at {worst[1]}")
+               f"smallest gain {fmt_margin(worst[0])} points at {worst[1]}")
     if gaps:
         summary += f"; not judged: {', '.join(gaps)}"
     return Verdict("aug", title, verdict, summary, lines)

@@ -44,7 +44,7 @@ def sweep_correlation(
 
 def _window_mean(x: torch.Tensor, window: int) -> torch.Tensor:
     """``avg_pool2d(x, window, 1, window // 2, count_include_pad=True)`` as a depthwise conv with
-    ones, 2-4x faster on CPU: the window sums of occupancies (multiples of 1/16 here) are exact
+    ones, faster on CPU than the pool's kernel: the window sums of occupancies (multiples of 1/16 here) are exact
     in any order, so the mean is the pool's bit for bit (``tests/test_model.py``). Autocast is
     off: the pool it replaces ran in the input's precision, and so does this."""
     ones = x.new_ones(x.shape[1], 1, window, window)
@@ -69,7 +69,8 @@ class _PillarMax(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
         h, pid, out = ctx.saved_tensors
-        # index_select: the same gather as grad[pid], several times faster on CPU for (P, C)
+        # index_select: the same gather as grad[pid], whose advanced indexing took 31 ms per
+        # (262k, 32) gather in a profiled training step (bench_train.py --profile)
         return grad.index_select(0, pid) * (h == out.index_select(0, pid)).to(grad.dtype), None, None
 
 
