@@ -239,3 +239,32 @@ def test_a_cell_without_a_value_counts_as_not_finished(tmp_path):
     assert suite.scores["NDS"][Method("ours")]["mean"]["mRA"]["n"] == 1
     hand = by_hand("ours", "fog", "NDS")["RA"][1], by_hand("ours", "snow", "NDS")["RA"][1]
     assert suite.scores["NDS"][Method("ours")]["mean"]["mRA"]["mean"] == pytest.approx(mean(hand), abs=1e-12)
+
+
+def test_most_robust_step_per_family_and_ours_rank_against_the_misalignment_grid(tmp_path):
+    from fusionlab.analysis.claims import load_grid
+    from fusionlab.analysis.labels import family_members
+    from fusionlab.analysis.suite import ranking_section
+    from tests.test_analysis_report import make_job
+
+    suite = build_suite(sweep.collect(suite_sweep(tmp_path / "suite")))
+    # misalignment grid: conv_se drops 2 % of its clean mAP everywhere, ours 10 %
+    mis_root, num = tmp_path / "mis", 0
+    for fusion, kept in (("conv_se", 0.49), ("ours", 0.45)):
+        for corruption in ["none", *family_members("misalignment")]:
+            make_job(mis_root, num, fusion, corruption, mAP=0.5 if corruption == "none" else kept)
+            num += 1
+    text = "\n".join(ranking_section(suite, load_grid("misalignment", [mis_root]), metric="mAP"))
+    rows = {r.split(" | ")[0].lstrip("| "): r.split(" | ")[1:] for r in text.splitlines() if r.startswith("| ")}
+    # fog on mAP, by hand: ours RA 0.875 and 0.873 at seeds 0 and 1, conv_se 0.760 and 0.744:
+    # paired differences 11.5 and 12.9 points, whose 95 % t-interval (1 dof) excludes zero
+    fog = rows["Fog"]
+    assert fog[0].startswith("ours 87.") and fog[1].startswith("conv_se 75.")
+    assert "paired, 2 seeds" in fog[2] and fog[2].endswith("**separated**")
+    assert fog[3].startswith("conv_se 0.00")  # RRA: conv_se keeps more mAP itself (ours −7.9 %)
+    assert fog[4] == "1st of 2 / 2nd of 2 |"
+    # ours has the higher mRA here but the larger drop on the misalignment grid
+    assert "ours ranks 1st by mRA on mAP here and 2nd by its mean relative mAP drop" in text
+    assert "a better rank here" in text
+    # without a misalignment grid the section still ranks, and says what it cannot compare
+    assert "No misalignment grid was given" in "\n".join(ranking_section(suite, None))

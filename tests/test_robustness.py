@@ -69,7 +69,8 @@ def test_scores_over_seeds_pair_the_baseline_by_seed():
     assert ra["std"] == pytest.approx(abs(0.8 - 2 / 3) / math.sqrt(2))
     # seed 1 against the baseline's seed 1: RRA = 1.2 / 1.2 - 1 = 0
     assert out["ours"]["fog"]["RRA"]["mean"] == pytest.approx((1 / 3 + 0.0) / 2)
-    assert out["conv_se"]["fog"]["CE"] == {"mean": 1.0, "std": 0.0, "n": 2}
+    assert out["conv_se"]["fog"]["CE"] == {"mean": 1.0, "std": 0.0, "n": 2, "seeds": {0: 1.0, 1: 1.0}}
+    assert out["ours"]["fog"]["RA"]["seeds"] == pytest.approx({0: 2 / 3, 1: 0.8})  # for paired comparisons
     assert out["conv_se"]["mean"]["mRRA"]["mean"] == 0
     assert out["ours"]["mean"]["mRA"]["mean"] == pytest.approx(((2 / 3 + 1) / 2 + (0.8 + 1) / 2) / 2)
 

@@ -325,6 +325,13 @@ def claim_concat_worst(mis: Grid | None) -> Verdict:
                        highest=False)
 
 
+def misalignment_drop(mis: Grid, method: Method) -> float:
+    """The method's mean relative mAP drop, in % of its clean mAP, over the misalignment family's
+    corruptions (the paper's robustness measure); NaN when clean or any of them is missing."""
+    deltas = [mis.table.delta(method, c) for c in family_members("misalignment")]
+    return -sum(deltas) / len(deltas) if deltas and all(math.isfinite(d) for d in deltas) else math.nan
+
+
 def claim_ours_most_robust(mis: Grid | None) -> Verdict:
     """Smallest mean relative mAP drop over the 5 misalignment corruptions, non-augmented."""
     title = "ours is the most robust to misalignment (smallest mean relative mAP drop)"
@@ -336,12 +343,12 @@ def claim_ours_most_robust(mis: Grid | None) -> Verdict:
     per_seed: dict[Method, dict[Any, float]] = {}
     lines, skipped = [], []
     for m in _steps(mis):
-        deltas = [mis.table.delta(m, c) for c in corrs]
-        if not all(math.isfinite(d) for d in deltas):
+        drop = misalignment_drop(mis, m)
+        if not math.isfinite(drop):
             skipped.append(mis.label(m))
             lines.append(f"{mis.label(m)}: left out (clean or a misalignment cell missing)")
             continue
-        drops[m] = -sum(deltas) / len(deltas)
+        drops[m] = drop
         per = {}
         for seed, c0 in mis.per_seed(m, CLEAN).items():
             vals = [mis.per_seed(m, c).get(seed) for c in corrs]

@@ -186,7 +186,7 @@ def render(mis: Grid | None, rob: Grid | None, img_dir: Path, out_path: Path,
     for name, ablation in ABLATIONS.items():
         out += ablation_section(ablation, ablations.get(name), (mis, rob))
     if suite is not None:
-        out += document_section(suite, img_dir, out_path.parent, baseline)
+        out += document_section(suite, img_dir, out_path.parent, baseline, mis)
     out += ["## Rules used below", "", RULES_TEXT]
     out += _verdict_section("## Sensor checks (issue 8)", sensor_checks(mis, rob))
     out += _verdict_section("## The paper's claims at this seed count", paper_claims(mis, rob))

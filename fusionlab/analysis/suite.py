@@ -14,8 +14,11 @@ from typing import Any
 from ..eval.nuscenes import RANGE_BANDS
 from ..eval.robustness import CLEAN as SCORE_CLEAN
 from ..eval.robustness import DEFAULT_BASELINE, FAMILY_SCORES, MEAN_SCORES, robustness_by_metric
+from ..train.cache import STREAMS
+from .claims import ONE_SEED_CLAIM_MARGIN, Grid, fmt_margin, misalignment_drop
 from .labels import CLEAN, Method, conf_node, tex_escape
 from .render import format_latex, format_markdown
+from .stats import CONFIDENCE, compare
 from .sweep import conf_method, finite, range_key
 from .table import MISSING, Table, build_table
 
@@ -198,6 +201,91 @@ def format_suite_markdown(suite: Suite, level: int = 2) -> str:
     return "\n".join(out).rstrip() + "\n"
 
 
+def _ordinal(n: int) -> str:
+    return f"{n}{'th' if 10 <= n % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(n % 10, 'th')}"
+
+
+def _ranked(suite: Suite, metric: str, family: str, score: str, steps: list[Method]) -> list[tuple[Method, dict]]:
+    """The steps with a finite ``score`` on ``family``, highest first."""
+    have = [(m, _value(suite, metric, m, family, score)) for m in steps]
+    have = [(m, v) for m, v in have if v and v["n"] and math.isfinite(v["mean"])]
+    return sorted(have, key=lambda mv: -mv[1]["mean"])
+
+
+def _separation(first: dict, second: dict) -> str:
+    """first − second in score points, decided by the document's rule (paired over shared seeds)."""
+    c = compare({s: 100.0 * v for s, v in first["seeds"].items()},
+                {s: 100.0 * v for s, v in second["seeds"].items()}, ONE_SEED_CLAIM_MARGIN)
+    if c.interval is not None:
+        how = f"paired, {c.n} seeds, {CONFIDENCE:.0%} t-interval {c.interval.text()}"
+    else:
+        how = "one shared seed" if c.paired else c.test
+    return f"{fmt_margin(c.margin)} ({how}): {'**separated**' if c.side > 0 else 'not separated'}"
+
+
+def ranking_section(suite: Suite, mis: Grid | None = None, metric: str = "mAP", level: int = 3) -> list[str]:
+    """Which fusion step is most robust per family (the single-sensor references left out):
+    the highest RA and the next, whether the seeds separate them, the highest RRA (the most
+    ``metric`` kept, relative to the baseline), and where ``ours`` ranks; then ``ours``' rank
+    by mRA here against its rank by mean relative mAP drop on the misalignment grid ``mis``."""
+    steps = [m for m in suite.methods if m.fusion not in STREAMS]
+    h = "#" * level
+    out = [f"{h} Most robust fusion step per family (on {metric})", ""]
+    if len(steps) < 2:
+        return out + ["Fewer than two fusion steps were scored: nothing to rank.", ""]
+    label = suite.table.label
+    ours = next((m for m in steps if m.fusion == "ours" and not m.augmented and not m.tags), None)
+    out += ["| Family | highest RA | next | RA: first − next | highest RRA | ours' rank by RA / RRA |",
+            "|---|---|---|---|---|---|"]
+    for fam in [*suite.families, "mean"]:
+        title = suite.titles[fam][0] if fam != "mean" else "**mean** (mRA, mRRA)"
+        ra, rra = _ranked(suite, metric, fam, "RA", steps), _ranked(suite, metric, fam, "RRA", steps)
+        if len(ra) < 2:
+            out.append(f"| {title} | {MISSING} | {MISSING} | {MISSING} | {MISSING} | {MISSING} |")
+            continue
+        (m1, v1), (m2, v2) = ra[0], ra[1]
+        best_rra = f"{label(rra[0][0])} {_stat(rra[0][1], ' ± ')}" if rra else MISSING
+        where = [m for m, _ in ra], [m for m, _ in rra]
+        rank = " / ".join(f"{_ordinal(w.index(ours) + 1)} of {len(w)}" if ours in w else MISSING
+                          for w in where)
+        out.append(f"| {title} | {label(m1)} {_stat(v1, ' ± ')} | {label(m2)} {_stat(v2, ' ± ')} | "
+                   f"{_separation(v1, v2)} | {best_rra} | {rank} |")
+    out += ["", f"RA and RRA in % on {metric} (mean ± std over seeds). RA is relative to the step's "
+            "own clean value, so a weak clean model can rank high; RRA ranks by the corrupted values "
+            f"themselves (relative to `{suite.baseline}`). *Separated*: the first is decisively above the "
+            "next by the rule of the comparisons below (a t-interval over the shared seeds that "
+            "excludes zero; one shared seed decides nothing).", ""]
+    out += _misalignment_rank(suite, mis, metric, steps, ours) + [""]
+    return out
+
+
+def _misalignment_rank(suite: Suite, mis: Grid | None, metric: str, steps: list[Method],
+                       ours: Method | None) -> list[str]:
+    """One sentence: ours' rank by mRA here against its rank on the misalignment grid, over the
+    fusion steps both hold."""
+    if ours is None:
+        return ["`ours` was not scored in the suite, so its rank cannot be compared."]
+    if mis is None or mis.table is None:
+        return ["No misalignment grid was given, so ours' rank there cannot be compared."]
+    pairs = []
+    for m in steps:
+        there = mis.method(m.fusion, m.augment)
+        drop = misalignment_drop(mis, there) if there is not None else math.nan
+        ra = _value(suite, metric, m, "mean", "RA")
+        if math.isfinite(drop) and ra and ra["n"] and math.isfinite(ra["mean"]):
+            pairs.append((m, ra["mean"], drop))
+    if ours not in [m for m, _, _ in pairs]:
+        return ["ours lacks a complete misalignment row or an mRA, so its ranks cannot be compared."]
+    here = [m for m, _, _ in sorted(pairs, key=lambda p: -p[1])]
+    there = [m for m, _, _ in sorted(pairs, key=lambda p: p[2])]
+    a, b = here.index(ours) + 1, there.index(ours) + 1
+    verdict = "the same rank" if a == b else f"a {'better' if a < b else 'worse'} rank here"
+    return [f"Among the {len(pairs)} fusion steps both hold ({', '.join(suite.table.label(m) for m in here)}, "
+            f"by mRA), ours ranks {_ordinal(a)} by mRA on {metric} here and {_ordinal(b)} by its mean "
+            "relative mAP drop over the misalignment grid's corruptions (the smallest drop first): "
+            f"{verdict}. Both measure a drop relative to the step's own clean value."]
+
+
 def format_suite_latex(suite: Suite) -> str:
     """booktabs tables (one per metric, then the per-distance AP), names escaped."""
     lines = ["% fusionlab.analysis: needs \\usepackage{booktabs}"]
@@ -270,9 +358,11 @@ def write_suite(rows: list[dict[str, Any]], root: Path, baseline: str = DEFAULT_
     return paths
 
 
-def document_section(grid, img_dir: Path, out_dir: Path, baseline: str = DEFAULT_BASELINE) -> list[str]:
-    """The results document's suite section from the pooled suite sweeps (a ``claims.Grid``):
-    the command that made them, the score tables, the heat map and the per-distance AP."""
+def document_section(grid: Grid, img_dir: Path, out_dir: Path, baseline: str = DEFAULT_BASELINE,
+                     mis: Grid | None = None) -> list[str]:
+    """The results document's suite section from the pooled suite sweeps: the command that made
+    them, the score tables, the heat map, the per-distance AP, and the most robust step per
+    family with ours' rank against the misalignment grid ``mis``."""
     out = ["## Corruption suite: robustness scores", ""]
     if grid.table is None:
         return out + [f"The suite sweep{'s' * (len(grid.sweeps) > 1)} "
@@ -289,7 +379,7 @@ def document_section(grid, img_dir: Path, out_dir: Path, baseline: str = DEFAULT
     img_dir.mkdir(parents=True, exist_ok=True)
     png = plot_suite(suite, img_dir / "suite.png")
     rel = Path(os.path.relpath(png.resolve(), out_dir.resolve())).as_posix()
-    return out + ["", f"![RA_c per method and family on NDS and mAP]({rel})", ""]
+    return out + ["", f"![RA_c per method and family on NDS and mAP]({rel})", ""] + ranking_section(suite, mis)
 
 
 def listed_issues(issues: list[str]) -> list[str]:

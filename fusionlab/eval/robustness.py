@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -99,13 +100,15 @@ def _by_severity(cell: dict) -> dict[str, list[float]]:
     return {f: [v[s] for s in sorted(v)] for f, v in cell.items() if f != CLEAN}
 
 
-def _mean_std(values: list[float]) -> dict:
-    """Mean, sample standard deviation (ddof 1; 0 for one seed) and count of the finite values."""
-    v = [x for x in values if math.isfinite(x)]
+def _mean_std(per_seed: Mapping) -> dict:
+    """Mean, sample standard deviation (ddof 1; 0 for one seed) and count of the finite values,
+    and those values by seed (what a paired comparison of two methods needs)."""
+    seeds = {s: float(x) for s, x in per_seed.items() if math.isfinite(x)}
+    v = list(seeds.values())
     if not v:
-        return {"mean": math.nan, "std": math.nan, "n": 0}
+        return {"mean": math.nan, "std": math.nan, "n": 0, "seeds": {}}
     return {"mean": float(np.mean(v)), "std": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0,
-            "n": len(v)}
+            "n": len(v), "seeds": seeds}
 
 
 def robustness_scores(rows: Iterable[Mapping], baseline: str = DEFAULT_BASELINE) -> dict:
@@ -114,7 +117,8 @@ def robustness_scores(rows: Iterable[Mapping], baseline: str = DEFAULT_BASELINE)
 
     Each seed's scores use that seed's clean value and, for RRA and CE, the baseline's values of
     the same seed where it has them, else the baseline's seed-mean per severity.
-    Returns ``{method: {family | "mean": {score: {"mean", "std", "n"}}}}``.
+    Returns ``{method: {family | "mean": {score: {"mean", "std", "n", "seeds"}}}}``, ``seeds``
+    mapping each seed to its finite value.
     """
     grid = _grid(rows)
     base_runs = [_by_severity(c) for (m, _), c in grid.items() if m == baseline]
@@ -122,17 +126,18 @@ def robustness_scores(rows: Iterable[Mapping], baseline: str = DEFAULT_BASELINE)
     if base_runs:
         fams = set.intersection(*(set(b) for b in base_runs))
         base_mean = {f: list(np.mean([b[f] for b in base_runs], axis=0)) for f in fams}
-    per_method: dict[str, list[dict]] = {}
+    per_method: dict[str, dict[Any, dict]] = {}
     for (method, seed), cell in grid.items():
         if CLEAN not in cell:
             raise ValueError(f"{method} (seed {seed}) has no clean value")
         own_base = grid.get((baseline, seed))
         base = _by_severity(own_base) if own_base is not None else base_mean
-        per_method.setdefault(method, []).append(model_scores(_by_severity(cell), cell[CLEAN], base))
+        per_method.setdefault(method, {})[seed] = model_scores(_by_severity(cell), cell[CLEAN], base)
     out = {}
     for method, runs in per_method.items():
-        out[method] = {fam: {k: _mean_std([r[fam][k] for r in runs if fam in r]) for k in runs[0][fam]}
-                       for fam in runs[0]}
+        first = next(iter(runs.values()))
+        out[method] = {fam: {k: _mean_std({s: r[fam][k] for s, r in runs.items() if fam in r})
+                             for k in first[fam]} for fam in first}
     return out
 
 
