@@ -2,7 +2,7 @@ hydra:
   run:
     dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:
-    dir: outputs/sweeps/v4_mis_oursaug
+    dir: outputs/sweeps/v5_mis_oursaug_s0
     subdir: ${hydra:job.num}_${hydra:job.override_dirname}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -115,7 +115,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=outputs/sweeps/v4_mis_oursaug
+    - hydra.sweep.dir=outputs/sweeps/v5_mis_oursaug_s0
     - hydra.mode=MULTIRUN
     task:
     - experiment=misalignment_grid
@@ -362,6 +362,7 @@ corruption:
 augment:
   name: last_epoch_noise
   epochs: 1
+  lr: null
   misalign:
     trans: 0.1
     rot: 1.0
