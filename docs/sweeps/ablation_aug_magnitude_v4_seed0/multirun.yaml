@@ -2,7 +2,7 @@ hydra:
   run:
     dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:
-    dir: outputs/sweeps/abl_aug_mag_s0
+    dir: outputs/sweeps/v5_abl_aug_mag_s0
     subdir: ${hydra:job.num}_${hydra:job.override_dirname}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -113,7 +113,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=outputs/sweeps/abl_aug_mag_s0
+    - hydra.sweep.dir=outputs/sweeps/v5_abl_aug_mag_s0
     - hydra.mode=MULTIRUN
     task:
     - method=ours_aug
