@@ -1,0 +1,4 @@
+- method=lidar_only
+- corruption=none
+- seed=2
+- trainer.num_threads=1

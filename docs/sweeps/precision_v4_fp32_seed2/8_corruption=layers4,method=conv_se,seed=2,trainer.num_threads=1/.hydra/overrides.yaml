@@ -1,0 +1,4 @@
+- method=conv_se
+- corruption=layers4
+- seed=2
+- trainer.num_threads=1

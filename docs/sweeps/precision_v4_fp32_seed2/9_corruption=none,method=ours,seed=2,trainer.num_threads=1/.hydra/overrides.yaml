@@ -1,0 +1,4 @@
+- method=ours
+- corruption=none
+- seed=2
+- trainer.num_threads=1
