@@ -1,0 +1,4 @@
+- method=ours
+- corruption=trans100
+- seed=2
+- trainer.num_threads=1
