@@ -1,0 +1,4 @@
+- method=ours_aug
+- corruption=none
+- seed=2
+- trainer.num_threads=1

@@ -1,0 +1,4 @@
+- method=ours_aug
+- corruption=rot3
+- seed=2
+- trainer.num_threads=1
