@@ -234,7 +234,7 @@ def ranking_section(suite: Suite, mis: Grid | None = None, metric: str = "mAP", 
     if len(steps) < 2:
         return out + ["Fewer than two fusion steps were scored: nothing to rank.", ""]
     label = suite.table.label
-    ours = next((m for m in steps if m.fusion == "ours" and not m.augmented and not m.tags), None)
+    ours = resolve_baseline("ours", steps)
     out += ["| Family | highest RA | next | RA: first − next | highest RRA | ours' rank by RA / RRA |",
             "|---|---|---|---|---|---|"]
     for fam in [*suite.families, "mean"]:
