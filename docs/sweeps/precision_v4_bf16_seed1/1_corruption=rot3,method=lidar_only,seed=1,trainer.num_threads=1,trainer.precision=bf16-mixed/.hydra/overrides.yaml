@@ -1,0 +1,5 @@
+- method=lidar_only
+- corruption=rot3
+- seed=1
+- trainer.precision=bf16-mixed
+- trainer.num_threads=1

@@ -1,0 +1,5 @@
+- method=camera_only
+- corruption=none
+- seed=1
+- trainer.precision=bf16-mixed
+- trainer.num_threads=1
