@@ -1,0 +1,5 @@
+- method=lidar_only
+- corruption=none
+- seed=2
+- trainer.precision=bf16-mixed
+- trainer.num_threads=1

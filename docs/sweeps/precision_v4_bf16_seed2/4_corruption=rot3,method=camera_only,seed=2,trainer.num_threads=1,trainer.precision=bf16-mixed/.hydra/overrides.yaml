@@ -1,0 +1,5 @@
+- method=camera_only
+- corruption=rot3
+- seed=2
+- trainer.precision=bf16-mixed
+- trainer.num_threads=1
