@@ -1,5 +1,5 @@
 # Lightning Trainer settings. precision: 32-true or bf16-mixed (1.2-1.7x faster fits on CPUs with bf16, but
-# about a point lower mAP for camera_only and conv_se at three paired seeds: README, so 32-true stays the default).
+# up to about a point lower mAP for camera_only and conv_se, paired by seed: README, so 32-true stays the default).
 name: cpu
 accelerator: cpu
 devices: 1
