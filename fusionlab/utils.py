@@ -1,12 +1,16 @@
 """Small helpers shared by the entry modules: strict JSON files, the code's git commit, the config
-directory, the max_samples cut, the progress bar."""
+directory, the max_samples cut, the progress bar, worker processes that die with their parent."""
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import json
 import math
 import os
+import signal
 import subprocess
+import sys
 from pathlib import Path
 
 # resolved from this file, not the working directory, so imports and console scripts work too
@@ -112,3 +116,26 @@ def _tracked(items: list, description: str):
             bar.advance()
     finally:
         bar.close()
+
+
+_PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Run in a worker process: the kernel kills it (SIGKILL) when its parent dies.
+
+    A DataLoader or sample-building worker whose parent is killed (the OOM killer, ``kill -9``, a
+    cluster's time limit) can otherwise outlive it for minutes, blocked on a pipe that its sibling
+    workers hold open, and keep gigabytes of memory. Linux only (``prctl``); elsewhere a no-op.
+    ``parent_pid`` is the parent's pid as the parent saw it: a parent already gone before this ran
+    leaves the worker re-parented, and the worker then kills itself. The kernel ties the signal to
+    the *thread* that started the worker, so start workers from one that lives as long as they do
+    (the main thread, as the DataLoader and the sample cache do).
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) != 0:
+        return  # not allowed here (a sandbox): the worker simply lives as before
+    if os.getppid() != parent_pid:
+        os.kill(os.getpid(), signal.SIGKILL)

@@ -190,6 +190,56 @@ def test_sigint_while_building_samples_ends_in_one_line(tmp_path):
     assert json.loads((run_dir / "metrics.json").read_text())["status"] == "interrupted"
 
 
+_KILLED_PARENT = """
+import os, signal, sys, threading, time
+from pathlib import Path
+from fusionlab.data.datamodule import FusionDataModule
+
+class SlowCache:  # a sample that takes minutes: the worker is busy when its parent dies
+    def get(self, key):
+        Path(sys.argv[1]).write_text(str(os.getpid()))
+        time.sleep(300)
+
+def kill_self_once_the_worker_runs():
+    while not Path(sys.argv[1]).exists():
+        time.sleep(0.05)
+    os.kill(os.getpid(), signal.SIGKILL)  # what the OOM killer does
+
+dm = FusionDataModule(SlowCache(), ["a"], ["a"], (8, 8), batch_size=1, num_workers=1)
+threading.Thread(target=kill_self_once_the_worker_runs, daemon=True).start()
+next(iter(dm.train_dataloader()))
+"""
+
+
+def _alive(pid: int) -> bool:
+    """The process exists and is not a zombie (a dead child nobody has reaped yet)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return fields[0] != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(PR_SET_PDEATHSIG) is Linux's")
+def test_dataloader_worker_dies_with_a_killed_training(tmp_path):
+    """A SIGKILLed training (the OOM killer) takes its DataLoader workers with it, instead of
+    leaving them to finish their batch, or block on a pipe, holding the memory they inherited."""
+    pid_file = tmp_path / "worker.pid"
+    # no pipes: a surviving worker would hold them open and hang this call instead of failing it
+    with open(tmp_path / "stderr.txt", "w") as err:
+        proc = subprocess.run([sys.executable, "-c", _KILLED_PARENT, str(pid_file)], cwd=REPO,
+                              stdout=subprocess.DEVNULL, stderr=err, timeout=120)
+    assert proc.returncode == -signal.SIGKILL, (tmp_path / "stderr.txt").read_text()
+    worker = int(pid_file.read_text())
+    end = time.monotonic() + 30  # the worker's sample would take 300 s
+    while _alive(worker) and time.monotonic() < end:
+        time.sleep(0.1)
+    alive = _alive(worker)
+    if alive:
+        os.kill(worker, signal.SIGKILL)
+    assert not alive, "the DataLoader worker outlived its killed parent"
+
+
 # ---------------------------------------------------------------------------------------------
 # 3, 4. config errors and exit codes
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..utils import ProgressBar
+from ..utils import ProgressBar, die_with_parent
 from .sample import Boxes, Sample, Sweep
 
 FORMAT_VERSION = 1
@@ -179,7 +179,8 @@ class SampleCache:
         else:
             # spawn: workers must not inherit torch/OpenMP thread state from the parent
             with ProcessPoolExecutor(
-                max_workers=int(workers), mp_context=get_context("spawn")
+                max_workers=int(workers), mp_context=get_context("spawn"),
+                initializer=die_with_parent, initargs=(os.getpid(),),
             ) as pool:
                 chunk = max(1, min(16, len(missing) // (4 * int(workers))))
                 # workers start with Ctrl+C ignored (the parent stops them), so a Ctrl+C to the

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import os
 from collections.abc import Callable
 
 import lightning.pytorch as pl
@@ -9,6 +11,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from ..utils import die_with_parent
 from .batch import collate
 from .cache import SampleCache
 from .sample import Sample
@@ -45,8 +48,10 @@ class SampleDataset(Dataset):
         return resize_images(sample, self.image_size)
 
 
-def _seed_worker(worker_id: int) -> None:
-    """Per-sample draws never use global RNG; this only keeps stray library randomness reproducible."""
+def _init_worker(worker_id: int, parent_pid: int) -> None:
+    """Per-sample draws never use global RNG; the seeding only keeps stray library randomness
+    reproducible. The worker dies with the training process (:func:`die_with_parent`)."""
+    die_with_parent(parent_pid)
     seed = torch.initial_seed() % 2**32
     np.random.seed(seed)
 
@@ -75,7 +80,8 @@ class FusionDataModule(pl.LightningDataModule):
         gen = torch.Generator().manual_seed(self.seed)
         return DataLoader(
             ds, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers,
-            collate_fn=collate, worker_init_fn=_seed_worker, generator=gen,
+            collate_fn=collate, generator=gen,
+            worker_init_fn=functools.partial(_init_worker, parent_pid=os.getpid()),
             persistent_workers=False, drop_last=False,
         )
 
