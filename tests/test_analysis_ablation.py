@@ -9,7 +9,7 @@ from pathlib import Path
 from test_analysis_results import good_world, make_sweep
 
 from fusionlab.analysis import claims as judge
-from fusionlab.analysis.ablation import ABLATIONS, ablation_section
+from fusionlab.analysis.ablation import ABLATIONS, ablation_section, load_ablations
 from fusionlab.analysis.cli import main as analysis_main
 
 AUG = {"name": "last_epoch_noise", "epochs": 1, "lr": None, "misalign": {"trans": 0.1, "rot": 1.0}}
@@ -107,6 +107,21 @@ def test_precision_check_asks_every_cell_to_stay_within_the_seed_noise(tmp_path)
     answer = next(line for line in text.splitlines() if line.startswith("**Answer**"))
     assert "not equal: conv_se (trainer.precision=bf16-mixed) at layers4" in answer
     assert "drop %" not in text  # an equality check shows mAP only
+
+
+def test_variants_pooled_from_their_own_sweeps_are_methods_not_duplicate_seeds(tmp_path):
+    """bf16 and fp32 of one seed, each its own sweep, plus a reference sweep with a cell the
+    ablation does not ask for (trans100): no duplicate, nothing missing, two methods."""
+    maps = {"none": 60.0, "rot3": 55.0, "layers4": 40.0}
+    bf16 = ablation_sweep(tmp_path / "bf16", "conv_se", {"trainer": {"precision": "bf16-mixed"}}, maps)
+    fp32 = ablation_sweep(tmp_path / "fp32", "conv_se", {"trainer": {"precision": "32-true"}},
+                          {**maps, "trans100": 50.0})
+    grid = load_ablations({"precision": [bf16, fp32]})["precision"]
+    assert not [i for i in grid.table.issues if i.startswith(("duplicate", "missing"))], grid.table.issues
+    assert sorted(grid.table.label(m) for m in grid.table.methods) == [
+        "conv_se", "conv_se [trainer.precision=bf16-mixed]"]
+    assert set(grid.table.corruptions) == set(maps)  # not the reference sweep's trans100
+    assert [sw.count("ok") for sw in grid.sweeps] == [9, 12]  # the sweeps' own counts stay whole
 
 
 def test_document_has_each_ablation_section_and_the_cli_takes_them(tmp_path):

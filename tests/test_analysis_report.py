@@ -333,6 +333,38 @@ def test_method_overrides_as_in_the_grid_configs(tmp_path):
     assert "missing: ours / none: no job in the sweep" in table.issues
 
 
+def test_a_swept_severity_names_the_expected_cells_as_the_jobs_do(tmp_path):
+    """A suite sweeps ``corruption.severity``: its cells are fog_s1, fog_s2 (the records' names),
+    not the group choice ``fog``, and a job that never finished is named the same way."""
+    (tmp_path / "multirun.yaml").write_text(textwrap.dedent("""\
+        hydra:
+          sweeper:
+            params:
+              method: conv_se
+              corruption: none,fog
+              corruption.severity: 1,2
+        """))
+    jobs = [("none", "1", True), ("none", "2", True), ("fog", "1", True), ("fog", "2", False)]
+    for num, (choice, severity, finished) in enumerate(jobs):
+        name = sweep.corruption_name(choice, severity)
+        job = make_job(tmp_path, num, "conv_se", name, method="conv_se", write_metrics=finished)
+        (job / ".hydra" / "overrides.yaml").write_text(
+            f"- method=conv_se\n- corruption={choice}\n- corruption.severity={severity}\n- seed=0\n")
+    rows = sweep.collect(tmp_path)
+    assert [r["corruption"] for r in rows] == ["none", "none", "fog_s1", "fog_s2"]
+    assert sweep.expected_cells(tmp_path, rows) == {
+        (Method("conv_se"), c) for c in ("none", "fog_s1", "fog_s2")}
+    table = build_table(rows, expected=sweep.expected_cells(tmp_path, rows))
+    assert table.corruptions == ["none", "fog_s1", "fog_s2"]
+    assert not [i for i in table.issues if i.startswith("missing: conv_se / fog")
+                and "no job in the sweep" in i]
+    assert any(i.startswith("missing: conv_se / fog_s2 (seed 0)") for i in table.issues)
+    assert sweep.load_sweep(tmp_path).expected_jobs == 4  # 2 corruptions x 2 severities
+    assert sweep.corruption_name("fog") == "fog_s2"  # the config's own severity
+    assert sweep.corruption_name("rot3", "3") == "rot3" == sweep.corruption_name("rot3")
+    assert sweep.corruption_name("not_a_config") == "not_a_config"
+
+
 def test_varying_extra_override_splits_methods(tmp_path):
     for num, lr in enumerate(["0.001", "0.01"]):
         job = make_job(tmp_path, num, "ours", "none", mAP=0.5 + num / 10)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .claims import NOT_REPRODUCED, REPRODUCED, UNCLEAR, Grid, decide, fmt_margin, load_grid
-from .labels import CLEAN, NO_AUGMENT, augment_label, fusion_info
+from .labels import CLEAN, NO_AUGMENT, Method, augment_label, fusion_info
 from .stats import Comparison, compare, sample_std
 from .sweep import finite
 
@@ -52,6 +52,11 @@ class Ablation:
     cells: tuple[str, ...] = CELLS
     """The clean cell first, then the corrupted ones."""
     test: str = ROBUSTNESS
+
+    def holds(self, method: Method, cell: str) -> bool:
+        """Whether the ablation compares this (method, cell): its steps, augments and cells."""
+        return (method.fusion in self.fusions and cell in self.cells
+                and (self.augments is None or method.augment in self.augments))
 
 
 ABLATIONS = {
@@ -142,9 +147,7 @@ def per_seed(rows: Sequence[Mapping], ablation: Ablation) -> dict[Variant, dict[
     out: dict[Variant, dict[str, dict[Any, float]]] = {}
     for r in rows:
         cell = str(r.get("corruption"))
-        if (str(r.get("fusion")) not in ablation.fusions or cell not in ablation.cells or r["status"] != "ok"
-                or not finite(r.get("mAP"))
-                or (ablation.augments is not None and str(r.get("augment")) not in ablation.augments)):
+        if not ablation.holds(r["method"], cell) or r["status"] != "ok" or not finite(r.get("mAP")):
             continue
         v = variant_of(r, ablation)
         out.setdefault(v, {}).setdefault(cell, {}).setdefault(r.get("seed"), 100.0 * float(r["mAP"]))
@@ -297,4 +300,11 @@ def load_ablations(given: Mapping[str, Sequence]) -> dict[str, Grid | None]:
     unknown = sorted(set(given) - set(ABLATIONS))
     if unknown:
         raise ValueError(f"unknown ablation {', '.join(unknown)}; known: {', '.join(ABLATIONS)}")
-    return {name: load_grid(f"ablation {name}", dirs) for name, dirs in given.items()}
+    return {name: load_grid(f"ablation {name}", dirs, _variant_tags(ABLATIONS[name]), ABLATIONS[name].holds)
+            for name, dirs in given.items()}
+
+
+def _variant_tags(ablation: Ablation):
+    """Row -> its variant's ``key=value`` tags: bf16 and fp32 of one seed are two variants in
+    the pooled grid, not a seed run twice."""
+    return lambda row: tuple(f"{k}={v}" for k, v in variant_of(row, ablation).changed)

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -116,15 +116,39 @@ class Grid:
         return out
 
 
-def load_grid(kind: str, sweep_dirs: Sequence[str | Path]) -> Grid | None:
-    """Pool the sweeps of one kind (None when none given)."""
+def _split_rows(sw: Sweep, tags: Callable[[dict[str, Any]], tuple[str, ...]]) -> None:
+    """Add ``tags(row)`` (``key=value``) to each row's method, so rows that only pooling sweeps
+    tells apart (an ablation's variants, each its own sweep) are separate methods, not duplicate
+    seeds; an expected cell takes the tags its sweep's rows of that method share."""
+    for r in sw.rows:
+        have = {t.split("=", 1)[0] for t in r["method"].tags}
+        extra = tuple(t for t in tags(r) if t.split("=", 1)[0] not in have)
+        r["method"] = replace(r["method"], tags=r["method"].tags + extra)
+    tagged: dict[Method, set[Method]] = {}
+    for r in sw.rows:
+        tagged.setdefault(replace(r["method"], tags=()), set()).add(r["method"])
+    sw.expected = {(next(iter(found)) if len(found := tagged.get(m, set())) == 1 else m, c)
+                   for m, c in sw.expected}
+
+
+def load_grid(kind: str, sweep_dirs: Sequence[str | Path],
+              tags: Callable[[dict[str, Any]], tuple[str, ...]] | None = None,
+              holds: Callable[[Method, str], bool] | None = None) -> Grid | None:
+    """Pool the sweeps of one kind (None when none given); ``tags`` splits rows into methods
+    by what only the pooled sweeps tell apart (``_split_rows``); ``holds(method, corruption)``
+    keeps only the cells the grid is about (an ablation pools reference sweeps of other cells).
+    The sweeps keep every row: their job counts and times stay whole."""
     if not sweep_dirs:
         return None
     sweeps = load_sweeps(sweep_dirs)
-    rows = [r for sw in sweeps for r in sw.rows]
+    if tags is not None:
+        for sw in sweeps:
+            _split_rows(sw, tags)
+    held = holds or (lambda method, corruption: True)
+    rows = [r for sw in sweeps for r in sw.rows if held(r["method"], str(r.get("corruption")))]
     if not rows:
         return Grid(kind, sweeps, rows, None)
-    expected = set().union(*(sw.expected for sw in sweeps))
+    expected = {(m, c) for sw in sweeps for m, c in sw.expected if held(m, c)}
     return Grid(kind, sweeps, rows, build_table(rows, ("mAP", "NDS"), expected=expected))
 
 

@@ -19,6 +19,8 @@ from typing import Any
 import yaml
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from ..records import FILENAME, TIMING_KEYS, JobRecord, RecordError
 from .labels import Method, conf_node, method_label
@@ -108,6 +110,21 @@ def _as_list(value: list[str] | str | None) -> list[str] | None:
     return None if value is None else value if isinstance(value, list) else [value]
 
 
+def corruption_name(choice: str, severity: Any = None) -> str:
+    """The name a ``corruption=<choice>`` job records (``fog`` at severity 1 -> ``fog_s1``): the
+    config's ``name`` resolved as Hydra resolves it, at ``severity`` (None: the config's own).
+    A choice no config describes is its own name."""
+    node = conf_node("corruption", str(choice))
+    raw = node.get("name")
+    if not isinstance(raw, str):
+        return str(choice)
+    try:
+        return str(OmegaConf.create({"name": raw, "severity": node.get("severity") if severity is None
+                                     else severity}).name)
+    except OmegaConfBaseException:  # a name built from more than the severity
+        return str(choice)
+
+
 # --------------------------------------------------------------------------------------------
 # Jobs
 
@@ -155,16 +172,21 @@ def _asked_choices(job_dir: Path, overrides: dict[str, str]) -> dict[str, Any]:
         choices.update({k: v for k, v in (runtime.get("choices") or {}).items() if k in CHOICE_KEYS})
     except (OSError, yaml.YAMLError, AttributeError):
         pass
-    if "seed" not in choices:
-        try:
-            cfg = _read_yaml(job_dir / ".hydra" / "config.yaml") or {}
-            if isinstance(cfg, dict) and "seed" in cfg:
-                choices["seed"] = cfg["seed"]
-        except (OSError, yaml.YAMLError):
-            pass
+    try:
+        cfg = _read_yaml(job_dir / ".hydra" / "config.yaml") or {}
+    except (OSError, yaml.YAMLError):
+        cfg = {}
+    cfg = cfg if isinstance(cfg, dict) else {}
+    if "seed" not in choices and "seed" in cfg:
+        choices["seed"] = cfg["seed"]
     choices.update({k: overrides[k] for k in CHOICE_KEYS if k in overrides})
     if "seed" in choices:
         choices["seed"] = _coerce_seed(choices["seed"])
+    if "corruption" in choices:  # a group choice (fog): the name its record would have (fog_s2)
+        node = cfg.get("corruption")
+        severity = overrides.get("corruption.severity",
+                                 node.get("severity") if isinstance(node, dict) else None)
+        choices["corruption"] = corruption_name(choices["corruption"], severity)
     return choices
 
 
@@ -336,9 +358,10 @@ def describe(row: dict[str, Any]) -> str:
 def expected_cells(sweep_dir: str | Path, rows: list[dict[str, Any]]) -> set[tuple[Method, str]]:
     """(method, corruption) cells the sweep's multirun.yaml asked for; empty when unknown."""
     try:
-        axes = {k: v for k, v in swept_values(_multirun_hydra(Path(sweep_dir))).items() if k in AXES}
+        swept = swept_values(_multirun_hydra(Path(sweep_dir)))
     except ValueError:
         return set()
+    axes = {k: v for k, v in swept.items() if k in AXES}
     if not axes.keys() & {"method", "fusion", "corruption"}:
         return set()
     if any(r["method"].tags for r in rows):
@@ -360,7 +383,10 @@ def expected_cells(sweep_dir: str | Path, rows: list[dict[str, Any]]) -> set[tup
         pairs = [(f, a) for f in fusions for a in augments]
     if corruptions is None:
         return set()
-    return {(Method(f, a), c) for f, a in pairs for c in corruptions}
+    # a swept severity is part of each family's name (fog_s1, fog_s2); clean's name ignores it
+    severities = _as_list(swept.get("corruption.severity")) or [None]
+    names = {corruption_name(c, s) for c in corruptions for s in severities}
+    return {(Method(f, a), n) for f, a in pairs for n in names}
 
 
 # --------------------------------------------------------------------------------------------
@@ -389,13 +415,17 @@ def sweep_command(sweep_dir: str | Path) -> tuple[str | None, str | None, dict[s
     return command, (str(cwd) if cwd else None), raw
 
 
-def _seeds_asked(sweep_dir: Path) -> int:
-    """How many seeds multirun.yaml sweeps (``seed=0,1,2`` or ``range(3)`` -> 3); 1 when not swept."""
+def _jobs_asked(sweep_dir: Path) -> int | None:
+    """How many jobs multirun.yaml's sweep launches: the product of its swept value lists, as
+    Hydra's basic sweeper expands them (a suite's three severities of ``none`` are three jobs,
+    one cell); None without a readable multirun.yaml."""
     try:
-        seeds = swept_values(_multirun_hydra(sweep_dir)).get("seed")
+        hydra = _multirun_hydra(sweep_dir)
     except ValueError:
-        return 1
-    return len(seeds) if isinstance(seeds, list) else 1
+        return None
+    if not hydra:
+        return None
+    return math.prod(len(v) for v in swept_values(hydra).values() if isinstance(v, list))
 
 
 def sorted_seeds(values: Iterable[Any]) -> list[Any]:
@@ -424,7 +454,7 @@ class Sweep:
     """Earliest and latest job finish (recorded, or metrics.json mtime for older records)."""
     expected: set[tuple[Method, str]]
     expected_jobs: int | None = None
-    """Jobs the sweep asked for (expected cells x seeds asked), None when unknown."""
+    """Jobs the sweep asked for (the product of its swept values), None when unknown."""
 
     def count(self, status: str) -> int:
         return sum(r["status"] == status for r in self.rows)
@@ -466,8 +496,7 @@ def load_sweep(sweep_dir: str | Path, label: str | None = None) -> Sweep:
     else:  # records written before metrics.json had timestamps
         start = (root / "multirun.yaml").stat().st_mtime if (root / "multirun.yaml").is_file() else None
     return Sweep(root, label, command, cwd, params, rows, start, min(done) if done else None,
-                 max(done) if done else None, cells,
-                 len(cells) * _seeds_asked(root) if cells else None)
+                 max(done) if done else None, cells, _jobs_asked(root))
 
 
 def load_sweeps(sweep_dirs: Sequence[str | Path]) -> list[Sweep]:
