@@ -1,0 +1,5 @@
+- method=add
+- corruption=none
+- experiment=misalignment_grid
+- seed=0
+- data.splits.val=100

@@ -1,0 +1,5 @@
+- method=add
+- corruption=trans100
+- experiment=misalignment_grid
+- seed=0
+- data.splits.val=100
