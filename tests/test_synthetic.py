@@ -56,9 +56,18 @@ def arrays(sample) -> list[np.ndarray]:
     return out + [b.center, b.size, b.yaw, b.velocity, b.label, b.attribute, b.num_pts]
 
 
+CALIBRATION_DECIMALS = 12
+"""The calibration matrices are products of rotations whose near-zero entries depend on the BLAS
+kernel (OpenBLAS's AVX2 and AVX-512 kernels give 1e-17 or 0 in lidar2cam of a pitched camera):
+they are hashed rounded to this many decimals; every other array bit for bit."""
+
+
 def digest(sample) -> str:
     h = hashlib.sha256()
+    calibration = {id(sample.K), id(sample.lidar2cam), *(id(sw.sensor2key) for sw in sample.sweeps)}
     for a in arrays(sample):
+        if id(a) in calibration:
+            a = np.round(a, CALIBRATION_DECIMALS) + 0.0  # + 0.0: -0.0 hashes as 0.0
         h.update(str(a.dtype).encode() + str(a.shape).encode() + np.ascontiguousarray(a).tobytes())
     return h.hexdigest()
 
@@ -75,8 +84,10 @@ def render_digest(render) -> str:
 # A handful of samples of the default world and of two others (more cameras and objects, no
 # look-alikes; few cameras at set yaws and pitch, no noise, fewer classes), as generated at
 # GENERATOR_VERSION 4. Any change to generation changes these: bump GENERATOR_VERSION then (the
-# cache keys on it) and record the new digests. Recorded with numpy 1.26 on x86-64 (the same
-# with AVX-512 disabled); another numpy may round some float differently.
+# cache keys on it) and record the new digests. Recorded with numpy 1.26 on x86-64, the same
+# under OpenBLAS's AVX2 (Haswell, Zen) and AVX-512 (SkylakeX, SapphireRapids) kernels
+# (OPENBLAS_CORETYPE) once the calibration is rounded (``digest``); another numpy may round some
+# float differently.
 GOLDEN_WORLDS = {
     "default": ({}, KEYS),
     "six_cameras": (
@@ -96,15 +107,15 @@ GOLDEN_WORLDS = {
 }
 GOLDEN_DIGESTS = {
     ("default", "synthetic-val-000000"):
-        "c059d4b72fe1210ab5c1fa250abf6cf83501a5d819f32c0a2d777b223d721b49",
+        "1bef7f1674e029806f68eaa84b7081913cf3b17e699643263bee92a6c0da6d6e",
     ("default", "synthetic-val-000001"):
-        "8d1439df505fa54ae2495c294f613b644b3e2846838f7f56739131242bd1bdbe",
+        "fc44252cdb77f381f7b013d1a44c992ed5a364714053fa33fe0eaca253a82cae",
     ("default", "synthetic-val-000002"):
-        "15ba413f90810f4db769171c8fe33e5e9619cd828c6c9efe35e8f2bc5397a961",
+        "c1a44dcd1a2cb6f421b25db521b7a9bba6ab8ba6bbc7e3c280d5858fdf975fee",
     ("six_cameras", "synthetic-train-000001"):
-        "acfe1fba6fae841c9c37e7f9eb0d6b62310b5eaea0486a4b83d540a102aa3f69",
+        "74a1fadef74725be040a6b8bd3bc762b02266fcf13065d3fcf2eac95529b3f94",
     ("three_cameras", "synthetic-val-000007"):
-        "331046180b6dcbd58a9449e3da14f36ec5d360eec73b08ce0b68f934da4654e7",
+        "eadec21c6c86210172e472f7a861ca5bd4ceebd04e3a1e8e899d6773e1731eaf",
 }
 
 
