@@ -148,7 +148,7 @@ def _cpu_model() -> str:
 
 
 def this_machine() -> dict[str, Any]:
-    """The running process's machine: platform, CPUs, Python, torch version and threads."""
+    """The running process's machine: platform, CPUs, Python, torch, threads and SIMD level."""
     info: dict[str, Any] = {
         "platform": platform.platform(), "cpu": _cpu_model(), "cpu_count": os.cpu_count(),
         "python": platform.python_version(),
@@ -159,6 +159,9 @@ def this_machine() -> dict[str, Any]:
 
         info["torch"] = torch.__version__
         info["torch_threads"] = torch.get_num_threads()
+        # The SIMD level torch dispatches to (AVX2, AVX512): kernels differ by level, so the same
+        # seed, threads and precision train a different model on another level.
+        info["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
     except ImportError:
         info["torch"] = "not installed"
     return info

@@ -1,0 +1,3 @@
+- method=lidar_only
+- seed=0
+- data.splits.val=100

@@ -1,0 +1,3 @@
+- method=camera_only
+- seed=0
+- data.splits.val=100
