@@ -55,6 +55,7 @@ from .train.cache import (
     ModelCache,
     model_epochs,
     model_key,
+    published_sha,
     training_payload,
 )
 from .train.callbacks import AugmentationEpoch, LastEpochNoise, SaveBeforeFinalEpoch
@@ -155,6 +156,7 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
                 log.info("job already finished in %s: skipping", out_dir)
                 return previous.to_json()
             _reset_process_state(cfg)
+            record = dataclasses.replace(record, machine=this_machine())  # the threads the job runs with
             ctx = make_context(cfg, out_dir)
             if cfg.mode == "train":
                 ckpt = obtain_model(ctx, str(cfg.fusion.name), cfg.augment) / MODEL
@@ -163,6 +165,7 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
             record = dataclasses.replace(
                 record, status="ok", metrics=metrics, applied=applied, num_val_samples=n_val,
                 checkpoint=str(ckpt), trained=ctx.trained, predictions=saved,
+                lineage=ctx.models.lineage(cfg, str(cfg.fusion.name), ckpt),
                 timing=timing(train_s=ctx.train_s, eval_s=time.perf_counter() - t_eval),
             )
         except Interrupted as err:
@@ -516,10 +519,11 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str, extra_c
 
     s = ctx.cfg.schedule
     epochs = model_epochs(s, fusion)
-    streams = None
+    streams, stream_shas = None, (None if fusion in STREAMS else {})  # {}: trained without streams
     if fusion not in STREAMS and s.pretrain:  # may train them first, nested
-        streams = [detector_state(load_checkpoint(obtain_model(ctx, name, _no_augment()) / MODEL))
-                   for name in STREAMS]
+        entries = {name: obtain_model(ctx, name, _no_augment()) for name in STREAMS}
+        streams = [detector_state(load_checkpoint(entry / MODEL)) for entry in entries.values()]
+        stream_shas = {name: published_sha(entry) for name, entry in entries.items()}
     seed_from_config(ctx.cfg)
     detector = new_detector(ctx, fusion)
     loaded = {}
@@ -539,6 +543,7 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str, extra_c
         clean = ctx.models.entry(clean_key) / BEFORE_FINAL
         if noise.epochs == 1 and clean.is_file() and ctx.models.has(clean_key):
             resume = clean  # the authors' procedure: clean model after epoch E-1, train epoch E only
+            stream_shas = ctx.models.streams_of(ctx.cfg, clean.parent)  # what the clean model loaded
     start = epochs - 1 if resume else 0  # set on the samples now: a resumed fit iterates before its hooks
     if augmentation.enabled:
         callbacks.append(AugmentationEpoch(dm, start))
@@ -557,7 +562,7 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str, extra_c
         torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, out / MODEL)
     seconds = time.perf_counter() - t0
     write_json(out / INFO, {"key": key, "fusion": fusion, "epochs": epochs, "resumed_from": str(resume or ""),
-                            "loaded_streams": loaded, "train_s": seconds, "val_metrics": module.val_metrics,
+                            "loaded_streams": loaded, "streams": stream_shas, "train_s": seconds, "val_metrics": module.val_metrics,
                             "precision": str(ctx.cfg.trainer.precision), "compile": module.compiled,
                             "compile_s": compiling, "threads": torch.get_num_threads(),
                             "payload": training_payload(ctx.cfg, fusion, augment), "git_commit": git_commit()})

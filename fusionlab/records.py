@@ -56,6 +56,9 @@ class JobRecord:
     """``TIMING_KEYS``."""
     machine: dict | None = None
     """Where the job ran (``this_machine``)."""
+    lineage: dict | None = None
+    """The weights evaluated (``ModelCache.lineage``): the model's SHA-256 and {stream: SHA-256}
+    of the streams it was trained from, so a pairing by seed can check the streams agree."""
     predictions: dict | None = None
     """The saved boxes (``save_predictions``): file names, bytes, the metric config that re-scores
     them (``metric``) and the metrics key that reproduces (``mAP_key``)."""
@@ -125,7 +128,7 @@ class JobRecord:
 
 _KINDS = {"status": str, "choices": dict, "git_commit": str, "config": dict, "metrics": dict,
           "applied": dict, "num_val_samples": int, "checkpoint": str, "trained": list,
-          "timing": dict, "machine": dict, "predictions": dict, "error": str, "traceback": str}
+          "timing": dict, "machine": dict, "lineage": dict, "predictions": dict, "error": str, "traceback": str}
 
 
 def save_predictions(job_dir: Path, gt: dict, pred: dict, metric: dict, mAP_key: str = "mAP") -> dict:

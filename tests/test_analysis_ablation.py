@@ -23,8 +23,9 @@ def reference_sweeps(tmp: Path) -> list[Path]:
 
 
 def ablation_sweep(root: Path, method: str, config: dict, maps: dict[str, float], seeds=(0, 1, 2),
-                   noise: dict | None = None) -> Path:
-    """One variant's jobs at clean, rot3 and trans100; ``noise[seed]`` adds points to its rot3."""
+                   noise: dict | None = None, streams: dict | None = None) -> Path:
+    """One variant's jobs at clean, rot3 and trans100; ``noise[seed]`` adds points to its rot3;
+    ``streams``: the records' lineage names these streams (records without it name none)."""
     root.mkdir(parents=True)
     (root / "multirun.yaml").write_text(json.dumps({"hydra": {"overrides": {"task": [f"method={method}"]}}}))
     fusion, augment = (method[:-4], "last_epoch_noise") if method.endswith("_aug") else (method, "none")
@@ -39,7 +40,8 @@ def ablation_sweep(root: Path, method: str, config: dict, maps: dict[str, float]
             (job / "metrics.json").write_text(json.dumps({
                 "status": "ok", "git_commit": "abc123", "config": config, "metrics": {"mAP": mAP, "NDS": mAP},
                 "choices": {"data": "synthetic", "backbone": "small", "fusion": fusion,
-                            "corruption": corruption, "augment": augment, "seed": seed}}))
+                            "corruption": corruption, "augment": augment, "seed": seed},
+                **({"lineage": {"model": f"{method}{seed}", "streams": streams}} if streams else {})}))
     return root
 
 
@@ -78,6 +80,31 @@ def test_seed_noise_the_pairs_do_not_cancel_leaves_it_undecided(tmp_path):
     assert line.endswith("**undecided**")
     assert "ours + aug" not in text  # the frozen-camera ablation compares plain steps only
     assert "no variant is decisively more robust" in text
+
+
+def test_a_seed_retrained_on_other_streams_is_another_replicate_not_a_pair(tmp_path):
+    """The grid's ours at seed 0 rests on unnamed streams, as does an older variant (lr) beside
+    it; the ablation retrains ours at seed 0 on streams S for a new variant (3 epochs). Each
+    variant pairs with the reference on its own streams, and both seed-0 rows of ours count."""
+    ref = judge.load_grid("misalignment", reference_sweeps(tmp_path))
+    w = good_world()["misalignment"]
+    clean, rot3, trans = w[("ours", "none")], w[("ours", "rot3")], w[("ours", "trans100")]
+    s = {"lidar_only": "aa" * 32, "camera_only": "bb" * 32}
+    again = ablation_sweep(tmp_path / "ref", "ours", {}, {"none": clean + 3, "rot3": rot3 - 7,
+                                                          "trans100": trans + 3}, seeds=(0,), streams=s)
+    three = ablation_sweep(tmp_path / "e3", "ours_aug", {"augment": {**AUG, "epochs": 3}},
+                           {"none": clean + 3, "rot3": rot3 - 2, "trans100": trans + 3}, seeds=(0,), streams=s)
+    lr = ablation_sweep(tmp_path / "lr", "ours_aug", {"augment": {**AUG, "lr": 1e-4}},
+                        {"none": clean, "rot3": rot3 + 1, "trans100": trans}, seeds=(0,))
+    text = "\n".join(ablation_section(ABLATIONS["augmentation"],
+                                      judge.load_grid("ablation augmentation", [again, three, lr]), [ref]))
+    row = next(x for x in text.splitlines() if x.startswith("| ours | "))
+    assert "(n=4)" in row, row  # seeds 0-2 of the grid and seed 0 on S
+    lines = {line.split(":")[0]: line for line in text.splitlines() if line.startswith("- ")}
+    for variant, gain in (("ours + aug (augment.epochs=3)", "+5.00"), ("ours + aug (augment.lr=0.0001)", "+1.00")):
+        line = lines[f"- {variant} vs ours, rot3"]
+        assert f"rot3: mAP {gain} (paired, one seed" in line, line
+        assert "mAP +0.00 (paired, one seed" in lines[f"- {variant} vs ours, trans100"]
 
 
 def test_precision_check_asks_every_cell_to_stay_within_the_seed_noise(tmp_path):

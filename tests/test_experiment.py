@@ -65,6 +65,19 @@ def test_every_fusion_writes_metrics(all_fusions, fusion):
     assert t["finished_at"] - t["started_at"] >= t["total_s"] - 1
 
 
+def test_records_name_the_weights_and_the_streams_under_them(all_fusions):
+    """A fusion record's streams are the weights the stream records evaluated, so a pairing by
+    seed can tell one stream set from another."""
+    streams = {name: all_fusions[name][0]["lineage"]["model"] for name in ("lidar_only", "camera_only")}
+    assert all_fusions["lidar_only"][0]["lineage"]["streams"] == {"lidar_only": streams["lidar_only"]}
+    for fusion in ("conv_se", "ours", "add"):
+        rec, _ = all_fusions[fusion]
+        assert rec["lineage"]["streams"] == streams
+        info = json.loads((Path(rec["checkpoint"]).parent / "train.json").read_text())
+        assert info["streams"] == streams
+        assert rec["lineage"]["model"] not in streams.values()
+
+
 @pytest.mark.parametrize("fusion", ["ours", "lidar_only"])
 def test_tensorboard_tags(all_fusions, fusion):
     rec, job = all_fusions[fusion]

@@ -97,6 +97,21 @@ def test_augmented_model_resumes_clean_checkpoint(compose_cfg, tmp_path):
     assert info["resumed_from"].endswith("before_final.ckpt")
     assert Path(info["resumed_from"]).parent == Path(clean["checkpoint"]).parent
     assert aug["checkpoint"] != clean["checkpoint"]
+    assert aug["lineage"]["streams"] == clean["lineage"]["streams"] == info["streams"]
+    assert set(info["streams"]) == {"lidar_only", "camera_only"}
+
+
+def test_record_names_the_threads_the_job_ran_with(compose_cfg, tmp_path):
+    """``machine.torch_threads`` is read after the job sets ``trainer.num_threads``, not before."""
+    before = torch.get_num_threads()
+    want = 1 if before > 1 else 2
+    try:
+        rec = experiment.run(compose_cfg("experiment=smoke", "fusion=lidar_only", "schedule.pretrain=false",
+                                         "schedule.epochs=1", f"trainer.num_threads={want}"), tmp_path)
+    finally:
+        torch.set_num_threads(before)
+    assert rec["status"] == "ok", rec.get("error")
+    assert rec["machine"]["torch_threads"] == want
 
 
 class MisalignSeen(pl.Callback):

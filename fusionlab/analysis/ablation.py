@@ -52,6 +52,9 @@ class Ablation:
     cells: tuple[str, ...] = CELLS
     """The clean cell first, then the corrupted ones."""
     test: str = ROBUSTNESS
+    variant_streams: bool = False
+    """Whether a variant trains its own streams (bf16 streams for a bf16 model): then a variant
+    pairs with its reference by seed alone; otherwise only where both rest on the same streams."""
 
     def holds(self, method: Method, cell: str) -> bool:
         """Whether the ablation compares this (method, cell): its steps, augments and cells."""
@@ -88,7 +91,7 @@ ABLATIONS = {
         "noise (the fp32 cell's std over seeds).",
         defaults=(("trainer.precision", "32-true"),),
         fusions=("lidar_only", "camera_only", "conv_se", "ours"), augments=NO_AUGMENT,
-        cells=(CLEAN, "rot3", "layers4"), test=EQUALITY,
+        cells=(CLEAN, "rot3", "layers4"), test=EQUALITY, variant_streams=True,
         command=("python -m fusionlab -m method=lidar_only,camera_only,conv_se,ours "
                  "corruption=none,rot3,layers4 seed=0,1,2 trainer.precision=bf16-mixed"),
         others="and the same without the precision for the fp32 seeds the grids lack",
@@ -142,15 +145,26 @@ def _is_reference(v: Variant) -> bool:
     return not v.augmented and not v.changed
 
 
+def replicate(row: Mapping, ablation: Ablation) -> Any:
+    """What pairs a variant's row with its reference's: the seed, and the streams both were
+    trained from where the record names them. The same seed retrained on another host (or
+    thread count) gives other streams, so those rows are another replicate, not a pair."""
+    streams = row.get("streams")
+    if ablation.variant_streams or not streams:
+        return row.get("seed")
+    return (row.get("seed"), streams)
+
+
 def per_seed(rows: Sequence[Mapping], ablation: Ablation) -> dict[Variant, dict[str, dict[Any, float]]]:
-    """variant -> cell -> seed -> mAP points (the first finished job of each, as the grids count)."""
+    """variant -> cell -> replicate (``replicate``: the seed, with the streams where known) ->
+    mAP points (the first finished job of each, as the grids count)."""
     out: dict[Variant, dict[str, dict[Any, float]]] = {}
     for r in rows:
         cell = str(r.get("corruption"))
         if not ablation.holds(r["method"], cell) or r["status"] != "ok" or not finite(r.get("mAP")):
             continue
         v = variant_of(r, ablation)
-        out.setdefault(v, {}).setdefault(cell, {}).setdefault(r.get("seed"), 100.0 * float(r["mAP"]))
+        out.setdefault(v, {}).setdefault(cell, {}).setdefault(replicate(r, ablation), 100.0 * float(r["mAP"]))
     return out
 
 
@@ -274,6 +288,10 @@ def ablation_section(ablation: Ablation, grid: Grid | None, references: Sequence
         out += ["", "Each variant against its reference (the row without the change), per cell: the "
                 "paired difference of mAP, variant − reference, against the reference cell's std "
                 "over seeds (the between-seed noise).", ""]
+    if not ablation.variant_streams:
+        out += ["Rows pair by seed and, where their records name them (metrics.json `lineage`), by the "
+                "streams they were trained from: a seed retrained on other streams is another "
+                "replicate, not a pair, and n counts replicates.", ""]
     found = findings(table, ablation)
     for f in found:
         what = f"- {f.variant.label()} vs {f.reference.label()}, {f.corruption}: mAP {fmt_margin(f.mAP.margin)} ({f.mAP.test})"

@@ -1,6 +1,7 @@
 """The command line of the analysis: ``report SWEEP_DIR`` (grid files), ``results --misalignment
-... --robustness ... [--suite ...] --out docs/results.md`` (the results document) and ``rescore
-JOB_DIR...`` (a job's saved predictions scored again, with a bootstrap interval)."""
+... --robustness ... [--suite ...] --out docs/results.md`` (the results document), ``rescore
+JOB_DIR...`` (a job's saved predictions scored again, with a bootstrap interval) and ``lineage
+SWEEP_DIR...`` (the weights older records evaluated, from the model cache)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from pathlib import Path
 
 from .ablation import ABLATIONS
 from .document import write_results
+from .lineage import backfill
 from .report import write_report
 from .rescore import RESAMPLES, cell_bootstrap, metric_config, rescore
 from .suite import DEFAULT_BASELINE
@@ -73,6 +75,17 @@ def _rescore_args(sub) -> None:
                    help=f"bootstrap resamples of mAP (default {RESAMPLES}; 0: none)")
 
 
+def _lineage_args(sub) -> None:
+    p = sub.add_parser("lineage", help="name the evaluated weights in records from before `lineage`",
+                       description="Adds to each finished metrics.json without `lineage` the SHA-256 of "
+                                   "the model it evaluated and of the streams that model was trained from, "
+                                   "read from the model cache where the job's checkpoint is still the "
+                                   "entry it evaluated.")
+    p.add_argument("sweep_dirs", nargs="+", type=Path, metavar="SWEEP_DIR")
+    p.add_argument("--models", type=Path, default=None, metavar="DIR",
+                   help="the model cache's models/ folder (default: each record's checkpoint folder)")
+
+
 def _print_rescore(args) -> None:
     from ..eval import format_table
 
@@ -122,6 +135,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _report_args(sub)
     _results_args(sub)
     _rescore_args(sub)
+    _lineage_args(sub)
     args = parser.parse_args(argv)
     try:
         if args.command == "report":
@@ -130,6 +144,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                          baseline=args.baseline)
         elif args.command == "rescore":
             _print_rescore(args)
+        elif args.command == "lineage":
+            for sweep in args.sweep_dirs:
+                print("\n".join(backfill(sweep, args.models)))
         else:
             path = write_results(args.misalignment, args.robustness, args.out, args.img_dir,
                                  command=_results_command(args), resamples=args.bootstrap,

@@ -229,7 +229,18 @@ def _record_row(rec: JobRecord, row: dict[str, Any], fallback: dict[str, Any]) -
     row["git_commit"] = rec.git_commit
     row["_config"] = rec.config
     row["_machine"] = rec.machine
+    row["streams"] = streams_tag(rec.lineage)
     _flatten("applied", rec.applied or {}, row)
+
+
+def streams_tag(lineage: dict | None) -> str | None:
+    """The streams a job's model was trained from, as ``name=sha[:12]`` words ("" for a model
+    trained from scratch; None where the record does not establish them, as in records before
+    metrics.json carried ``lineage``)."""
+    streams = (lineage or {}).get("streams")
+    if not isinstance(streams, dict):
+        return None
+    return " ".join(f"{name}={str(sha)[:12]}" for name, sha in sorted(streams.items()))
 
 
 def _shown_path(path: Path) -> str:

@@ -115,6 +115,24 @@ def file_sum(path: Path) -> dict:
     return {"size": path.stat().st_size, "sha256": h.hexdigest()}
 
 
+def published_sha(entry: Path, name: str = MODEL) -> str | None:
+    """The SHA-256 ``checksums.json`` recorded for ``entry/name`` when the entry was published."""
+    try:
+        sums = json.loads((Path(entry) / SUMS).read_text())
+    except (OSError, ValueError):
+        return None
+    sha = sums.get(name, {}).get("sha256") if isinstance(sums, dict) else None
+    return sha if isinstance(sha, str) else None
+
+
+def _read_info(entry: Path) -> dict:
+    try:
+        info = json.loads((Path(entry) / INFO).read_text())
+    except (OSError, ValueError):
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
 class ModelCache:
     """``root/<key>/`` holds model.ckpt, before_final.ckpt (if any), train.json and checksums.json."""
 
@@ -123,6 +141,47 @@ class ModelCache:
 
     def entry(self, key: str) -> Path:
         return self.root / key
+
+    def lineage(self, cfg: DictConfig, fusion: str, ckpt: Path) -> dict:
+        """Which weights ``ckpt`` holds: its SHA-256 and the streams' it was trained from.
+
+        A key names a recipe, not its outcome: the same key trains other weights on another SIMD
+        level or thread count, so a pairing by seed is a pairing only where the streams agree.
+        ``streams`` is {stream: SHA-256} (a stream's own; {} for a model trained from scratch),
+        None where it cannot be established.
+        """
+        ckpt = Path(ckpt)
+        inside = ckpt.parent.parent == self.root  # else a checkpoint from elsewhere (mode=eval)
+        model = (published_sha(ckpt.parent, ckpt.name) if inside else None) or file_sum(ckpt)["sha256"]
+        if fusion in STREAMS:
+            return {"model": model, "streams": {fusion: model}}
+        return {"model": model, "streams": self.streams_of(cfg, ckpt.parent) if inside else None}
+
+    def streams_of(self, cfg: DictConfig, entry: Path) -> dict | None:
+        """{stream: SHA-256} a fusion model in this cache was trained from: as its train.json
+        records them; for an augmented model that resumed a clean one, the clean one's; for an
+        entry trained before train.json recorded them, the stream entries of its config that were
+        published before its training began (entries are immutable once published, so those are
+        the ones it loaded); None when that cannot be shown."""
+        info = _read_info(entry)
+        if "streams" in info:
+            return info["streams"] if isinstance(info["streams"], dict) else None
+        if not ((info.get("payload") or {}).get("schedule") or {}).get("pretrain", True):
+            return {}  # trained from scratch: no streams
+        if info.get("resumed_from"):
+            return self.streams_of(cfg, self.entry(Path(str(info["resumed_from"])).parent.name))
+        try:
+            began = (Path(entry) / INFO).stat().st_mtime - float(info["train_s"])
+        except (OSError, KeyError, TypeError, ValueError):
+            return None
+        found = {}
+        for name in STREAMS:
+            stream = self.entry(model_key(cfg, name, {"name": "none"}))
+            sha = published_sha(stream)
+            if sha is None or (stream / MODEL).stat().st_mtime >= began:
+                return None
+            found[name] = sha
+        return found
 
     def has(self, key: str) -> bool:
         """An intact entry exists (every file as recorded when it was published)."""
