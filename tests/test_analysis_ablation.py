@@ -155,13 +155,18 @@ def test_document_has_each_ablation_section_and_the_cli_takes_them(tmp_path):
     mis = reference_sweeps(tmp_path)
     clean = good_world()["misalignment"][("ours", "none")]
     three = ablation_sweep(tmp_path / "e3", "ours_aug", {"augment": {**AUG, "epochs": 3}},
-                           {"none": clean, "rot3": clean, "trans100": clean})
+                           {"none": clean, "rot3": clean, "trans100": clean}, seeds=(0,),
+                           streams={"lidar_only": "aa" * 32, "camera_only": "bb" * 32})
     out = tmp_path / "docs" / "results.md"
     assert analysis_main(["results", "--misalignment", *map(str, mis), "--ablation", "augmentation",
                           str(three), "--out", str(out), "--bootstrap", "0"]) == 0
     text = out.read_text()
     assert "## Ablation: the last-epoch augmentation" in text and "--ablation augmentation" in text
     assert "## Ablation: the frozen camera" in text and "No sweep of this ablation was given" in text
+    # the stream sets under seed 0's fusion models: the ablation's, and the grid's unnamed ones
+    seed0 = next(line for line in text.splitlines() if line.startswith("- seed 0: "))
+    assert seed0.startswith("- seed 0: `camera_only=bbbbbbbbbbbb lidar_only=aaaaaaaaaaaa` (ours); not named (")
+    assert "- seed 1: " not in text  # no record at seed 1 names its streams
     assert analysis_main(["results", "--misalignment", str(mis[0]), "--ablation", "nonesuch", str(three),
                           "--out", str(out)]) == 2
 

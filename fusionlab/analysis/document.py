@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ..records import this_machine
+from ..train.cache import STREAMS
 from .ablation import ABLATIONS, ablation_section, load_ablations
 from .claims import RULES_TEXT, Grid, Verdict, load_grid, paper_claims, sensor_checks
 from .paper import range_section, table_iii_section
@@ -22,6 +23,7 @@ from .plot import plot_grid
 from .render import format_markdown, format_noise
 from .rescore import RESAMPLES, grid_noise
 from .suite import DEFAULT_BASELINE, document_section, listed_issues
+from .sweep import sorted_seeds
 
 KIND_TITLES = {
     "misalignment": "Camera-LiDAR misalignment grid (the paper's Table III)",
@@ -125,7 +127,29 @@ def _provenance(grids: dict[str, Grid | None]) -> list[str]:
         if g is not None:
             out.append(f"Seeds in the {kind} grid: {', '.join(map(str, g.seeds)) or 'none'}.")
     out.append("")
-    return out
+    return out + _stream_sets(sweeps)
+
+
+def _stream_sets(sweeps) -> list[str]:
+    """Per seed, the stream sets the fusion models rest on, where records name them: a pairing
+    by seed pairs only models on the same streams, and a seed retrained elsewhere has others."""
+    found: dict = {}
+    for _, sw in sweeps:
+        for r in sw.rows:
+            if r["status"] == "ok" and r.get("fusion") not in STREAMS:
+                tag = r.get("streams") or ("from scratch" if r.get("streams") == "" else "not named")
+                found.setdefault(r.get("seed"), {}).setdefault(tag, set()).add(str(r.get("fusion")))
+    named = {seed: sets for seed, sets in found.items() if set(sets) - {"not named"}}
+    if not named:
+        return []
+    out = ["Streams under the fusion models (metrics.json `lineage`; records from before it name none): "
+           "where a seed's models rest on several stream sets, their comparison by seed is weaker "
+           "than a pairing.", ""]
+    for seed in sorted_seeds(named):
+        out.append(f"- seed {seed}: " + "; ".join(
+            f"{'`' + tag + '`' if tag != 'not named' else tag} ({', '.join(sorted(fusions))})"
+            for tag, fusions in sorted(named[seed].items())))
+    return out + [""]
 
 
 def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path,
