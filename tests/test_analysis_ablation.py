@@ -171,22 +171,49 @@ def test_document_has_each_ablation_section_and_the_cli_takes_them(tmp_path):
                           "--out", str(out)]) == 2
 
 
+def add_bands(root: Path, seed: int, far_loss: float = 5.0) -> None:
+    """by_range in every record under ``root``: rot3 loses 1, 2 and ``far_loss`` points from the
+    near band to the far one (plus 0.3 per seed)."""
+    for job in root.iterdir():
+        if not (job / "metrics.json").is_file():
+            continue
+        doc = json.loads((job / "metrics.json").read_text())
+        rot3 = doc["choices"]["corruption"] == "rot3"
+        doc["metrics"]["by_range"] = {
+            band: {"mAP": (50 - (loss + 0.3 * seed if rot3 else 0.0)) / 100.0}
+            for band, loss in (("0-10m", 1), ("10-20m", 2), ("20m+", far_loss))}
+        (job / "metrics.json").write_text(json.dumps(doc))
+
+
 def test_range_check_pairs_the_bands_by_seed(tmp_path):
     """rot3 costs the far band 4 points more than the near one at every seed: it grows with range."""
     from fusionlab.analysis.paper import range_section
 
     roots = reference_sweeps(tmp_path)
     for seed, root in enumerate(roots):
-        for job in root.iterdir():
-            if not (job / "metrics.json").is_file():
-                continue
-            doc = json.loads((job / "metrics.json").read_text())
-            rot3 = doc["choices"]["corruption"] == "rot3"
-            doc["metrics"]["by_range"] = {
-                band: {"mAP": (50 - (loss + 0.3 * seed if rot3 else 0.0)) / 100.0}
-                for band, loss in (("0-10m", 1), ("10-20m", 2), ("20m+", 5))}
-            (job / "metrics.json").write_text(json.dumps(doc))
+        add_bands(root, seed)
     text = "\n".join(range_section(judge.load_grid("misalignment", roots)))
     line = next(x for x in text.splitlines() if x.startswith("- conv_se, rot3"))
     assert "paired over 3 seeds" in line and line.endswith("**grows with range**")
     assert next(x for x in text.splitlines() if x.startswith("- conv_se, trans100")).endswith("**undecided**")
+
+
+def test_range_check_pools_the_reference_rows_the_ablations_ran(tmp_path):
+    """The grid has seed 0; an ablation ran plain conv_se at seeds 1 and 2 beside its unfrozen
+    variant. The plain rows join the range check (3 seeds), the variant's do not."""
+    from fusionlab.analysis.paper import range_section
+
+    grid = reference_sweeps(tmp_path)[0]
+    add_bands(grid, 0)
+    maps = {"none": 60.0, "rot3": 55.0, "trans100": 50.0}
+    plain = ablation_sweep(tmp_path / "plain", "conv_se", {}, maps, seeds=(1, 2))
+    add_bands(plain, 1)
+    unfrozen = ablation_sweep(tmp_path / "uf", "conv_se", {"schedule": {"freeze_camera": False}}, maps,
+                              seeds=(1, 2))
+    add_bands(unfrozen, 1, far_loss=1.0)  # pooled, it would make the far band lose nothing more
+    ablation = load_ablations({"frozen_camera": [unfrozen, plain]})["frozen_camera"]
+    text = "\n".join(range_section(judge.load_grid("misalignment", [grid]), [ablation]))
+    row = next(x for x in text.splitlines() if x.startswith("| conv_se | 20m+ |"))
+    assert "(n=3)" in row, row
+    line = next(x for x in text.splitlines() if x.startswith("- conv_se, rot3"))
+    assert "paired over 3 seeds" in line and line.endswith("**grows with range**"), line

@@ -18,7 +18,7 @@ from typing import Any
 from .claims import NOT_REPRODUCED, REPRODUCED, UNCLEAR, Grid, decide, fmt_margin, load_grid
 from .labels import CLEAN, NO_AUGMENT, Method, augment_label, fusion_info
 from .stats import Comparison, compare, sample_std
-from .sweep import finite
+from .sweep import finite, replicate_key
 
 CELLS = (CLEAN, "rot3", "trans100")
 ONE_SEED_MARGIN = 1.0
@@ -146,13 +146,9 @@ def _is_reference(v: Variant) -> bool:
 
 
 def replicate(row: Mapping, ablation: Ablation) -> Any:
-    """What pairs a variant's row with its reference's: the seed, and the streams both were
-    trained from where the record names them. The same seed retrained on another host (or
-    thread count) gives other streams, so those rows are another replicate, not a pair."""
-    streams = row.get("streams")
-    if ablation.variant_streams or not streams:
-        return row.get("seed")
-    return (row.get("seed"), streams)
+    """What pairs a variant's row with its reference's (``replicate_key``); the seed alone where
+    the variant trains its own streams."""
+    return row.get("seed") if ablation.variant_streams else replicate_key(row)
 
 
 def per_seed(rows: Sequence[Mapping], ablation: Ablation) -> dict[Variant, dict[str, dict[Any, float]]]:

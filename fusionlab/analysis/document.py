@@ -206,7 +206,7 @@ def render(mis: Grid | None, rob: Grid | None, img_dir: Path, out_path: Path,
     for kind in ("misalignment", "robustness"):
         out += _grid_section(kind, grids[kind], img_dir, out_path.parent, resamples)
         if kind == "misalignment":
-            out += table_iii_section(mis) + range_section(mis)
+            out += table_iii_section(mis) + range_section(mis, list(ablations.values()))
     for name, ablation in ABLATIONS.items():
         out += ablation_section(ablation, ablations.get(name), (mis, rob))
     if suite is not None:

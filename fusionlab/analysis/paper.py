@@ -7,11 +7,14 @@ each misalignment, (mAP_c - mAP_clean) / mAP_clean, is what the study reproduces
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 from ..eval.nuscenes import RANGE_BANDS
 from .claims import AUGMENTED, ONE_SEED_CLAIM_MARGIN, Grid
-from .labels import CLEAN
+from .labels import CLEAN, Method
 from .stats import compare, sample_std
-from .sweep import range_key
+from .sweep import finite, range_key, replicate_key
 
 MISALIGNMENTS = ("trans10", "trans100", "rot1", "rot3", "trans10_rot1")
 
@@ -87,8 +90,33 @@ GROWS = {1: "grows with range", -1: "shrinks with range", 0: "undecided"}
 RANGE_METHODS = (("conv_se", "none"), ("ours", "none"), ("ours", AUGMENTED))
 
 
-def range_section(mis: Grid | None) -> list[str]:
-    """Markdown: clean AP per distance band and its relative drop at rot3 and trans100.
+def pooled_cells(grids: Sequence[Grid | None], fusion: str, augment: str, corruption: str,
+                 key: str = "mAP") -> dict[Any, float]:
+    """replicate (``replicate_key``) -> ``key`` in points of (fusion, augment) at ``corruption``,
+    from every grid's untagged row of it (the first grid's row, tagged or not, as its table finds
+    it): the misalignment grid first, then the reference rows the ablations ran beside their
+    variants; the first finished job of each replicate."""
+    out: dict[Any, float] = {}
+    for i, grid in enumerate(g for g in grids if g is not None and g.table is not None):
+        want = grid.method(fusion, augment) if i == 0 else Method(fusion, augment)
+        for r in grid.rows:
+            if (r["method"] == want and str(r.get("corruption")) == corruption
+                    and r["status"] == "ok" and finite(r.get(key))):
+                out.setdefault(replicate_key(r), 100.0 * float(r[key]))
+    return out
+
+
+def pooled_drops(grids: Sequence[Grid | None], fusion: str, augment: str, corruption: str,
+                 key: str = "mAP") -> dict[Any, float]:
+    """replicate -> relative change of ``key`` in % at ``corruption`` (replicates with both cells)."""
+    clean = pooled_cells(grids, fusion, augment, CLEAN, key)
+    cell = pooled_cells(grids, fusion, augment, corruption, key)
+    return {s: 100.0 * (cell[s] - clean[s]) / clean[s] for s in clean if s in cell and clean[s]}
+
+
+def range_section(mis: Grid | None, others: Sequence[Grid | None] = ()) -> list[str]:
+    """Markdown: clean AP per distance band and its relative drop at rot3 and trans100, pooled
+    over the misalignment grid and the reference rows of ``others`` (the ablations' grids).
 
     A rotation of 3 degrees moves a point 0.5 m at 10 m and 1.6 m at 30 m, a translation the same
     everywhere: if the camera matters, the rotation's cost grows with range and the
@@ -96,34 +124,36 @@ def range_section(mis: Grid | None) -> list[str]:
     """
     out = ["## Misalignment by distance from the ego", "",
            "mAP per ego-distance band (GT and predictions filtered by BEV distance) on the clean "
-           "val split, and its relative change at rot3 and trans100 in %, mean ± std over seeds. "
+           "val split, and its relative change at rot3 and trans100 in %, mean ± std over "
+           "replicates: the misalignment grid's seeds, then the plain rows the ablations ran "
+           "beside their variants (a seed on other streams than the grid's is another replicate). "
            "3° moves a point 0.5 m at 10 m and 1.6 m at 30 m; a translation moves it the same "
            "everywhere.", ""]
     if mis is None or mis.table is None:
         return out + ["No misalignment sweep was given.", ""]
+    grids = [mis, *others]
     bands = [name for name, _, _ in RANGE_BANDS]
     if not any(r.get(range_key(b)) is not None for r in mis.rows for b in bands):
         return out + ["The job records hold no per-distance AP.", ""]
     out += ["| method | band | clean mAP | " + " | ".join(f"{c} change" for c in RANGE_CORRUPTIONS)
             + " |", "|---|---|---|" + "---|" * len(RANGE_CORRUPTIONS)]
-    for fusion, augment in RANGE_METHODS:
-        method = mis.method(fusion, augment)
-        if method is None:
-            continue
+    shown = [(f, a, m) for f, a in RANGE_METHODS if (m := mis.method(f, a)) is not None]
+    for fusion, augment, method in shown:
         for band in bands:
             key = range_key(band)
-            clean = list(mis.per_seed(method, CLEAN, key).values())
-            drops = [_mean_std(grid_drops(mis, fusion, augment, c, key)) for c in RANGE_CORRUPTIONS]
+            clean = list(pooled_cells(grids, fusion, augment, CLEAN, key).values())
+            drops = [_mean_std(list(pooled_drops(grids, fusion, augment, c, key).values()))
+                     for c in RANGE_CORRUPTIONS]
             out.append(f"| {mis.label(method)} | {band} | {_mean_std(clean, '.2f')} | "
                        + " | ".join(drops) + " |")
     near, far = range_key(bands[0]), range_key(bands[-1])
-    out += ["", f"Does the cost grow with range? Per seed, the change in the nearest band ({bands[0]}) "
-            f"minus the farthest ({bands[-1]}), in points of %: > 0 when the far band loses more.", ""]
-    for fusion, augment in RANGE_METHODS:
-        method = mis.method(fusion, augment)
-        for c in RANGE_CORRUPTIONS if method is not None else ():
-            comp = compare(seed_drops(mis, fusion, augment, c, near), seed_drops(mis, fusion, augment, c, far),
-                           ONE_SEED_CLAIM_MARGIN)
+    out += ["", f"Does the cost grow with range? Per replicate, the change in the nearest band "
+            f"({bands[0]}) minus the farthest ({bands[-1]}), in points of %: > 0 when the far band "
+            "loses more.", ""]
+    for fusion, augment, method in shown:
+        for c in RANGE_CORRUPTIONS:
+            comp = compare(pooled_drops(grids, fusion, augment, c, near),
+                           pooled_drops(grids, fusion, augment, c, far), ONE_SEED_CLAIM_MARGIN)
             word = GROWS[comp.side]
             out.append(f"- {mis.label(method)}, {c}: {comp.margin:+.2f} ({comp.test}): **{word}**")
     out.append("")

@@ -243,6 +243,14 @@ def streams_tag(lineage: dict | None) -> str | None:
     return " ".join(f"{name}={str(sha)[:12]}" for name, sha in sorted(streams.items()))
 
 
+def replicate_key(row: dict[str, Any]) -> Any:
+    """What pairs two rows of one seed: the seed, and the streams both models were trained from
+    where the records name them. The same seed retrained on another host (or thread count) gives
+    other streams, so such rows are another replicate, not a pair."""
+    streams = row.get("streams")
+    return (row.get("seed"), streams) if streams else row.get("seed")
+
+
 def _shown_path(path: Path) -> str:
     """``path`` relative to the working directory (the repository root, for committed records)
     when it lies below it, else absolute: grid.csv must not carry the machine's paths."""
