@@ -121,7 +121,7 @@ def test_a_real_job_record_reads_back_through_the_schema(trained, tmp_path):
     assert row["num_val_samples"] == doc["num_val_samples"] and row["_machine"] == doc["machine"]
 
     failed = experiment.run(compose_in(tmp_path, "seed=abc"), tmp_path / "job")
-    assert set(failed) == fields - {"metrics", "applied", "num_val_samples", "checkpoint", "trained",
+    assert set(failed) == fields - {"metrics", "applied", "num_val_samples", "checkpoint", "trained", "lineage",
                                     "predictions"}
     assert JobRecord.read(tmp_path / "job").error == failed["error"]
 

@@ -1,0 +1,4 @@
+- method=conv_se
+- corruption=trans100
+- seed=0
+- trainer.num_threads=1

@@ -1,0 +1,4 @@
+- method=ours
+- corruption=none
+- seed=0
+- trainer.num_threads=1

@@ -1,0 +1,4 @@
+- method=ours
+- corruption=trans100
+- seed=0
+- trainer.num_threads=1
