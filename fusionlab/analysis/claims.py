@@ -105,14 +105,15 @@ class Grid:
         """mAP points of a cell, None when it holds no finished seed."""
         return None if self.table is None else self.table.stat(method, corruption)
 
-    def per_seed(self, method: Method | None, corruption: str, key: str = "mAP") -> dict[Any, float]:
-        """seed -> ``key`` (mAP, a band's mAP, ...) in points, first finished job per seed
-        (build_table's duplicate rule)."""
+    def per_seed(self, method: Method | None, corruption: str, key: str = "mAP",
+                 by: Callable[[dict[str, Any]], Any] = lambda r: r.get("seed")) -> dict[Any, float]:
+        """seed (or ``by(row)``, e.g. ``replicate_key``) -> ``key`` (mAP, a band's mAP, ...) in
+        points, first finished job per seed (build_table's duplicate rule)."""
         out: dict[Any, float] = {}
         for r in self.rows:
             if (r["method"] == method and str(r.get("corruption")) == corruption
                     and r["status"] == "ok" and finite(r.get(key))):
-                out.setdefault(r.get("seed"), 100.0 * float(r[key]))
+                out.setdefault(by(r), 100.0 * float(r[key]))
         return out
 
 

@@ -14,7 +14,7 @@ from ..eval.nuscenes import RANGE_BANDS
 from .claims import AUGMENTED, ONE_SEED_CLAIM_MARGIN, Grid
 from .labels import CLEAN, Method
 from .stats import compare, sample_std
-from .sweep import finite, range_key, replicate_key
+from .sweep import range_key, replicate_key
 
 MISALIGNMENTS = ("trans10", "trans100", "rot1", "rot3", "trans10_rot1")
 
@@ -40,20 +40,10 @@ def paper_drop(fusion: str, augment: str, corruption: str) -> float | None:
     return 100.0 * (value - clean) / clean
 
 
-def seed_drops(grid: Grid, fusion: str, augment: str, corruption: str,
-               key: str = "mAP") -> dict:
-    """seed -> this grid's relative change of ``key`` in % (seeds with both cells finished)."""
-    method = grid.method(fusion, augment)
-    if method is None:
-        return {}
-    clean, cell = grid.per_seed(method, CLEAN, key), grid.per_seed(method, corruption, key)
-    return {s: 100.0 * (cell[s] - clean[s]) / clean[s] for s in clean if s in cell and clean[s]}
-
-
 def grid_drops(grid: Grid, fusion: str, augment: str, corruption: str,
                key: str = "mAP") -> list[float]:
     """Per seed, this grid's relative drop of ``key`` in % (seeds with both cells finished)."""
-    return list(seed_drops(grid, fusion, augment, corruption, key).values())
+    return list(pooled_drops([grid], fusion, augment, corruption, key).values())
 
 
 def _mean_std(values: list[float], fmt: str = "+.1f") -> str:
@@ -99,10 +89,8 @@ def pooled_cells(grids: Sequence[Grid | None], fusion: str, augment: str, corrup
     out: dict[Any, float] = {}
     for i, grid in enumerate(g for g in grids if g is not None and g.table is not None):
         want = grid.method(fusion, augment) if i == 0 else Method(fusion, augment)
-        for r in grid.rows:
-            if (r["method"] == want and str(r.get("corruption")) == corruption
-                    and r["status"] == "ok" and finite(r.get(key))):
-                out.setdefault(replicate_key(r), 100.0 * float(r[key]))
+        for replicate, value in grid.per_seed(want, corruption, key, by=replicate_key).items():
+            out.setdefault(replicate, value)
     return out
 
 
