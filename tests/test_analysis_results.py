@@ -69,9 +69,10 @@ def bad_world() -> dict[str, dict[tuple[str, str], float]]:
 def make_sweep(root: Path, kind: str, values: dict[tuple[str, str], float], seed: int,
                offset: float = 0.0, skip: tuple = (), fail: tuple = (), extra: dict | None = None,
                commit: str = "abc123", machine: dict | None = None,
-               train_s: float = 100.0) -> Path:
+               train_s: float = 100.0, streams: dict[str, dict] | None = None) -> Path:
     """A sweep dir as ``python -m fusionlab -m experiment=<kind>_grid seed=S`` leaves it;
-    ``extra`` adds points to single (method, corruption) cells of this seed."""
+    ``extra`` adds points to single (method, corruption) cells of this seed; ``streams[method]``:
+    the streams its records' lineage names (records without it name none)."""
     methods, corrs = GRID_OF[kind]
     root.mkdir(parents=True)
     (root / "multirun.yaml").write_text(json.dumps({"hydra": {
@@ -100,6 +101,8 @@ def make_sweep(root: Path, kind: str, values: dict[tuple[str, str], float], seed
                               "eval_s": 2.0, "total_s": 3.0}}
             if machine:
                 doc["machine"] = machine
+            if method in (streams or {}):
+                doc["lineage"] = {"model": f"{method}{seed}", "streams": streams[method]}
             if (method, corruption) in fail:
                 doc.update(status="failed", error="RuntimeError: boom")
             else:
@@ -216,6 +219,26 @@ def test_shared_seed_noise_cancels_in_pairs(tmp_path):
     assert claims["concat"].verdict == REPRODUCED and claims["aug"].verdict == REPRODUCED
     lead = [55.0 + o for o in (-3.0, 0.0, 3.0)], [50.0 + o for o in (-3.0, 0.0, 3.0)]
     assert stats.unpaired(*lead, one_seed_threshold=1.0).side == 0  # 5 points < 6: inconclusive
+
+
+def test_a_seed_retrained_on_other_streams_is_not_a_pair(tmp_path):
+    # conv_se 2 ahead of ours at every seed; at seed 0 ours was retrained elsewhere (streams T,
+    # conv_se's are S) and lost 6 more points, and lidar_only's seed-0 model is not conv_se's stream
+    w = good_world()
+    w["robustness"][("lidar_only", "none")] = 51.0
+    s = {"lidar_only": "aa" * 32, "camera_only": "bb" * 32}
+    named = {"conv_se": s, "ours": {"lidar_only": "cc" * 32, "camera_only": "dd" * 32},
+             "lidar_only": {"lidar_only": "ee" * 32}, "camera_only": {"camera_only": "bb" * 32}}
+    dirs = {kind: [make_sweep(tmp_path / f"{kind}{seed}", kind, w[kind], seed, off,
+                              extra={("ours", c): -6.0 for c in MIS_CORRS} if seed == 0 else None,
+                              streams=named if seed == 0 else None)
+                   for seed, off in enumerate((-3.0, 0.0, 3.0))] for kind in ("misalignment", "robustness")}
+    mis, rob = grids(dirs)
+    clean = judge.claim_conv_se_best_clean(mis)
+    assert "paired over 2 seeds: mean difference +2.00, std 0.00" in clean.summary, clean.summary
+    a = judge.check_fusion_helps(rob)
+    assert "paired over 2 seeds: mean difference +4.00" in a.lines[0]  # lidar_only: seed 0 left out
+    assert "paired over 3 seeds" in a.lines[1]  # camera_only: its seed-0 model is conv_se's stream
 
 
 def test_issue_example_paired_decisive_unpaired_inconclusive(tmp_path):

@@ -40,6 +40,23 @@ def test_compare_pairs_shared_seeds_only():
     assert stats.compare({5: 50.0}, {6: 49.5}, one_seed_threshold=1.0).side == 0
 
 
+def test_a_seed_pairs_only_models_on_the_same_streams():
+    R = stats.Replicate
+    s, t = (("lidar_only", "aa"),), (("lidar_only", "bb"),)
+    both = (("camera_only", "cc"), ("lidar_only", "aa"))
+    assert R(0, s).pairs_with(R(0, both)) and R(0, both).pairs_with(R(0, s))  # agree on what both name
+    assert R(0, s).pairs_with(R(0)) and not R(0, s).pairs_with(R(0, t)) and not R(0, s).pairs_with(R(1, s))
+    # an unnamed row of seed 0 pairs with the named one only when no equal key is there to take it
+    assert stats.pairs([R(0), R(0, s)], [R(0, s), R(0)]) == [(R(0), R(0)), (R(0, s), R(0, s))]
+    assert stats.pairs([0], [R(0, s)]) == [(0, R(0, s))]
+    a = {R(0, s): 50.0, R(1): 53.0, R(2): 47.0}
+    b = {R(0, t): 43.0, R(1): 52.0, R(2): 46.0}  # seed 0 retrained on other streams: not a pair
+    c = stats.compare(a, b, one_seed_threshold=1.0)
+    assert c.paired and c.n == 2 and c.margin == pytest.approx(1.0)
+    d = stats.compare({R(0, s): 50.0}, {R(0, t): 48.0}, one_seed_threshold=1.0)
+    assert not d.paired and "unpaired (seeds shared only on other streams)" in d.test
+
+
 def _boxes(rng, n_samples: int, miss: float):
     """Hand-made gt (cars) and predictions: each gt box found with probability 1 - miss."""
     gt, pred = {}, {}

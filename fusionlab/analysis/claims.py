@@ -16,8 +16,8 @@ from typing import Any
 
 from ..train.cache import STREAMS
 from .labels import CLEAN, Method, family_members, method_label
-from .stats import CONFIDENCE, Comparison, compare, sample_std
-from .sweep import Sweep, finite, load_sweeps, sorted_seeds
+from .stats import CONFIDENCE, Comparison, Replicate, compare, sample_std
+from .sweep import Sweep, finite, load_sweeps, replicate_key, sorted_seeds
 from .table import Stat, Table, build_table
 
 SIMPLE_STEPS = ("add", "concat", "fc", "conv")
@@ -42,7 +42,8 @@ RULES_TEXT = f"""\
 All numbers are mAP in points (percent), mean over the seeds of a cell.
 
 **Comparisons.** Every comparison of two cells that share seeds (at a seed, the fusion models
-start from the same pretrained streams) uses the per-seed differences over the shared seeds:
+start from the same pretrained streams) uses the per-seed differences over the shared seeds
+(a seed whose two models' records name different streams is not shared: it was retrained elsewhere):
 their mean, their std and a {CONFIDENCE:.0%} t-interval (*paired t-interval*), which decides;
 beside it the two-sided *exact sign-flip permutation test* over the same differences (its
 smallest possible p is 2 / 2^n: 0.25 at 3 seeds, so below 6 seeds it cannot reach 0.05 on its
@@ -106,14 +107,20 @@ class Grid:
         return None if self.table is None else self.table.stat(method, corruption)
 
     def per_seed(self, method: Method | None, corruption: str, key: str = "mAP",
-                 by: Callable[[dict[str, Any]], Any] = lambda r: r.get("seed")) -> dict[Any, float]:
-        """seed (or ``by(row)``, e.g. ``replicate_key``) -> ``key`` (mAP, a band's mAP, ...) in
-        points, first finished job per seed (build_table's duplicate rule)."""
-        out: dict[Any, float] = {}
+                 per_replicate: bool = False) -> dict[Replicate, float]:
+        """replicate (``replicate_key``: the seed and the streams the model rests on, so that
+        ``compare`` pairs only models on the same streams) -> ``key`` (mAP, a band's mAP, ...) in
+        points: the first finished job per seed (build_table's duplicate rule), or per replicate."""
+        out: dict[Replicate, float] = {}
+        taken: set = set()
         for r in self.rows:
             if (r["method"] == method and str(r.get("corruption")) == corruption
                     and r["status"] == "ok" and finite(r.get(key))):
-                out.setdefault(by(r), 100.0 * float(r[key]))
+                replicate = replicate_key(r)
+                one = replicate if per_replicate else replicate.seed
+                if one not in taken:
+                    taken.add(one)
+                    out[replicate] = 100.0 * float(r[key])
         return out
 
 
@@ -365,7 +372,7 @@ def claim_ours_most_robust(mis: Grid | None) -> Verdict:
                        else "the misalignment sweep holds no jobs")
     corrs = family_members("misalignment")
     drops: dict[str, float] = {}
-    per_seed: dict[Method, dict[Any, float]] = {}
+    per_seed: dict[Method, dict[Replicate, float]] = {}
     lines, skipped = [], []
     for m in _steps(mis):
         drop = misalignment_drop(mis, m)
@@ -375,10 +382,10 @@ def claim_ours_most_robust(mis: Grid | None) -> Verdict:
             continue
         drops[m] = drop
         per = {}
-        for seed, c0 in mis.per_seed(m, CLEAN).items():
-            vals = [mis.per_seed(m, c).get(seed) for c in corrs]
+        for rep, c0 in mis.per_seed(m, CLEAN).items():
+            vals = [mis.per_seed(m, c).get(rep) for c in corrs]
             if c0 > 0 and all(v is not None for v in vals):
-                per[seed] = 100.0 * sum((c0 - v) / c0 for v in vals) / len(vals)
+                per[rep] = 100.0 * sum((c0 - v) / c0 for v in vals) / len(vals)
         per_seed[m] = per
         lines.append(f"{mis.label(m)}: mean drop {drops[m]:.2f} %"
                      + (f" (per-seed std {sample_std(list(per.values())):.2f}, n={len(per)})"

@@ -131,8 +131,8 @@ def _provenance(grids: dict[str, Grid | None]) -> list[str]:
 
 
 def _stream_sets(sweeps) -> list[str]:
-    """Per seed, the stream sets the fusion models rest on, where records name them: a pairing
-    by seed pairs only models on the same streams, and a seed retrained elsewhere has others."""
+    """Per seed, the stream sets the fusion models rest on, where records name them: a seed
+    retrained elsewhere has others, and the comparisons pair it only with models on its own."""
     found: dict = {}
     for _, sw in sweeps:
         for r in sw.rows:
@@ -143,8 +143,8 @@ def _stream_sets(sweeps) -> list[str]:
     if not named:
         return []
     out = ["Streams under the fusion models (metrics.json `lineage`; records from before it name none): "
-           "where a seed's models rest on several stream sets, their comparison by seed is weaker "
-           "than a pairing.", ""]
+           "a comparison pairs two models of a seed only where the streams both name agree; a record "
+           "that names none pairs by seed alone.", ""]
     for seed in sorted_seeds(named):
         out.append(f"- seed {seed}: " + "; ".join(
             f"{'`' + tag + '`' if tag != 'not named' else tag} ({', '.join(sorted(fusions))})"

@@ -14,7 +14,7 @@ from ..eval.nuscenes import RANGE_BANDS
 from .claims import AUGMENTED, ONE_SEED_CLAIM_MARGIN, Grid
 from .labels import CLEAN, Method
 from .stats import compare, sample_std
-from .sweep import range_key, replicate_key
+from .sweep import range_key
 
 MISALIGNMENTS = ("trans10", "trans100", "rot1", "rot3", "trans10_rot1")
 
@@ -89,7 +89,7 @@ def pooled_cells(grids: Sequence[Grid | None], fusion: str, augment: str, corrup
     out: dict[Any, float] = {}
     for i, grid in enumerate(g for g in grids if g is not None and g.table is not None):
         want = grid.method(fusion, augment) if i == 0 else Method(fusion, augment)
-        for replicate, value in grid.per_seed(want, corruption, key, by=replicate_key).items():
+        for replicate, value in grid.per_seed(want, corruption, key, per_replicate=True).items():
             out.setdefault(replicate, value)
     return out
 

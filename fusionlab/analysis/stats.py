@@ -2,8 +2,10 @@
 bootstrap over val samples.
 
 Methods that share seeds share pretrained streams, so much of their seed noise is common: they are
-compared by their per-seed differences. Only cells that share no seed fall back to the unpaired
-rule (twice the pooled between-seed std). Evaluation noise is a bootstrap over the val samples of
+compared by their per-seed differences. A seed pairs two models unless their records name
+different weights for a stream both rest on (``Replicate``: the same seed retrained on another
+host is another replicate). Only cells that share no pair fall back to the unpaired rule (twice
+the pooled between-seed std). Evaluation noise is a bootstrap over the val samples of
 the saved predictions, re-scored by the project's own evaluator: a resample is the count of each
 sample's draws, and the score takes all the resamples' counts at once (``WeightedScore``).
 """
@@ -87,6 +89,42 @@ def sign_flip_p(diffs: Sequence[float], seed: int = 0) -> float:
 
 
 @dataclass(frozen=True)
+class Replicate:
+    """A seed and the weights of the pretrained streams its model rests on (stream -> SHA-256,
+    from metrics.json ``lineage``; empty where the record names none or the model has no
+    streams). The key of a per-seed value: equal keys are the same replicate."""
+
+    seed: Any
+    streams: tuple[tuple[str, str], ...] = ()
+
+    def pairs_with(self, other: Replicate) -> bool:
+        """Same seed, and the same weights for every stream both name (what is not named is
+        taken to agree: records from before lineage paired by seed alone)."""
+        theirs = dict(other.streams)
+        return self.seed == other.seed and all(theirs.get(k, sha) == sha for k, sha in self.streams)
+
+    def __str__(self) -> str:
+        return str(self.seed)
+
+
+def _replicate(key: Any) -> Replicate:
+    return key if isinstance(key, Replicate) else Replicate(key)
+
+
+def pairs(a: Sequence[Any], b: Sequence[Any]) -> list[tuple[Any, Any]]:
+    """Keys of ``a`` and ``b`` (seeds or ``Replicate``) matched one to one: equal keys first, then
+    any key of the same seed whose streams agree (``Replicate.pairs_with``), in order."""
+    out, left = [], list(b)
+    for exact in (True, False):
+        for ka in [k for k in a if k not in {x for x, _ in out}]:
+            kb = next((k for k in left if (k == ka if exact else _replicate(ka).pairs_with(_replicate(k)))), None)
+            if kb is not None:
+                out.append((ka, kb))
+                left.remove(kb)
+    return out
+
+
+@dataclass(frozen=True)
 class Interval:
     low: float
     high: float
@@ -137,7 +175,8 @@ def paired(diffs: Sequence[float], confidence: float = CONFIDENCE) -> Comparison
     return Comparison(mean, interval.side, n, True, test, interval, p)
 
 
-def unpaired(a: Sequence[float], b: Sequence[float], one_seed_threshold: float) -> Comparison:
+def unpaired(a: Sequence[float], b: Sequence[float], one_seed_threshold: float,
+             why: str = "no shared seed") -> Comparison:
     """Cells without a shared seed: mean(a) − mean(b) against 2 x their pooled seed std, or against
     ``one_seed_threshold`` when either has a single seed."""
     if not a or not b:
@@ -149,17 +188,19 @@ def unpaired(a: Sequence[float], b: Sequence[float], one_seed_threshold: float) 
     else:
         thr, how = 2 * pooled_std(sample_std(a), sample_std(b)), f"2 x pooled seed std, n={n}"
     side = 0 if not math.isfinite(margin) or abs(margin) < thr else (1 if margin > 0 else -1)
-    return Comparison(margin, side, n, False, f"unpaired (no shared seed): threshold {thr:.2f} ({how})")
+    return Comparison(margin, side, n, False, f"unpaired ({why}): threshold {thr:.2f} ({how})")
 
 
 def compare(a: Mapping[Any, float], b: Mapping[Any, float], one_seed_threshold: float,
             confidence: float = CONFIDENCE) -> Comparison:
-    """a − b from seed -> value maps: paired over the shared seeds when there are any, unpaired
-    otherwise (the only case the pooled-std rule is left for)."""
-    shared = [s for s in a if s in b]
-    if shared:
-        return paired([a[s] - b[s] for s in shared], confidence)
-    return unpaired(list(a.values()), list(b.values()), one_seed_threshold)
+    """a − b from seed (or ``Replicate``) -> value maps: paired over the pairs (``pairs``) when
+    there are any, unpaired otherwise (the only case the pooled-std rule is left for)."""
+    matched = pairs(list(a), list(b))
+    if matched:
+        return paired([a[ka] - b[kb] for ka, kb in matched], confidence)
+    shared = {_replicate(k).seed for k in a} & {_replicate(k).seed for k in b}
+    return unpaired(list(a.values()), list(b.values()), one_seed_threshold,
+                    "seeds shared only on other streams" if shared else "no shared seed")
 
 
 # ------------------------------------------------------------------------------------------------

@@ -24,6 +24,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from ..records import FILENAME, TIMING_KEYS, JobRecord, RecordError
 from .labels import Method, conf_node, method_label
+from .stats import Replicate
 
 CHOICE_KEYS = ("data", "backbone", "fusion", "corruption", "augment", "seed")
 """Keys of a record's ``choices`` the reports use; every other varying override splits methods too."""
@@ -230,6 +231,8 @@ def _record_row(rec: JobRecord, row: dict[str, Any], fallback: dict[str, Any]) -
     row["_config"] = rec.config
     row["_machine"] = rec.machine
     row["streams"] = streams_tag(rec.lineage)
+    streams = (rec.lineage or {}).get("streams")
+    row["_streams"] = tuple(sorted((str(k), str(v)) for k, v in streams.items())) if isinstance(streams, dict) else ()
     _flatten("applied", rec.applied or {}, row)
 
 
@@ -243,12 +246,11 @@ def streams_tag(lineage: dict | None) -> str | None:
     return " ".join(f"{name}={str(sha)[:12]}" for name, sha in sorted(streams.items()))
 
 
-def replicate_key(row: dict[str, Any]) -> Any:
-    """What pairs two rows of one seed: the seed, and the streams both models were trained from
-    where the records name them. The same seed retrained on another host (or thread count) gives
-    other streams, so such rows are another replicate, not a pair."""
-    streams = row.get("streams")
-    return (row.get("seed"), streams) if streams else row.get("seed")
+def replicate_key(row: dict[str, Any]) -> Replicate:
+    """Which replicate a row is: its seed, and the streams its model was trained from where the
+    record names them. The same seed retrained on another host (or thread count) gives other
+    streams, so such rows are another replicate, and ``stats.compare`` does not pair them."""
+    return Replicate(row.get("seed"), row.get("_streams", ()))
 
 
 def _shown_path(path: Path) -> str:
