@@ -268,3 +268,24 @@ def test_most_robust_step_per_family_and_ours_rank_against_the_misalignment_grid
     assert "a better rank here" in text
     # without a misalignment grid the section still ranks, and says what it cannot compare
     assert "No misalignment grid was given" in "\n".join(ranking_section(suite, None))
+
+
+def test_a_seed_on_other_streams_is_scored_against_the_baselines_mean_not_its_seed(tmp_path):
+    """At seed 1 ours was retrained on other streams than conv_se's (records' lineage): its RRA
+    at seed 1 takes the baseline's seed-mean, as for a seed the baseline lacks; seed 0 (unnamed)
+    still pairs with conv_se's seed 0."""
+    root = suite_sweep(tmp_path)
+    named = {"conv_se": {"lidar_only": "aa" * 32}, "ours": {"lidar_only": "bb" * 32}}
+    for path in root.glob("*/metrics.json"):
+        doc = json.loads(path.read_text())
+        if doc["choices"]["seed"] == 1:
+            doc["lineage"] = {"model": "m", "streams": named[doc["choices"]["fusion"]]}
+            path.write_text(json.dumps(doc))
+    suite = build_suite(sweep.collect(root))
+    got = suite.scores["NDS"][Method("ours")]["fog"]["RRA"]
+    m = [NDS[("ours", s)][1]["fog"] for s in (0, 1)]
+    b = [NDS[("conv_se", s)][1]["fog"] for s in (0, 1)]
+    seed_mean = [(x + y) / 2 for x, y in zip(*b)]
+    want = [sum(m[0]) / sum(b[0]) - 1, sum(m[1]) / sum(seed_mean) - 1]
+    assert got["mean"] == pytest.approx(mean(want), abs=1e-12)
+    assert sum(m[1]) / sum(b[1]) - 1 != pytest.approx(want[1])  # the test can tell the two apart

@@ -19,7 +19,7 @@ from .claims import ONE_SEED_CLAIM_MARGIN, Grid, fmt_margin, misalignment_drop
 from .labels import CLEAN, Method, conf_node, tex_escape
 from .render import format_latex, format_markdown
 from .stats import CONFIDENCE, compare
-from .sweep import conf_method, finite, range_key
+from .sweep import conf_method, finite, range_key, replicate_key
 from .table import MISSING, Table, build_table
 
 METRICS = ("NDS", "mAP")
@@ -87,7 +87,7 @@ def build_suite(rows: list[dict[str, Any]], baseline: str = DEFAULT_BASELINE) ->
         if key in seen:
             continue  # the suite evaluates clean once per severity: the same model, the same value
         seen.add(key)
-        flat.append({"method": r["method"], "seed": r.get("seed"),
+        flat.append({"method": r["method"], "seed": replicate_key(r),  # pairs only on the same streams
                      "family": SCORE_CLEAN if corruption == CLEAN else info["family"],
                      "severity": info["severity"], **{m: r.get(m) for m in METRICS}})
     flat = _complete(flat, table, notes)
@@ -96,7 +96,8 @@ def build_suite(rows: list[dict[str, Any]], baseline: str = DEFAULT_BASELINE) ->
     if base is None:
         notes.append(f"The baseline `{baseline}` is not among this sweep's scored methods, so RRA and CE "
                      f"(relative to it) are missing (—); choose another with `--baseline` or `hydra.callbacks.report.baseline`.")
-    scores = robustness_by_metric(flat, METRICS, baseline=base if base is not None else baseline)
+    scores = robustness_by_metric(flat, METRICS, baseline=base if base is not None else baseline,
+                                  pairs=lambda a, b: a.pairs_with(b))
     methods = [m for m in table.methods if m in scores[METRICS[0]]]
     titles = {fam: (table.corruption(cols[0])["family_title"], table.corruption(cols[0])["family_tex"])
               for fam, cols in table.families(clean=False) if fam in families}

@@ -17,7 +17,7 @@ Robo3D reports CE and RR in percent; these functions return fractions. An undefi
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -111,12 +111,15 @@ def _mean_std(per_seed: Mapping) -> dict:
             "n": len(v), "seeds": seeds}
 
 
-def robustness_scores(rows: Iterable[Mapping], baseline: str = DEFAULT_BASELINE) -> dict:
+def robustness_scores(rows: Iterable[Mapping], baseline: str = DEFAULT_BASELINE,
+                      pairs: Callable[[Any, Any], bool] | None = None) -> dict:
     """Scores per method and family, mean +- std over seeds, from flat rows
     ``{"method", "seed", "family", "severity", "value"}`` (family ``"clean"`` for the clean run).
 
     Each seed's scores use that seed's clean value and, for RRA and CE, the baseline's values of
-    the same seed where it has them, else the baseline's seed-mean per severity.
+    the same seed where it has them (the equal seed key, else one that ``pairs(seed, key)``
+    accepts: the analysis pairs a seed only on the same streams), else the baseline's seed-mean
+    per severity.
     Returns ``{method: {family | "mean": {score: {"mean", "std", "n", "seeds"}}}}``, ``seeds``
     mapping each seed to its finite value.
     """
@@ -131,6 +134,8 @@ def robustness_scores(rows: Iterable[Mapping], baseline: str = DEFAULT_BASELINE)
         if CLEAN not in cell:
             raise ValueError(f"{method} (seed {seed}) has no clean value")
         own_base = grid.get((baseline, seed))
+        if own_base is None and pairs is not None:
+            own_base = next((c for (m, k), c in grid.items() if m == baseline and pairs(seed, k)), None)
         base = _by_severity(own_base) if own_base is not None else base_mean
         per_method.setdefault(method, {})[seed] = model_scores(_by_severity(cell), cell[CLEAN], base)
     out = {}
@@ -142,8 +147,9 @@ def robustness_scores(rows: Iterable[Mapping], baseline: str = DEFAULT_BASELINE)
 
 
 def robustness_by_metric(rows: Iterable[Mapping], metrics: Sequence[str] = ("NDS", "mAP"),
-                         baseline: str = DEFAULT_BASELINE) -> dict:
+                         baseline: str = DEFAULT_BASELINE,
+                         pairs: Callable[[Any, Any], bool] | None = None) -> dict:
     """``{metric: robustness_scores(...)}`` from rows holding each metric under its own key
     (``{"method", "seed", "family", "severity", "NDS": ..., "mAP": ...}``)."""
     rows = list(rows)
-    return {m: robustness_scores([{**r, "value": r[m]} for r in rows], baseline) for m in metrics}
+    return {m: robustness_scores([{**r, "value": r[m]} for r in rows], baseline, pairs) for m in metrics}
