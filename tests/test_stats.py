@@ -52,7 +52,12 @@ def test_a_seed_pairs_only_models_on_the_same_streams():
     a = {R(0, s): 50.0, R(1): 53.0, R(2): 47.0}
     b = {R(0, t): 43.0, R(1): 52.0, R(2): 46.0}  # seed 0 retrained on other streams: not a pair
     c = stats.compare(a, b, one_seed_threshold=1.0)
-    assert c.paired and c.n == 2 and c.margin == pytest.approx(1.0)
+    assert c.paired and c.n == 2 and c.margin == pytest.approx(1.0) and "paired over 2 seeds:" in c.test
+    twice = stats.compare({**a, R(0, t): 44.0}, b, one_seed_threshold=1.0)  # seed 0 on both stream sets
+    assert twice.n == 3 and "paired over 3 seeds:" in twice.test  # seed 0 pairs once, on T
+    again = stats.compare({**a, R(0, t): 44.0}, {**b, R(0, s): 49.0}, one_seed_threshold=1.0)
+    assert again.n == 4 and "paired over 4 replicates of 3 seeds:" in again.test
+    assert "smallest possible with 4 replicates: 0.125" in again.test
     d = stats.compare({R(0, s): 50.0}, {R(0, t): 48.0}, one_seed_threshold=1.0)
     assert not d.paired and "unpaired (seeds shared only on other streams)" in d.test
 

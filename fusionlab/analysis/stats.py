@@ -154,9 +154,11 @@ class Comparison:
     p_sign_flip: float | None = None
 
 
-def paired(diffs: Sequence[float], confidence: float = CONFIDENCE) -> Comparison:
+def paired(diffs: Sequence[float], confidence: float = CONFIDENCE, seeds: int | None = None) -> Comparison:
     """The paired comparison of per-seed differences: their mean and std, a t-interval (n >= 2,
-    which decides) and the exact sign-flip p beside it; one seed has no interval and decides nothing."""
+    which decides) and the exact sign-flip p beside it; one seed has no interval and decides nothing.
+    ``seeds``: how many distinct seeds the pairs come from, where fewer than the pairs (a seed
+    retrained on other streams is a second pair of it): the text then counts replicates."""
     d = [float(x) for x in diffs]
     n = len(d)
     if n == 0:
@@ -169,9 +171,11 @@ def paired(diffs: Sequence[float], confidence: float = CONFIDENCE) -> Comparison
     interval = Interval(mean - half, mean + half)
     p = sign_flip_p(d)
     floor = 2.0 / 2 ** n
-    test = (f"paired over {n} seeds: mean difference {mean:+.2f}, std {std:.2f}, "
+    unit = "seeds" if seeds is None or seeds >= n else "replicates"
+    over = f"{n} {unit}" + (f" of {seeds} seed{'s' * (seeds != 1)}" if unit == "replicates" else "")
+    test = (f"paired over {over}: mean difference {mean:+.2f}, std {std:.2f}, "
             f"{confidence:.0%} t-interval {interval.text()}; exact sign-flip test p = {p:.3g}"
-            + (f" (smallest possible with {n} seeds: {floor:.3g})" if floor > 1 - confidence else ""))
+            + (f" (smallest possible with {n} {unit}: {floor:.3g})" if floor > 1 - confidence else ""))
     return Comparison(mean, interval.side, n, True, test, interval, p)
 
 
@@ -197,7 +201,8 @@ def compare(a: Mapping[Any, float], b: Mapping[Any, float], one_seed_threshold: 
     there are any, unpaired otherwise (the only case the pooled-std rule is left for)."""
     matched = pairs(list(a), list(b))
     if matched:
-        return paired([a[ka] - b[kb] for ka, kb in matched], confidence)
+        return paired([a[ka] - b[kb] for ka, kb in matched], confidence,
+                      seeds=len({_replicate(ka).seed for ka, _ in matched}))
     shared = {_replicate(k).seed for k in a} & {_replicate(k).seed for k in b}
     return unpaired(list(a.values()), list(b.values()), one_seed_threshold,
                     "seeds shared only on other streams" if shared else "no shared seed")

@@ -1,0 +1,5 @@
+- method=ours_aug
+- augment.lr=0.0001
+- corruption=none
+- seed=0
+- trainer.num_threads=1

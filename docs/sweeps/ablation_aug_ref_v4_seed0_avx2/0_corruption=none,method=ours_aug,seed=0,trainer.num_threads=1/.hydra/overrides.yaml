@@ -1,0 +1,4 @@
+- method=ours_aug
+- corruption=none
+- seed=0
+- trainer.num_threads=1

@@ -1,0 +1,4 @@
+- method=ours_aug
+- corruption=rot3
+- seed=0
+- trainer.num_threads=1

@@ -1,0 +1,4 @@
+- method=ours_aug
+- corruption=trans100
+- seed=0
+- trainer.num_threads=1
