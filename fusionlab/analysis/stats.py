@@ -114,12 +114,13 @@ def _replicate(key: Any) -> Replicate:
 def pairs(a: Sequence[Any], b: Sequence[Any]) -> list[tuple[Any, Any]]:
     """Keys of ``a`` and ``b`` (seeds or ``Replicate``) matched one to one: equal keys first, then
     any key of the same seed whose streams agree (``Replicate.pairs_with``), in order."""
-    out, left = [], list(b)
-    for exact in (True, False):
-        for ka in [k for k in a if k not in {x for x, _ in out}]:
-            kb = next((k for k in left if (k == ka if exact else _replicate(ka).pairs_with(_replicate(k)))), None)
+    out, todo, left = [], list(a), list(b)
+    for match in (lambda x, y: x == y, lambda x, y: _replicate(x).pairs_with(_replicate(y))):
+        for ka in list(todo):
+            kb = next((k for k in left if match(ka, k)), None)
             if kb is not None:
                 out.append((ka, kb))
+                todo.remove(ka)
                 left.remove(kb)
     return out
 

@@ -18,7 +18,7 @@ from ..train.cache import STREAMS
 from .claims import ONE_SEED_CLAIM_MARGIN, Grid, fmt_margin, misalignment_drop
 from .labels import CLEAN, Method, conf_node, tex_escape
 from .render import format_latex, format_markdown
-from .stats import CONFIDENCE, compare
+from .stats import CONFIDENCE, Replicate, compare
 from .sweep import conf_method, finite, range_key, replicate_key
 from .table import MISSING, Table, build_table
 
@@ -97,7 +97,7 @@ def build_suite(rows: list[dict[str, Any]], baseline: str = DEFAULT_BASELINE) ->
         notes.append(f"The baseline `{baseline}` is not among this sweep's scored methods, so RRA and CE "
                      f"(relative to it) are missing (—); choose another with `--baseline` or `hydra.callbacks.report.baseline`.")
     scores = robustness_by_metric(flat, METRICS, baseline=base if base is not None else baseline,
-                                  pairs=lambda a, b: a.pairs_with(b))
+                                  pairs=Replicate.pairs_with)
     methods = [m for m in table.methods if m in scores[METRICS[0]]]
     titles = {fam: (table.corruption(cols[0])["family_title"], table.corruption(cols[0])["family_tex"])
               for fam, cols in table.families(clean=False) if fam in families}
