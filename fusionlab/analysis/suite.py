@@ -255,7 +255,8 @@ def ranking_section(suite: Suite, mis: Grid | None = None, metric: str = "mAP", 
             "own clean value, so a weak clean model can rank high; RRA ranks by the corrupted values "
             f"themselves (relative to `{suite.baseline}`). *Separated*: the first is decisively above the "
             "next by the rule of the comparisons below (a t-interval over the shared seeds that "
-            "excludes zero; one shared seed decides nothing).", ""]
+            "excludes zero; one shared seed decides nothing). The difference is taken over the seeds "
+            "both steps hold, so where their means cover different seeds it can be negative.", ""]
     out += _misalignment_rank(suite, mis, metric, steps, ours) + [""]
     return out
 
