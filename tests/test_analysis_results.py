@@ -205,6 +205,26 @@ def test_unpaired_rule_only_for_cells_without_a_shared_seed(tmp_path):
     assert "unpaired (no shared seed): threshold 1.00 (one seed)" in clean.summary
 
 
+def test_margins_over_shared_seeds_say_so(tmp_path):
+    # add and ours + aug at seed 0 only, the rest at seeds 0-2 (offsets -0.5, 0, +0.5): the
+    # verdicts pair seed 0 alone, and the text must give that seed's difference, not the
+    # difference of means over other seed sets
+    w = good_world()["misalignment"]
+    w[("add", "none")] = 60.0  # add leads conv_se on clean, and only at seed 0
+    late = [(m, c) for m in ("add", "ours_aug") for c in MIS_CORRS]
+    dirs = [make_sweep(tmp_path / f"s{s}", "misalignment", w, s, off, skip=late if s else ())
+            for s, off in enumerate((-0.5, 0.0, 0.5))]
+    mis = judge.load_grid("misalignment", dirs)
+    clean = judge.claim_conv_se_best_clean(mis)
+    assert clean.summary.startswith(
+        "margin -5.00 points over the 1 shared seed: conv_se 55.00 vs next best add 59.50")
+    aug = judge.claim_augmentation_helps(mis, None)
+    line = next(x for x in aug.lines if x.startswith("misalignment / none:"))
+    assert line.startswith("misalignment / none: ours + aug 55.00 (n=1), ours 53.00 ± 0.50 (n=3): "
+                           "difference +2.50 over the 1 shared seed: ")  # not 55.00 − 53.00 = +2.00
+    assert "smallest gain +" in aug.summary and "+2.00" not in aug.summary
+
+
 def test_shared_seed_noise_cancels_in_pairs(tmp_path):
     # offsets -3, 0, 3 shared by every method: each cell's std is 3, so the unpaired rule
     # (2 x pooled std = 6) would call margins of 2-4 points noise; the per-seed differences do not

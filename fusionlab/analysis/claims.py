@@ -312,6 +312,14 @@ def _steps(grid: Grid, augment: str = "none") -> list[Method]:
     return [m for m in grid.table.methods if m.augment == augment and m.fusion not in STREAMS]
 
 
+def _over_shared(c: Comparison, *cells: Stat) -> str:
+    """Words for a margin that is not the difference of the shown means: the comparison pairs
+    only the seeds both cells hold, and the means are each over its own seeds."""
+    if c.paired and any(s.n != c.n for s in cells):
+        return f" over the {c.n} shared seed{'s' * (c.n != 1)}"
+    return ""
+
+
 def _rank_claim(grid: Grid | None, key: str, title: str, subject: str, pool: Sequence[str] | None,
                 highest: bool) -> Verdict:
     """``subject`` has the highest (or lowest) clean mAP among ``pool`` (None: all steps)."""
@@ -336,7 +344,8 @@ def _rank_claim(grid: Grid | None, key: str, title: str, subject: str, pool: Seq
     c = compare(mine, theirs, ONE_SEED_CLAIM_MARGIN) if highest else \
         compare(theirs, mine, ONE_SEED_CLAIM_MARGIN)
     verdict = decide(c)
-    summary = (f"margin {fmt_margin(c.margin)} points: {subject} {me.mean:.2f} vs "
+    summary = (f"margin {fmt_margin(c.margin)} points{_over_shared(c, me, rivals[rival])}: "
+               f"{subject} {me.mean:.2f} vs "
                f"{'next best' if highest else 'next worst'} {grid.label(rival)} {rivals[rival].mean:.2f}; "
                f"{c.test}")
     if absent:
@@ -430,14 +439,17 @@ def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
             if a is None or b is None:
                 gaps.append(f"{name}/{c} missing")
                 continue
-            diff = a.mean - b.mean
             comp = compare(grid.per_seed(aug, c), grid.per_seed(plain, c), ONE_SEED_CLAIM_MARGIN)
+            diff = comp.margin  # over the shared seeds where there are any, as the verdict
             verdict = decide(comp)
             decided.append(verdict)
             if worst is None or diff < worst[0]:
                 worst = (diff, f"{name}/{c}")
-            lines.append(f"{name} / {c}: ours + aug {a.mean:.2f} − ours {b.mean:.2f} = "
-                         f"{fmt_margin(diff)}: {AUG_WORDS[verdict]} ({comp.test})")
+            shared = _over_shared(comp, a, b)
+            means = (f"ours + aug {a.text()}, ours {b.text()}: difference" if shared
+                     else f"ours + aug {a.mean:.2f} − ours {b.mean:.2f} =")
+            lines.append(f"{name} / {c}: {means} {fmt_margin(diff)}{shared}: "
+                         f"{AUG_WORDS[verdict]} ({comp.test})")
     if not decided:
         return Verdict("aug", title, UNCLEAR, "; ".join(gaps) or "no columns", lines)
     if NOT_REPRODUCED in decided:
