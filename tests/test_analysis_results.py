@@ -222,7 +222,7 @@ def test_margins_over_shared_seeds_say_so(tmp_path):
     line = next(x for x in aug.lines if x.startswith("misalignment / none:"))
     assert line.startswith("misalignment / none: ours + aug 55.00 (n=1), ours 53.00 ± 0.50 (n=3): "
                            "difference +2.50 over the 1 shared seed: ")  # not 55.00 − 53.00 = +2.00
-    assert "smallest gain +" in aug.summary and "+2.00" not in aug.summary
+    assert "smallest gain +2.50 points at misalignment/none" in aug.summary
 
 
 def test_shared_seed_noise_cancels_in_pairs(tmp_path):
