@@ -302,6 +302,24 @@ def test_check_c_reports_each_fusion_model(tmp_path):
     assert c.verdict == FAIL and "no fusion model keeps more" in c.summary
 
 
+def test_check_c_is_paired_over_seeds(tmp_path):
+    # ours keeps more of its mAP than lidar_only on the means (conv_se less at every seed), but
+    # at one seed of three it keeps less: the per-seed fractions do not decide it
+    w = good_world()
+    w["robustness"][("conv_se", "layers1")] = 0.1 * 55.0
+    w["robustness"][("ours", "layers1")] = 0.25 * 53.0
+    extras = [{("ours", "layers1"): d} for d in (3.0, 2.0, -4.0)]
+    _, rob = grids(make_world(tmp_path, w, kinds=("robustness",), extras=extras))
+    c = judge.check_lidar_degradation(rob)
+    assert c.verdict == INCONCLUSIVE and "decisively" in c.summary
+    assert any(line.startswith("ours:") and "not decisively more" in line
+               and "t-interval [-" in line for line in c.lines)
+    # the same fractions at one seed are read as they are
+    _, rob = grids(make_world(tmp_path / "one", w, kinds=("robustness",), offsets=(0.0,),
+                              extras=extras[:1]))
+    assert judge.check_lidar_degradation(rob).verdict == PASS
+
+
 def test_missing_grid_and_cells_are_reported_not_fatal(tmp_path):
     dirs = make_world(tmp_path, good_world(), kinds=("misalignment",),
                       skip=(("ours_aug", "rot3"),), fail=(("fc", "trans10"),))

@@ -64,8 +64,10 @@ one seed.
   (trans100, rot3), by the paired comparison of the two corrupted cells; with one seed, not
   larger by more than {ONE_SEED_TOLERANCE:g} points.
 - (c) *LiDAR degradation hurts LiDAR*: lidar_only at layers1 keeps <= {LAYERS1_KEEP:.0%} of its
-  clean mAP, and a fusion model keeps a larger fraction than lidar_only (conv_se and ours are
-  each reported; PASS needs at least one of them).
+  clean mAP, and a fusion model keeps a decisively larger fraction than lidar_only: the paired
+  comparison of the per-seed fractions kept, its interval above zero (conv_se and ours are each
+  reported; PASS needs at least one of them, INCONCLUSIVE where none is decided either way); with
+  one seed, a larger fraction.
 
 A check whose cells are missing is INCONCLUSIVE.
 
@@ -254,18 +256,21 @@ def check_misalignment_hurts(mis: Grid | None) -> Verdict:
 
 
 def check_lidar_degradation(rob: Grid | None) -> Verdict:
-    """Issue 8 (c): lidar_only keeps <= 25 % at layers1, a fusion model keeps more."""
+    """Issue 8 (c): lidar_only keeps <= 25 % at layers1, a fusion model keeps decisively more."""
     title = "(c) LiDAR degradation hurts LiDAR: fraction of clean mAP kept at layers1"
     if rob is None:
         return Verdict("c", title, INCONCLUSIVE, "no robustness sweep was given")
 
-    def kept(fusion: str) -> tuple[float, str] | None:
+    def kept(fusion: str) -> tuple[float, str, dict[Replicate, float]] | None:
+        """Mean fraction kept (of the cell means), its line, and the fraction per replicate in %."""
         m = rob.method(fusion)
         clean, worst = rob.stat(m, CLEAN), rob.stat(m, "layers1")
         if clean is None or worst is None or clean.mean <= 0:
             return None
         frac = worst.mean / clean.mean
-        return frac, f"{fusion}: {worst.mean:.2f} / {clean.mean:.2f} = {frac:.1%} kept"
+        c, w = rob.per_seed(m, CLEAN), rob.per_seed(m, "layers1")
+        per_seed = {r: 100.0 * w[r] / c[r] for r in c if r in w and c[r] > 0}
+        return frac, f"{fusion}: {worst.mean:.2f} / {clean.mean:.2f} = {frac:.1%} kept", per_seed
 
     lidar = kept("lidar_only")
     if lidar is None:
@@ -273,23 +278,26 @@ def check_lidar_degradation(rob: Grid | None) -> Verdict:
                        f"lidar_only clean or layers1 {_missing(rob, 'robustness')}")
     lines = [lidar[1] + f" (needs <= {LAYERS1_KEEP:.0%}): "
              + ("ok" if lidar[0] <= LAYERS1_KEEP else "too much")]
-    better = []
+    sides: dict[str, int] = {}
     for fusion in ("conv_se", "ours"):
         k = kept(fusion)
         if k is None:
             lines.append(f"{fusion}: clean or layers1 {_missing(rob, 'robustness')}")
             continue
-        more = k[0] > lidar[0]
-        better += [fusion] if more else []
-        lines.append(k[1] + (" > lidar_only" if more else " <= lidar_only"))
-    fused_known = any(kept(f) for f in ("conv_se", "ours"))
+        # points of % kept, fusion − lidar_only; one seed: the fractions as they are
+        c = compare(k[2], lidar[2], 0.0)
+        side = sides[fusion] = c.side if c.n >= 2 else (1 if k[0] > lidar[0] else -1)
+        word = {1: "> lidar_only", -1: "<= lidar_only", 0: "not decisively more than lidar_only"}
+        lines.append(f"{k[1]} {word[side]} (fraction kept, points of %: {c.test})")
     if lidar[0] > LAYERS1_KEEP:
         verdict, summary = FAIL, f"lidar_only keeps {lidar[0]:.1%} > {LAYERS1_KEEP:.0%}"
-    elif better:
+    elif better := [f for f, side in sides.items() if side > 0]:
         verdict, summary = PASS, (f"lidar_only keeps {lidar[0]:.1%}; "
                                   f"{' and '.join(better)} keep more")
-    elif fused_known:
+    elif sides and all(side < 0 for side in sides.values()):
         verdict, summary = FAIL, "no fusion model keeps more than lidar_only"
+    elif sides:
+        verdict, summary = INCONCLUSIVE, "no fusion model keeps decisively more than lidar_only"
     else:
         verdict, summary = INCONCLUSIVE, "no fusion model has clean and layers1 cells"
     return Verdict("c", title, verdict, summary, lines)
