@@ -320,6 +320,18 @@ def test_check_c_is_paired_over_seeds(tmp_path):
     assert judge.check_lidar_degradation(rob).verdict == PASS
 
 
+def test_augmentation_claim_judges_the_clean_column_once(tmp_path):
+    mis, rob = grids(make_world(tmp_path, good_world()))
+    aug = judge.claim_augmentation_helps(mis, rob)
+    columns = len(MIS_CORRS) + len(ROB_CORRS) - 1
+    assert aug.summary.startswith(f"{columns} columns: {columns} helped")
+    assert "robustness / none: the clean column, judged once above" in aug.lines
+    # the robustness grid alone still judges its clean column
+    _, rob_only = grids(make_world(tmp_path / "rob", good_world(), kinds=("robustness",)))
+    alone = judge.claim_augmentation_helps(None, rob_only)
+    assert any(line.startswith("robustness / none: ours + aug") for line in alone.lines)
+
+
 def test_missing_grid_and_cells_are_reported_not_fatal(tmp_path):
     dirs = make_world(tmp_path, good_world(), kinds=("misalignment",),
                       skip=(("ours_aug", "rot3"),), fail=(("fc", "trans10"),))

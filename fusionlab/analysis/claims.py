@@ -428,12 +428,14 @@ def claim_ours_most_robust(mis: Grid | None) -> Verdict:
 
 
 def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
-    """ours + aug >= ours in every corruption column of both grids."""
+    """ours + aug >= ours in every corruption column of both grids; the clean column once (both
+    grids evaluate the same models on the same clean val split)."""
     title = "Last-epoch augmentation helps in every setting (ours + aug vs ours, every column)"
     lines: list[str] = []
     decided: list[str] = []
     worst: tuple[float, str] | None = None
     gaps = []
+    clean_judged = False
     for grid, name in ((mis, "misalignment"), (rob, "robustness")):
         if grid is None or grid.table is None:
             gaps.append(f"no {name} grid")
@@ -447,6 +449,10 @@ def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
             if a is None or b is None:
                 gaps.append(f"{name}/{c} missing")
                 continue
+            if c == CLEAN and clean_judged:
+                lines.append(f"{name} / {c}: the clean column, judged once above")
+                continue
+            clean_judged |= c == CLEAN
             comp = compare(grid.per_seed(aug, c), grid.per_seed(plain, c), ONE_SEED_CLAIM_MARGIN)
             diff = comp.margin  # over the shared seeds where there are any, as the verdict
             verdict = decide(comp)
