@@ -17,7 +17,7 @@ from typing import Any
 
 from .claims import NOT_REPRODUCED, REPRODUCED, UNCLEAR, Grid, decide, fmt_margin, load_grid
 from .labels import CLEAN, NO_AUGMENT, Method, augment_label, fusion_info
-from .stats import Comparison, compare, sample_std
+from .stats import Comparison, compare, relative_change, sample_std
 from .sweep import finite, replicate_key
 
 CELLS = (CLEAN, "rot3", "trans100")
@@ -166,8 +166,7 @@ def per_seed(rows: Sequence[Mapping], ablation: Ablation) -> dict[Variant, dict[
 
 def drops(cells: Mapping[str, Mapping[Any, float]], corruption: str) -> dict[Any, float]:
     """seed -> relative mAP drop in % of the clean mAP at ``corruption`` (positive = lost)."""
-    clean, hit = cells.get(CLEAN, {}), cells.get(corruption, {})
-    return {s: 100.0 * (clean[s] - hit[s]) / clean[s] for s in clean if s in hit and clean[s] > 0}
+    return {s: -c for s, c in relative_change(cells.get(CLEAN, {}), cells.get(corruption, {})).items()}
 
 
 def _stat(values: Mapping[Any, float], fmt: str = ".2f") -> str:

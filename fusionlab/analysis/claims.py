@@ -16,7 +16,7 @@ from typing import Any
 
 from ..train.cache import STREAMS
 from .labels import CLEAN, Method, family_members, method_label
-from .stats import CONFIDENCE, Comparison, Replicate, compare, sample_std
+from .stats import CONFIDENCE, Comparison, Replicate, compare, relative_change, sample_std
 from .sweep import Sweep, finite, load_sweeps, replicate_key, sorted_seeds
 from .table import Stat, Table, build_table
 
@@ -262,15 +262,15 @@ def check_lidar_degradation(rob: Grid | None) -> Verdict:
         return Verdict("c", title, INCONCLUSIVE, "no robustness sweep was given")
 
     def kept(fusion: str) -> tuple[float, str, dict[Replicate, float]] | None:
-        """Mean fraction kept (of the cell means), its line, and the fraction per replicate in %."""
+        """Mean fraction kept (of the cell means), its line, and the relative change per
+        replicate in % (fraction kept − 100, so differences of it are those of the fractions)."""
         m = rob.method(fusion)
         clean, worst = rob.stat(m, CLEAN), rob.stat(m, "layers1")
         if clean is None or worst is None or clean.mean <= 0:
             return None
         frac = worst.mean / clean.mean
-        c, w = rob.per_seed(m, CLEAN), rob.per_seed(m, "layers1")
-        per_seed = {r: 100.0 * w[r] / c[r] for r in c if r in w and c[r] > 0}
-        return frac, f"{fusion}: {worst.mean:.2f} / {clean.mean:.2f} = {frac:.1%} kept", per_seed
+        change = relative_change(rob.per_seed(m, CLEAN), rob.per_seed(m, "layers1"))
+        return frac, f"{fusion}: {worst.mean:.2f} / {clean.mean:.2f} = {frac:.1%} kept", change
 
     lidar = kept("lidar_only")
     if lidar is None:

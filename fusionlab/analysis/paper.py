@@ -13,7 +13,7 @@ from typing import Any
 from ..eval.nuscenes import RANGE_BANDS
 from .claims import AUGMENTED, ONE_SEED_CLAIM_MARGIN, Grid
 from .labels import CLEAN, Method
-from .stats import compare, sample_std
+from .stats import compare, relative_change, sample_std
 from .sweep import range_key
 
 MISALIGNMENTS = ("trans10", "trans100", "rot1", "rot3", "trans10_rot1")
@@ -97,9 +97,8 @@ def pooled_cells(grids: Sequence[Grid | None], fusion: str, augment: str, corrup
 def pooled_drops(grids: Sequence[Grid | None], fusion: str, augment: str, corruption: str,
                  key: str = "mAP") -> dict[Any, float]:
     """replicate -> relative change of ``key`` in % at ``corruption`` (replicates with both cells)."""
-    clean = pooled_cells(grids, fusion, augment, CLEAN, key)
-    cell = pooled_cells(grids, fusion, augment, corruption, key)
-    return {s: 100.0 * (cell[s] - clean[s]) / clean[s] for s in clean if s in cell and clean[s]}
+    return relative_change(pooled_cells(grids, fusion, augment, CLEAN, key),
+                           pooled_cells(grids, fusion, augment, corruption, key))
 
 
 def range_section(mis: Grid | None, others: Sequence[Grid | None] = ()) -> list[str]:

@@ -32,6 +32,12 @@ def sample_std(values: Sequence[float]) -> float:
     return math.sqrt(sum((v - mu) ** 2 for v in values) / (len(values) - 1))
 
 
+def relative_change(clean: Mapping[Any, float], hit: Mapping[Any, float]) -> dict[Any, float]:
+    """seed (or replicate) -> (hit − clean) / clean in %, for the keys both hold with clean > 0:
+    the per-seed relative mAP change that drops, fractions kept and Table III are made of."""
+    return {k: 100.0 * (hit[k] - clean[k]) / clean[k] for k in clean if k in hit and clean[k] > 0}
+
+
 def pooled_std(*stds: float) -> float:
     """sqrt(mean of variances): the noise of an unpaired comparison between cells."""
     return math.sqrt(sum(s * s for s in stds) / len(stds)) if stds else 0.0
