@@ -82,6 +82,28 @@ def test_seed_noise_the_pairs_do_not_cancel_leaves_it_undecided(tmp_path):
     assert "no variant is decisively more robust" in text
 
 
+def test_the_clean_cell_says_what_the_variant_gains_before_any_corruption(tmp_path):
+    """A camera trained with the fusion step: 2 points more clean mAP at every seed, the same
+    share of it lost at rot3 and trans100: higher clean mAP, decided, and no more robust."""
+    ref = judge.load_grid("misalignment", reference_sweeps(tmp_path))
+    w = good_world()["misalignment"]
+    clean, rot3, trans = (w[("conv_se", c)] for c in ("none", "rot3", "trans100"))
+    unfrozen = ablation_sweep(tmp_path / "uf", "conv_se", {"schedule": {"freeze_camera": False}},
+                              {"none": clean + 2, "rot3": rot3 + 2 * rot3 / clean,
+                               "trans100": trans + 2 * trans / clean})
+    text = "\n".join(ablation_section(ABLATIONS["frozen_camera"],
+                                      judge.load_grid("ablation frozen_camera", [unfrozen]), [ref]))
+    lines = {line.split(":")[0]: line for line in text.splitlines() if line.startswith("- ")}
+    clean_line = lines["- conv_se (schedule.freeze_camera=False) vs conv_se, none"]
+    assert clean_line.startswith("- conv_se (schedule.freeze_camera=False) vs conv_se, none: mAP +2.00 (paired over 3 seeds")
+    assert clean_line.endswith("**higher clean mAP**") and "drop" not in clean_line
+    assert lines["- conv_se (schedule.freeze_camera=False) vs conv_se, rot3"].endswith("**undecided**")
+    answer = next(line for line in text.splitlines() if line.startswith("**Answer**"))
+    assert answer == ("**Answer** (at this seed count): no variant is decisively more robust than its "
+                      "reference at both rot3 and trans100; decisively higher clean mAP: "
+                      "conv_se (schedule.freeze_camera=False).")
+
+
 def test_a_seed_retrained_on_other_streams_is_another_replicate_not_a_pair(tmp_path):
     """The grid's ours at seed 0 rests on unnamed streams, as does an older variant (lr) beside
     it; the ablation retrains ours at seed 0 on streams S for a new variant (3 epochs). Each

@@ -28,6 +28,9 @@ ROBUSTNESS, EQUALITY = "robustness", "equality"
 (paired rule on the relative drops), or whether its mAP equals the reference's in every cell
 within the between-seed noise (the reference cell's seed std)."""
 ROBUST_WORDS = {REPRODUCED: "more robust", NOT_REPRODUCED: "less robust", UNCLEAR: "undecided"}
+CLEAN_WORDS = {REPRODUCED: "higher clean mAP", NOT_REPRODUCED: "lower clean mAP", UNCLEAR: "undecided"}
+"""A robustness ablation's clean cell: what the variant gains or costs before any corruption
+(the paired rule on its mAP), beside the question it answers."""
 EQUAL, DIFFERS = "equal within the seed noise", "differs by more than the seed noise"
 NO_NOISE = "undecided (one seed: no seed noise to compare with)"
 
@@ -196,29 +199,29 @@ class Finding:
     @property
     def verdict(self) -> str:
         if self.test == ROBUSTNESS:
-            return ROBUST_WORDS[decide(self.drop)]
+            return CLEAN_WORDS[decide(self.mAP)] if self.drop is None else ROBUST_WORDS[decide(self.drop)]
         if not math.isfinite(self.noise) or self.mAP.n < 1:
             return NO_NOISE
         return EQUAL if abs(self.mAP.margin) <= self.noise else DIFFERS
 
 
 def findings(table: Mapping[Variant, Mapping[str, Mapping[Any, float]]], ablation: Ablation) -> list[Finding]:
-    """Every variant against the reference row of its fusion step: at each corrupted cell (a
-    robustness ablation) or at every cell (an equality check)."""
+    """Every variant against the reference row of its fusion step at every cell: by the drops at
+    each corrupted cell and by mAP at the clean one (a robustness ablation), or by mAP against the
+    seed noise (an equality check)."""
     out = []
     references = {v.fusion: v for v in table if _is_reference(v)}
-    cells = ablation.cells[1:] if ablation.test == ROBUSTNESS else ablation.cells
     for v in sorted(table, key=_order):
         ref = references.get(v.fusion)
         if ref is None or v == ref:
             continue
-        for c in cells:
+        for c in ablation.cells:
             if not table[v].get(c) or not table[ref].get(c):
                 continue  # the section lists it as not compared
             seeds = list(table[ref].get(c, {}).values())
             noise = sample_std(seeds) if len(seeds) > 1 else math.nan
             drop = (compare(drops(table[ref], c), drops(table[v], c), ONE_SEED_MARGIN)
-                    if c != CLEAN else None)
+                    if ablation.test == ROBUSTNESS and c != CLEAN else None)
             out.append(Finding(v, ref, c, ablation.test,
                                compare(table[v].get(c, {}), table[ref].get(c, {}), ONE_SEED_MARGIN),
                                noise, drop))
@@ -230,9 +233,6 @@ def _order(v: Variant) -> tuple:
 
 
 def _answer(found: list[Finding], ablation: Ablation) -> str:
-    verdicts: dict[Variant, list[str]] = {}
-    for f in found:
-        verdicts.setdefault(f.variant, []).append(f.verdict)
     if ablation.test == EQUALITY:
         differ = sorted({f"{f.variant.label()} at {f.corruption}" for f in found if f.verdict == DIFFERS})
         open_ = sorted({f.variant.label() for f in found if f.verdict == NO_NOISE})
@@ -242,12 +242,20 @@ def _answer(found: list[Finding], ablation: Ablation) -> str:
             return f"no cell differs by more than the seed noise, but {', '.join(open_)} lack seeds to tell"
         return "every cell is equal within the seed noise"
     both = " and ".join(ablation.cells[1:])
-    winners = [v.label() for v, vs in verdicts.items() if all(x == ROBUST_WORDS[REPRODUCED] for x in vs)]
-    losers = [v.label() for v, vs in verdicts.items() if ROBUST_WORDS[NOT_REPRODUCED] in vs]
+    robust: dict[Variant, list[str]] = {}  # the corrupted cells: the question asked
+    for f in found:
+        if f.drop is not None:
+            robust.setdefault(f.variant, []).append(f.verdict)
+    winners = [v.label() for v, vs in robust.items() if all(x == ROBUST_WORDS[REPRODUCED] for x in vs)]
+    losers = [v.label() for v, vs in robust.items() if ROBUST_WORDS[NOT_REPRODUCED] in vs]
     answer = (f"more robust than its reference at both {both}: {', '.join(winners)}" if winners
               else f"no variant is decisively more robust than its reference at both {both}")
     if losers:
         answer += f"; decisively less robust in at least one: {', '.join(losers)}"
+    for word in (CLEAN_WORDS[REPRODUCED], CLEAN_WORDS[NOT_REPRODUCED]):
+        named = [f.variant.label() for f in found if f.drop is None and f.verdict == word]
+        if named:
+            answer += f"; decisively {word}: {', '.join(named)}"
     return answer
 
 
@@ -278,7 +286,8 @@ def ablation_section(ablation: Ablation, grid: Grid | None, references: Sequence
     if robustness:
         out += ["", "Drop: (clean − corrupted) / clean mAP in %, per seed. Each variant against its "
                 "reference (the row without the change): the difference of the drops, reference − "
-                "variant (> 0: the variant keeps more of its mAP), decided by the paired rule.", ""]
+                "variant (> 0: the variant keeps more of its mAP), decided by the paired rule; at the clean "
+                "cell, the paired difference of mAP, variant − reference.", ""]
     else:
         out += ["", "Each variant against its reference (the row without the change), per cell: the "
                 "paired difference of mAP, variant − reference, against the reference cell's std "
@@ -290,10 +299,10 @@ def ablation_section(ablation: Ablation, grid: Grid | None, references: Sequence
     found = findings(table, ablation)
     for f in found:
         what = f"- {f.variant.label()} vs {f.reference.label()}, {f.corruption}: mAP {fmt_margin(f.mAP.margin)} ({f.mAP.test})"
-        if robustness:
+        if f.drop is not None:
             what += f"; drop {fmt_margin(f.drop.margin)} ({f.drop.test})"
-        else:
-            what += f"; seed noise {f.noise:.2f}" if math.isfinite(f.noise) else ""
+        elif not robustness and math.isfinite(f.noise):
+            what += f"; seed noise {f.noise:.2f}"
         out.append(f"{what}: **{f.verdict}**")
     references_of = {v.fusion for v in table if _is_reference(v)}
     missing = [v.label() for v in table if not _is_reference(v) and v.fusion not in references_of]
