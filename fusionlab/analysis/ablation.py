@@ -199,7 +199,7 @@ class Finding:
     @property
     def verdict(self) -> str:
         if self.test == ROBUSTNESS:
-            return CLEAN_WORDS[decide(self.mAP)] if self.drop is None else ROBUST_WORDS[decide(self.drop)]
+            return CLEAN_WORDS[decide(self.mAP)] if self.corruption == CLEAN else ROBUST_WORDS[decide(self.drop)]
         if not math.isfinite(self.noise) or self.mAP.n < 1:
             return NO_NOISE
         return EQUAL if abs(self.mAP.margin) <= self.noise else DIFFERS
@@ -244,7 +244,7 @@ def _answer(found: list[Finding], ablation: Ablation) -> str:
     both = " and ".join(ablation.cells[1:])
     robust: dict[Variant, list[str]] = {}  # the corrupted cells: the question asked
     for f in found:
-        if f.drop is not None:
+        if f.corruption != CLEAN:
             robust.setdefault(f.variant, []).append(f.verdict)
     winners = [v.label() for v, vs in robust.items() if all(x == ROBUST_WORDS[REPRODUCED] for x in vs)]
     losers = [v.label() for v, vs in robust.items() if ROBUST_WORDS[NOT_REPRODUCED] in vs]
@@ -253,7 +253,7 @@ def _answer(found: list[Finding], ablation: Ablation) -> str:
     if losers:
         answer += f"; decisively less robust in at least one: {', '.join(losers)}"
     for word in (CLEAN_WORDS[REPRODUCED], CLEAN_WORDS[NOT_REPRODUCED]):
-        named = [f.variant.label() for f in found if f.drop is None and f.verdict == word]
+        named = [f.variant.label() for f in found if f.corruption == CLEAN and f.verdict == word]
         if named:
             answer += f"; decisively {word}: {', '.join(named)}"
     return answer
