@@ -447,9 +447,13 @@ def test_cli_writes_document_and_images(tmp_path):
     assert proc.returncode == 0, proc.stderr
     text = out.read_text()
     links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)
-    assert links == ["figs/misalignment.png", "figs/robustness.png"]
+    # the robustness grid holds the single-sensor references, so its fusion steps get their own
+    # figure too (the misalignment world here has no reference to squeeze them)
+    assert links == ["figs/misalignment.png", "figs/robustness.png", "figs/robustness_fusion.png"]
     for link in links:
         assert (out.parent / link).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    figs = out.parent / "figs"
+    assert (figs / "robustness.png").read_bytes() != (figs / "robustness_fusion.png").read_bytes()
     assert "python -m fusionlab.analysis results --misalignment" in text
     assert text.count("**PASS**") == 3 and text.count("**reproduced**") == 4
     assert "torch threads 1 (OMP_NUM_THREADS=1)" in text

@@ -9,7 +9,6 @@ from __future__ import annotations
 import datetime as dt
 import json
 import math
-import os
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,7 +19,7 @@ from .ablation import ABLATIONS, ablation_section, load_ablations
 from .claims import RULES_TEXT, Grid, Verdict, load_grid, paper_claims, sensor_checks
 from .paper import range_section, table_iii_section
 from .plot import plot_grid
-from .render import format_markdown, format_noise
+from .render import format_markdown, format_noise, image_link
 from .rescore import RESAMPLES, grid_noise
 from .suite import DEFAULT_BASELINE, document_section, listed_issues
 from .sweep import sorted_seeds
@@ -163,10 +162,15 @@ def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path,
     out.append(format_markdown(grid.table, delta=True, issues=False))  # issues: their own section
     img_dir.mkdir(parents=True, exist_ok=True)
     names = {str(r.get("data")) for r in grid.rows}
-    png = plot_grid(grid.table, img_dir / f"{kind}.png",
-                           names.pop() if len(names) == 1 else None)
-    rel = Path(os.path.relpath(png.resolve(), out_dir.resolve())).as_posix()
-    out += [f"![{kind} grid: mAP and NDS against severity]({rel})", ""]
+    data_name = names.pop() if len(names) == 1 else None
+    png = plot_grid(grid.table, img_dir / f"{kind}.png", data_name)
+    out += [image_link(f"{kind} grid: mAP and NDS against severity", png, out_dir), ""]
+    fusions = [m for m in grid.table.methods if m.fusion not in STREAMS]
+    if fusions and len(fusions) < len(grid.table.methods):
+        # the single-sensor references span 10-70 % and squeeze the fusion steps' lines together
+        png = plot_grid(grid.table, img_dir / f"{kind}_fusion.png", data_name, methods=fusions)
+        out += ["The fusion steps alone, on their own scale:", "",
+                image_link(f"{kind} grid, fusion steps only", png, out_dir), ""]
     out += [f"### Evaluation noise ({kind})", ""]
     noise = grid_noise(grid.rows, resamples) if resamples > 0 else {}
     if resamples <= 0:

@@ -6,7 +6,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from .labels import CLEAN, OTHER, OTHER_FAMILY
+from .labels import CLEAN, OTHER, OTHER_FAMILY, Method
 from .table import Table
 
 _STYLE = {
@@ -25,9 +25,12 @@ def _ticks(table: Table, family: str, members: list[str], data_name: str | None)
     return ticks
 
 
-def plot_grid(table: Table, path: str | Path, data_name: str | None = None) -> Path:
-    """Write the figure (Agg, no GUI). The legend gets about 1.1 columns per inch of figure
-    width, so it is never clipped; an augmented variant shares its step's colour, dashed."""
+def plot_grid(table: Table, path: str | Path, data_name: str | None = None,
+              methods: list[Method] | None = None) -> Path:
+    """Write the figure (Agg, no GUI) of ``methods`` (default: all the table's). The legend gets
+    about 1.1 columns per inch of figure width, so it is never clipped; an augmented variant
+    shares its step's colour, dashed; a step's colour comes from the whole table, so it is the
+    same in a figure of a subset."""
     from matplotlib import rc_context
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -37,6 +40,7 @@ def plot_grid(table: Table, path: str | Path, data_name: str | None = None) -> P
     metrics = table.metrics
     fusions = list(dict.fromkeys(m.fusion for m in table.methods))
     color = {f: f"C{i % 10}" for i, f in enumerate(fusions)}
+    drawn = table.methods if methods is None else [m for m in table.methods if m in methods]
     handles: dict[Any, Any] = {}
     with rc_context(_STYLE):
         fig = Figure(figsize=(3.2 * len(families) + 0.6, 2.6 * len(metrics) + 0.6))
@@ -46,7 +50,8 @@ def plot_grid(table: Table, path: str | Path, data_name: str | None = None) -> P
             xs = [CLEAN] + members
             for row, metric in enumerate(metrics):
                 ax = axes[row][col]
-                for k, method in enumerate(table.methods):
+                for method in drawn:
+                    k = table.methods.index(method)
                     ys = [100.0 * table.cell(method, c).mean(metric) for c in xs]
                     es = [100.0 * table.cell(method, c).std(metric) for c in xs]
                     if members and all(math.isnan(y) for y in ys[1:]):
@@ -65,7 +70,7 @@ def plot_grid(table: Table, path: str | Path, data_name: str | None = None) -> P
                 ax.set_ylabel(f"{metric} (%)")
                 if row == 0:
                     ax.set_title(table.corruption(members[0])["family_title"] if members else OTHER_FAMILY["title"])
-        shown = [m for m in table.methods if m in handles]
+        shown = [m for m in drawn if m in handles]
         ncol = max(1, min(len(shown), int(fig.get_figwidth() / 1.1)))
         if shown:
             fig.legend([handles[m] for m in shown], [table.label(m) for m in shown], loc="lower center",

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -182,3 +183,9 @@ def write_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
             line = {k: ("" if r.get(k) is None else r.get(k)) for k in columns}
             writer.writerow({**line, "method": label(r)})
     return path
+
+
+def image_link(alt: str, png: Path, out_dir: Path) -> str:
+    """The Markdown image of ``png`` in a document written to ``out_dir``, linked relative to it
+    so the document renders wherever the repository is checked out."""
+    return f"![{alt}]({Path(os.path.relpath(png.resolve(), out_dir.resolve())).as_posix()})"

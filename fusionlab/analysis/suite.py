@@ -6,7 +6,6 @@ and the AP per ego-distance band of every cell. The formulas are ``fusionlab.eva
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,7 +16,7 @@ from ..eval.robustness import DEFAULT_BASELINE, FAMILY_SCORES, MEAN_SCORES, robu
 from ..train.cache import STREAMS
 from .claims import ONE_SEED_CLAIM_MARGIN, Grid, fmt_margin, misalignment_drop
 from .labels import CLEAN, Method, conf_node, tex_escape
-from .render import format_latex, format_markdown
+from .render import format_latex, format_markdown, image_link
 from .stats import CONFIDENCE, Replicate, compare
 from .sweep import conf_method, finite, range_key, replicate_key
 from .table import MISSING, Table, build_table
@@ -380,8 +379,7 @@ def document_section(grid: Grid, img_dir: Path, out_dir: Path, baseline: str = D
         return out + [""]
     img_dir.mkdir(parents=True, exist_ok=True)
     png = plot_suite(suite, img_dir / "suite.png")
-    rel = Path(os.path.relpath(png.resolve(), out_dir.resolve())).as_posix()
-    return out + ["", f"![RA_c per method and family on NDS and mAP]({rel})", ""] + ranking_section(suite, mis)
+    return out + ["", image_link("RA_c per method and family on NDS and mAP", png, out_dir), ""] + ranking_section(suite, mis)
 
 
 def listed_issues(issues: list[str]) -> list[str]:
