@@ -167,7 +167,7 @@ def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path,
     out += [image_link(f"{kind} grid: mAP and NDS against severity", png, out_dir), ""]
     fusions = [m for m in grid.table.methods if m.fusion not in STREAMS]
     if fusions and len(fusions) < len(grid.table.methods):
-        # the single-sensor references span 10-70 % and squeeze the fusion steps' lines together
+        # a single-sensor reference far from the fusion steps squeezes their lines together
         png = plot_grid(grid.table, img_dir / f"{kind}_fusion.png", data_name, methods=fusions)
         out += ["The fusion steps alone, on their own scale:", "",
                 image_link(f"{kind} grid, fusion steps only", png, out_dir), ""]
