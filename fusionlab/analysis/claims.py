@@ -317,7 +317,7 @@ def _steps(grid: Grid, augment: str = "none") -> list[Method]:
     """Fusion-step methods of a grid (single-sensor references left out) with that augment."""
     if grid.table is None:
         return []
-    return [m for m in grid.table.methods if m.augment == augment and m.fusion not in STREAMS]
+    return [m for m in grid.table.methods if m.augment == augment and not m.single_sensor]
 
 
 def _over_shared(c: Comparison, *cells: Stat) -> str:

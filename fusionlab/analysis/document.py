@@ -165,7 +165,7 @@ def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path,
     data_name = names.pop() if len(names) == 1 else None
     png = plot_grid(grid.table, img_dir / f"{kind}.png", data_name)
     out += [image_link(f"{kind} grid: mAP and NDS against severity", png, out_dir), ""]
-    fusions = [m for m in grid.table.methods if m.fusion not in STREAMS]
+    fusions = [m for m in grid.table.methods if not m.single_sensor]
     if fusions and len(fusions) < len(grid.table.methods):
         # a single-sensor reference far from the fusion steps squeezes their lines together
         png = plot_grid(grid.table, img_dir / f"{kind}_fusion.png", data_name, methods=fusions)

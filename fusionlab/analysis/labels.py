@@ -15,6 +15,7 @@ from typing import Any
 
 import yaml
 
+from ..train.cache import STREAMS
 from ..utils import CONFIG_DIR
 
 CLEAN = "none"
@@ -42,6 +43,11 @@ class Method:
     @property
     def augmented(self) -> bool:
         return self.augment not in NO_AUGMENT
+
+    @property
+    def single_sensor(self) -> bool:
+        """A reference stream (lidar_only, camera_only), not a fusion step."""
+        return self.fusion in STREAMS
 
 
 @cache

@@ -40,6 +40,7 @@ def plot_grid(table: Table, path: str | Path, data_name: str | None = None,
     metrics = table.metrics
     fusions = list(dict.fromkeys(m.fusion for m in table.methods))
     color = {f: f"C{i % 10}" for i, f in enumerate(fusions)}
+    marker = {m: _MARKERS[k % len(_MARKERS)] for k, m in enumerate(table.methods)}
     drawn = table.methods if methods is None else [m for m in table.methods if m in methods]
     handles: dict[Any, Any] = {}
     with rc_context(_STYLE):
@@ -51,7 +52,6 @@ def plot_grid(table: Table, path: str | Path, data_name: str | None = None,
             for row, metric in enumerate(metrics):
                 ax = axes[row][col]
                 for method in drawn:
-                    k = table.methods.index(method)
                     ys = [100.0 * table.cell(method, c).mean(metric) for c in xs]
                     es = [100.0 * table.cell(method, c).std(metric) for c in xs]
                     if members and all(math.isnan(y) for y in ys[1:]):
@@ -60,7 +60,7 @@ def plot_grid(table: Table, path: str | Path, data_name: str | None = None,
                         continue
                     line = ax.errorbar(
                         range(len(xs)), ys, yerr=es if any(es) else None, color=color[method.fusion],
-                        marker=_MARKERS[k % len(_MARKERS)], markersize=4, linewidth=1.3,
+                        marker=marker[method], markersize=4, linewidth=1.3,
                         linestyle="--" if method.augmented else "-", capsize=2, label=table.label(method),
                     )
                     handles.setdefault(method, line)

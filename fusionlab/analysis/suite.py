@@ -13,7 +13,6 @@ from typing import Any
 from ..eval.nuscenes import RANGE_BANDS
 from ..eval.robustness import CLEAN as SCORE_CLEAN
 from ..eval.robustness import DEFAULT_BASELINE, FAMILY_SCORES, MEAN_SCORES, robustness_by_metric
-from ..train.cache import STREAMS
 from .claims import ONE_SEED_CLAIM_MARGIN, Grid, fmt_margin, misalignment_drop
 from .labels import CLEAN, Method, conf_node, tex_escape
 from .render import format_latex, format_markdown, image_link
@@ -228,7 +227,7 @@ def ranking_section(suite: Suite, mis: Grid | None = None, metric: str = "mAP", 
     the highest RA and the next, whether the seeds separate them, the highest RRA (the most
     ``metric`` kept, relative to the baseline), and where ``ours`` ranks; then ``ours``' rank
     by mRA here against its rank by mean relative mAP drop on the misalignment grid ``mis``."""
-    steps = [m for m in suite.methods if m.fusion not in STREAMS]
+    steps = [m for m in suite.methods if not m.single_sensor]
     h = "#" * level
     out = [f"{h} Most robust fusion step per family (on {metric})", ""]
     if len(steps) < 2:
