@@ -191,7 +191,8 @@ class Finding:
     mAP: Comparison
     """variant − reference mAP at the cell, points."""
     noise: float
-    """The reference cell's std over seeds, points (nan below 2 seeds)."""
+    """The reference cell's std over seeds, points: what an equality check holds the gap to (nan
+    below 2 seeds, and for a robustness ablation, which decides by its intervals instead)."""
     drop: Comparison | None = None
     """reference's relative drop − the variant's, points of %: > 0 = the variant keeps more
     (corrupted cells only)."""
@@ -218,10 +219,11 @@ def findings(table: Mapping[Variant, Mapping[str, Mapping[Any, float]]], ablatio
         for c in ablation.cells:
             if not table[v].get(c) or not table[ref].get(c):
                 continue  # the section lists it as not compared
-            seeds = list(table[ref].get(c, {}).values())
-            noise = sample_std(seeds) if len(seeds) > 1 else math.nan
+            robustness = ablation.test == ROBUSTNESS
+            seeds = list(table[ref][c].values())
+            noise = sample_std(seeds) if len(seeds) > 1 and not robustness else math.nan
             drop = (compare(drops(table[ref], c), drops(table[v], c), ONE_SEED_MARGIN)
-                    if ablation.test == ROBUSTNESS and c != CLEAN else None)
+                    if robustness and c != CLEAN else None)
             out.append(Finding(v, ref, c, ablation.test,
                                compare(table[v].get(c, {}), table[ref].get(c, {}), ONE_SEED_MARGIN),
                                noise, drop))
