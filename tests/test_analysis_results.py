@@ -332,6 +332,21 @@ def test_augmentation_claim_judges_the_clean_column_once(tmp_path):
     assert any(line.startswith("robustness / none: ours + aug") for line in alone.lines)
 
 
+def test_augmentation_clean_column_pools_the_seeds_of_both_grids(tmp_path):
+    # seed 3 of ours and ours + aug only in the robustness grid: the clean column, judged once,
+    # counts it (the same models on the same clean split), so 4 seeds, not the first grid's 3
+    dirs = make_world(tmp_path, good_world())
+    dirs["robustness"].append(make_sweep(tmp_path / "robustness_seed3", "robustness",
+                                         good_world()["robustness"], 3, 1.0))
+    mis, rob = grids(dirs)
+    aug = judge.claim_augmentation_helps(mis, rob)
+    line = next(x for x in aug.lines if "/ none: ours + aug" in x)
+    assert line.startswith("misalignment + robustness / none: ours + aug 55.75 − ours 53.25 = +2.50")
+    assert "paired over 4 seeds" in line
+    assert "paired over 3 seeds" in next(x for x in aug.lines if x.startswith("misalignment / trans10:"))
+    assert "paired over 4 seeds" in next(x for x in aug.lines if x.startswith("robustness / layers1:"))
+
+
 def test_missing_grid_and_cells_are_reported_not_fatal(tmp_path):
     dirs = make_world(tmp_path, good_world(), kinds=("misalignment",),
                       skip=(("ours_aug", "rot3"),), fail=(("fc", "trans10"),))

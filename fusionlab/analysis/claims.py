@@ -427,15 +427,35 @@ def claim_ours_most_robust(mis: Grid | None) -> Verdict:
     return Verdict("robust", title, verdict, summary, lines)
 
 
+def _clean_over_grids(grids: Sequence[Grid], augment: str) -> dict[Replicate, float]:
+    """ours (with ``augment``) clean mAP per seed over every grid that holds it, each seed once:
+    both grids evaluate the same models on the same clean val split, so a seed one grid lacks
+    still counts."""
+    out: dict[Replicate, float] = {}
+    for grid in grids:
+        for replicate, value in grid.per_seed(grid.method("ours", augment), CLEAN).items():
+            if all(r.seed != replicate.seed for r in out):
+                out[replicate] = value
+    return out
+
+
+def _stat_of(values: dict[Replicate, float]) -> Stat:
+    v = list(values.values())
+    return Stat(sum(v) / len(v), sample_std(v) if len(v) > 1 else 0.0, len(v))
+
+
 def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
-    """ours + aug >= ours in every corruption column of both grids; the clean column once (both
-    grids evaluate the same models on the same clean val split)."""
+    """ours + aug >= ours in every corruption column of both grids; the clean column once, over
+    the seeds of both (they evaluate the same models on the same clean val split)."""
     title = "Last-epoch augmentation helps in every setting (ours + aug vs ours, every column)"
     lines: list[str] = []
     decided: list[str] = []
     worst: tuple[float, str] | None = None
     gaps = []
     clean_judged = False
+    holding = [g for g in (mis, rob) if g is not None and g.table is not None
+               and g.method("ours") is not None and g.method("ours", AUGMENTED) is not None]
+    clean = {AUGMENTED: _clean_over_grids(holding, AUGMENTED), "none": _clean_over_grids(holding, "none")}
     for grid, name in ((mis, "misalignment"), (rob, "robustness")):
         if grid is None or grid.table is None:
             gaps.append(f"no {name} grid")
@@ -452,17 +472,23 @@ def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
             if c == CLEAN and clean_judged:
                 lines.append(f"{name} / {c}: the clean column, judged once above")
                 continue
-            clean_judged |= c == CLEAN
-            comp = compare(grid.per_seed(aug, c), grid.per_seed(plain, c), ONE_SEED_CLAIM_MARGIN)
+            where = name
+            if c == CLEAN:
+                clean_judged = True
+                where = " + ".join(g.kind for g in holding)
+                a, b = _stat_of(clean[AUGMENTED]), _stat_of(clean["none"])
+                comp = compare(clean[AUGMENTED], clean["none"], ONE_SEED_CLAIM_MARGIN)
+            else:
+                comp = compare(grid.per_seed(aug, c), grid.per_seed(plain, c), ONE_SEED_CLAIM_MARGIN)
             diff = comp.margin  # over the shared seeds where there are any, as the verdict
             verdict = decide(comp)
             decided.append(verdict)
             if worst is None or diff < worst[0]:
-                worst = (diff, f"{name}/{c}")
+                worst = (diff, f"{where}/{c}")
             shared = _over_shared(comp, a, b)
             means = (f"ours + aug {a.text()}, ours {b.text()}: difference" if shared
                      else f"ours + aug {a.mean:.2f} − ours {b.mean:.2f} =")
-            lines.append(f"{name} / {c}: {means} {fmt_margin(diff)}{shared}: "
+            lines.append(f"{where} / {c}: {means} {fmt_margin(diff)}{shared}: "
                          f"{AUG_WORDS[verdict]} ({comp.test})")
     if not decided:
         return Verdict("aug", title, UNCLEAR, "; ".join(gaps) or "no columns", lines)
