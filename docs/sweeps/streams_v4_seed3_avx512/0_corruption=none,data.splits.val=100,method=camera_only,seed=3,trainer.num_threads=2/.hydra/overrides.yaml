@@ -1,0 +1,5 @@
+- method=camera_only
+- corruption=none
+- seed=3
+- data.splits.val=100
+- trainer.num_threads=2
