@@ -439,11 +439,6 @@ def _clean_over_grids(grids: Sequence[Grid], augment: str) -> dict[Replicate, fl
     return out
 
 
-def _stat_of(values: dict[Replicate, float]) -> Stat:
-    v = list(values.values())
-    return Stat(sum(v) / len(v), sample_std(v) if len(v) > 1 else 0.0, len(v))
-
-
 def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
     """ours + aug >= ours in every corruption column of both grids; the clean column once, over
     the seeds of both (they evaluate the same models on the same clean val split)."""
@@ -476,7 +471,7 @@ def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
             if c == CLEAN:
                 clean_judged = True
                 where = " + ".join(g.kind for g in holding)
-                a, b = _stat_of(clean[AUGMENTED]), _stat_of(clean["none"])
+                a, b = Stat.of(clean[AUGMENTED].values()), Stat.of(clean["none"].values())
                 comp = compare(clean[AUGMENTED], clean["none"], ONE_SEED_CLAIM_MARGIN)
             else:
                 comp = compare(grid.per_seed(aug, c), grid.per_seed(plain, c), ONE_SEED_CLAIM_MARGIN)

@@ -56,6 +56,12 @@ class Stat:
     std: float
     n: int
 
+    @classmethod
+    def of(cls, values: Iterable[float]) -> Stat:
+        """The Stat of per-seed values already in points (one or more)."""
+        v = list(values)
+        return cls(sum(v) / len(v), sample_std(v), len(v))
+
     def text(self) -> str:
         if self.n > 1:
             return f"{self.mean:.2f} ± {self.std:.2f} (n={self.n})"
