@@ -1,0 +1,5 @@
+- method=lidar_only
+- corruption=none
+- data.splits.val=100
+- seed=4
+- trainer.num_threads=1
