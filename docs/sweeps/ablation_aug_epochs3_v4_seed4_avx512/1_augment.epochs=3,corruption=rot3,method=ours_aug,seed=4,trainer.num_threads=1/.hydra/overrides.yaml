@@ -1,0 +1,5 @@
+- method=ours_aug
+- augment.epochs=3
+- corruption=rot3
+- seed=4
+- trainer.num_threads=1
