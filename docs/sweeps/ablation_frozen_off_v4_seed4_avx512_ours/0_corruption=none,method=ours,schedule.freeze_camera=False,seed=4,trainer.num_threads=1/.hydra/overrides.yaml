@@ -1,0 +1,5 @@
+- method=ours
+- schedule.freeze_camera=False
+- corruption=none
+- seed=4
+- trainer.num_threads=1
