@@ -1,0 +1,5 @@
+- method=conv_se
+- schedule.freeze_camera=False
+- corruption=rot3
+- seed=3
+- trainer.num_threads=1

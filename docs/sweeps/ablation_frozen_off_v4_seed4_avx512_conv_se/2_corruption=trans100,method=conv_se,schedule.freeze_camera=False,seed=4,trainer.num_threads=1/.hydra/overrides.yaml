@@ -1,0 +1,5 @@
+- method=conv_se
+- schedule.freeze_camera=False
+- corruption=trans100
+- seed=4
+- trainer.num_threads=1
