@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 from conftest import REPO, run_cli
 from filelock import FileLock
 from hydra import compose, initialize_config_dir
@@ -27,6 +28,7 @@ from fusionlab.analysis.cli import main as analysis_main
 from fusionlab.cli import CONFIG_DIR
 from fusionlab.eval.__main__ import main as eval_main
 from fusionlab.records import JobRecord
+from fusionlab.train import cache as model_cache
 
 SMOKE = ["experiment=smoke", "fusion=lidar_only"]
 
@@ -70,6 +72,21 @@ def test_damaged_model_is_moved_aside_and_retrained(trained, damage, caplog):
     assert len(list(entry.parent.glob(f"{key}.damaged-*"))) >= 1
     again = experiment.run(compose_in(out, "corruption=points50"), out / "jobs" / f"{damage}-again")
     assert again["status"] == "ok" and again["trained"] == []
+
+
+def test_damage_twice_within_one_second_keeps_both_entries_aside(tmp_path, monkeypatch):
+    def train(into: Path) -> None:
+        torch.save({"w": torch.zeros(1)}, into / model_cache.MODEL)
+
+    monkeypatch.setattr(model_cache.time, "strftime", lambda fmt, *t: "20260101-000000")  # one second
+    cache, key = model_cache.ModelCache(tmp_path), "lidar_only-0000000000000000"
+    for _ in range(2):
+        entry = cache.get_or_train(key, train)
+        os.truncate(entry / model_cache.MODEL, 0)
+    cache.get_or_train(key, train)
+    assert sorted(p.name for p in tmp_path.glob(f"{key}.damaged-*")) == [
+        f"{key}.damaged-20260101-000000", f"{key}.damaged-20260101-000000-1"]
+    assert cache.problem(key) is None
 
 
 def test_entry_from_before_checksums_is_checked_by_loading_it(trained):

@@ -250,7 +250,7 @@ class ModelCache:
                 return self.entry(key)
             final = self.entry(key)
             if final.exists():
-                aside = self.root / f"{key}.damaged-{time.strftime('%Y%m%d-%H%M%S')}"
+                aside = self._aside_path(key)
                 os.replace(final, aside)
                 log.warning("model cache: %s; moved the entry aside to %s and retraining it",
                             problem, aside)
@@ -265,6 +265,16 @@ class ModelCache:
                 if tmp.exists():
                     shutil.rmtree(tmp, ignore_errors=True)
         return self.entry(key)
+
+    def _aside_path(self, key: str) -> Path:
+        """A free ``<key>.damaged-<time>[-n]`` name: a second damage within the same second (a
+        retrained entry that is damaged again) must not collide with the first one's. The caller
+        holds the key's lock, so no other process picks the same name."""
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        aside, n = self.root / f"{key}.damaged-{stamp}", 1
+        while aside.exists():
+            aside, n = self.root / f"{key}.damaged-{stamp}-{n}", n + 1
+        return aside
 
     def _remove_leftovers(self, key: str) -> None:
         for path in self.root.glob(f".{key}.*"):
