@@ -20,6 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 from .report import write_report
 from .suite import DEFAULT_BASELINE
 from .sweep import collect, describe
+from .world_check import write_world_check
 
 log = logging.getLogger(__name__)
 
@@ -29,8 +30,9 @@ class ReportCallback(Callback):
 
     def __init__(
         self, delta: bool = False, metrics: Sequence[str] = ("mAP", "NDS"), plot: bool = True,
-        baseline: str = DEFAULT_BASELINE,
+        baseline: str = DEFAULT_BASELINE, world_check: bool = False,
     ) -> None:
+        self.world_check = bool(world_check)  # also print the world check (experiment=world_check)
         self.baseline = str(baseline)  # the corruption suite's RRA / CE baseline
         self.delta = bool(delta)
         self.metrics = tuple(str(m) for m in metrics)
@@ -44,6 +46,8 @@ class ReportCallback(Callback):
                 baseline=self.baseline,
             )
             log.info("sweep report: %s", ", ".join(str(p) for p in paths.values()))
+            if self.world_check:
+                write_world_check(sweep_dir)
         except ValueError as err:  # a refusal (e.g. it would replace a fuller grid): its reason
             log.error("fusionlab sweep report not written: %s", err)
         except Exception:  # noqa: BLE001 - a report bug must not fail a finished sweep

@@ -17,6 +17,7 @@ from .lineage import backfill
 from .report import write_report
 from .rescore import RESAMPLES, cell_bootstrap, metric_config, rescore
 from .suite import DEFAULT_BASELINE
+from .world_check import write_world_check
 
 PROG = "python -m fusionlab.analysis"
 
@@ -59,6 +60,12 @@ def _results_args(sub) -> None:
     p.add_argument("--img-dir", type=Path, default=None, help="where the plots go (default: img/ beside --out)")
     p.add_argument("--bootstrap", type=int, default=RESAMPLES, metavar="N",
                    help=f"bootstrap resamples per cell over val samples (default {RESAMPLES}; 0: none)")
+
+
+def _world_check_args(sub) -> None:
+    p = sub.add_parser("world-check", help="the sensor-balance targets of an "
+                       "experiment=world_check sweep (docs/world.md)")
+    p.add_argument("sweep_dir", type=Path)
 
 
 def _rescore_args(sub) -> None:
@@ -136,6 +143,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _results_args(sub)
     _rescore_args(sub)
     _lineage_args(sub)
+    _world_check_args(sub)
     args = parser.parse_args(argv)
     try:
         if args.command == "report":
@@ -144,6 +152,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                          baseline=args.baseline)
         elif args.command == "rescore":
             _print_rescore(args)
+        elif args.command == "world-check":
+            write_world_check(args.sweep_dir)
         elif args.command == "lineage":
             for sweep in args.sweep_dirs:
                 print("\n".join(backfill(sweep, args.models)))

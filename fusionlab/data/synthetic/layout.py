@@ -458,7 +458,9 @@ def _add_lookalikes(builder: SceneBuilder, mean_count: float) -> None:
 
 
 def _add_lookalike(builder: SceneBuilder) -> None:
-    """One unlabelled box of a class's size, in a colour no class wears; three tries to place it."""
+    """One unlabelled object of a class's size, in a colour no class wears; three tries to place
+    it. With probability ``lookalike_parts`` it is built from the class's own parts, so that the
+    LiDAR sees exactly the class's shape and only the camera tells them apart; else one box."""
     rng, road = builder.rng, builder.road
     mimic = str(rng.choice(list(LOOKALIKE_SHARE), p=list(LOOKALIKE_SHARE.values())))
     side = int(rng.choice([1, -1]))
@@ -468,20 +470,31 @@ def _add_lookalike(builder: SceneBuilder) -> None:
     ci = int(rng.integers(len(LOOKALIKE_COLOURS)))
     col = jitter_colour(rng, LOOKALIKE_COLOURS[ci])
     pattern = Pattern.FOLIAGE if ci == 0 else Pattern.PLAIN
+    share = builder.params.lookalike_parts
+    if share > 0 and rng.random() < share:  # no draw at 0: the box-only worlds keep their bits
+        parts = [  # the class's own geometry and reflectivity, in the look-alike's paint
+            p._replace(pattern=pattern, color=col, second_color=col * 0.7)
+            for p in class_parts(rng, mimic, size)
+        ]
+    else:
+        parts = None
     for _try in range(3):
         c = builder.xy(rng.uniform(-32, 32), d)
         if not builder.inside(c, 0.0):
             continue
-        part = Part(
-            (0, 0, 0),
-            tuple(size / 2),
-            BOX,
-            pattern,
-            col,
-            col * 0.7,
-            CLASS_REFLECTIVITY[mimic] * rng.uniform(0.85, 1.15),
-        )
-        if builder.add_owner(f"lookalike_{mimic}", c, size, yaw, [part], labelled=False):
+        if parts is None:
+            part = Part(
+                (0, 0, 0),
+                tuple(size / 2),
+                BOX,
+                pattern,
+                col,
+                col * 0.7,
+                CLASS_REFLECTIVITY[mimic] * rng.uniform(0.85, 1.15),
+            )
+            if builder.add_owner(f"lookalike_{mimic}", c, size, yaw, [part], labelled=False):
+                break
+        elif builder.add_owner(f"lookalike_{mimic}", c, size, yaw, parts, labelled=False):
             break
 
 
@@ -490,10 +503,14 @@ def _lookalike_lateral(rng, road: Road, side: int, mimic: str):
     (along the road; sidewalk look-alikes stand less neatly)."""
     roadside = road.sides[side]
     if mimic in ("car", "truck"):
+        # A narrow roadside (buildings close behind the sidewalk) can leave far - 1.5 below
+        # curb + 1.2: stand at the near edge then. The draw is still taken, so every sample
+        # whose range was valid keeps its bits.
+        low = roadside.curb + 1.2
         d = side * (
             road.half_width + roadside.parking / 2
             if roadside.parking > 0
-            else rng.uniform(roadside.curb + 1.2, roadside.far - 1.5)
+            else rng.uniform(low, max(low, roadside.far - 1.5))
         )
         return d, 0.05
     if mimic in ("traffic_cone", "barrier"):

@@ -47,6 +47,7 @@ class WorldParams:
     image_noise: float = 3.0
     density: float = 1.0
     lookalikes: float = 10.0
+    lookalike_parts: float = 0.0
 
     def __post_init__(self):
         self._check_frame()
@@ -64,6 +65,8 @@ class WorldParams:
         elevation jitter in radians under the name ``elevation_jitter``."""
         out = {}
         for f in fields(self):
+            if f.name in _ADDED_OFF and getattr(self, f.name) == _ADDED_OFF[f.name]:
+                continue  # a later field at its off value: older worlds keep their fingerprint
             if f.name == "elevation_jitter_deg":
                 out["elevation_jitter"] = self.elevation_jitter
             else:
@@ -192,11 +195,16 @@ class WorldParams:
         _check(density > 0, f"{_KEY}.density must be > 0, got {density}")
         lookalikes = _num(self.lookalikes, f"{_KEY}.lookalikes")
         _check(lookalikes >= 0, f"{_KEY}.lookalikes must be >= 0, got {lookalikes}")
+        parts = _num(self.lookalike_parts, f"{_KEY}.lookalike_parts")
+        _check(0 <= parts <= 1, f"{_KEY}.lookalike_parts must be in [0, 1], got {parts}")
         self._set("density", density)
         self._set("lookalikes", lookalikes)
+        self._set("lookalike_parts", parts)
 
 
 WORLD_FIELDS = tuple(f.name for f in fields(WorldParams))
+_ADDED_OFF = {"lookalike_parts": 0.0}
+"""Fields added after the first world, with the value that generates as before they existed."""
 
 
 def check_splits(splits) -> dict[str, int]:
