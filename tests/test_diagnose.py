@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from conftest import run_cli
 
 from fusionlab import experiment
 from fusionlab.diagnose import diagnose
 
 
+@pytest.mark.slow
 def test_diagnose_scores_val_val_without_dt_and_train(compose_cfg, tmp_path, capsys):
     cfg = compose_cfg("experiment=smoke", "fusion=lidar_only", "+diagnose.train_samples=2")
     experiment.run(cfg, tmp_path / "job")  # trains (or reuses) the cached smoke model

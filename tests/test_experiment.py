@@ -50,6 +50,7 @@ def all_fusions(tmp_path_factory):
     return records
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fusion", FUSIONS)
 def test_every_fusion_writes_metrics(all_fusions, fusion):
     rec, job = all_fusions[fusion]
@@ -65,6 +66,7 @@ def test_every_fusion_writes_metrics(all_fusions, fusion):
     assert t["finished_at"] - t["started_at"] >= t["total_s"] - 1
 
 
+@pytest.mark.slow
 def test_records_name_the_weights_and_the_streams_under_them(all_fusions):
     """A fusion record's streams are the weights the stream records evaluated, so a pairing by
     seed can tell one stream set from another."""
@@ -78,6 +80,7 @@ def test_records_name_the_weights_and_the_streams_under_them(all_fusions):
         assert rec["lineage"]["model"] not in streams.values()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fusion", ["ours", "lidar_only"])
 def test_tensorboard_tags(all_fusions, fusion):
     rec, job = all_fusions[fusion]
@@ -100,6 +103,7 @@ def test_tensorboard_tags(all_fusions, fusion):
     assert hparams_plugin_tags(job / "tb"), "no HParams session in the job's tb/"
 
 
+@pytest.mark.slow
 def test_eval_mode_and_refusal(all_fusions, tmp_path):
     rec, _ = all_fusions["conv_se"]
     ckpt = rec["checkpoint"]
@@ -116,6 +120,7 @@ def test_eval_mode_and_refusal(all_fusions, tmp_path):
     assert proc.returncode == 0
 
 
+@pytest.mark.slow
 def test_saved_predictions_rescore_to_the_record_exactly(all_fusions, tmp_path):
     """The boxes beside metrics.json give its numbers again without the model, bit for bit, by
     Python and by python -m fusionlab.eval; another class range scores them differently."""
@@ -145,6 +150,7 @@ def test_saved_predictions_rescore_to_the_record_exactly(all_fusions, tmp_path):
     assert near["num_gt"] < again["num_gt"]
 
 
+@pytest.mark.slow
 def test_eval_mode_saves_predictions(all_fusions, tmp_path):
     rec, _ = all_fusions["lidar_only"]
     run_cli(["experiment=smoke", "mode=eval", f"ckpt={rec['checkpoint']}", "corruption=points50",

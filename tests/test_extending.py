@@ -6,6 +6,7 @@ import json
 import os
 import textwrap
 
+import pytest
 from conftest import run_cli
 
 STEP = '''
@@ -40,6 +41,7 @@ order: 3
 """
 
 
+@pytest.mark.slow
 def test_a_step_outside_the_package_sweeps_and_reports(tmp_path):
     code, conf = tmp_path / "code", tmp_path / "conf" / "fusion"
     code.mkdir()

@@ -355,6 +355,7 @@ def _metrics(compose_cfg, tmp_path, fusion, corruption):
     return rec
 
 
+@pytest.mark.slow
 def test_camera_only_ignores_lidar_families(compose_cfg, tmp_path):
     recs = {c: _metrics(compose_cfg, tmp_path, "camera_only", c) for c in ["none", *LIDAR]}
     assert all(r["metrics"] == recs["none"]["metrics"] for r in recs.values())
@@ -362,6 +363,7 @@ def test_camera_only_ignores_lidar_families(compose_cfg, tmp_path):
                .get("n_moved_mean", 0) > 0 for c in LIDAR)  # each family did run
 
 
+@pytest.mark.slow
 def test_lidar_only_ignores_camera_families(compose_cfg, tmp_path):
     recs = {c: _metrics(compose_cfg, tmp_path, "lidar_only", c) for c in ["none", *CAMERA, *CALIBRATION]}
     assert all(r["metrics"] == recs["none"]["metrics"] for r in recs.values())

@@ -59,6 +59,7 @@ def trained(tmp_path_factory):
 # 1. the model cache
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", ["truncated", "emptied"])
 def test_damaged_model_is_moved_aside_and_retrained(trained, damage, caplog):
     out, key, entry = trained
@@ -89,6 +90,7 @@ def test_damage_twice_within_one_second_keeps_both_entries_aside(tmp_path, monke
     assert cache.problem(key) is None
 
 
+@pytest.mark.slow
 def test_entry_from_before_checksums_is_checked_by_loading_it(trained):
     out, key, entry = trained
     (entry / "checksums.json").unlink()  # as published by earlier code
@@ -101,6 +103,7 @@ def test_entry_from_before_checksums_is_checked_by_loading_it(trained):
     assert rec["status"] == "ok" and rec["trained"] == [key]
 
 
+@pytest.mark.slow
 def test_leftover_of_a_killed_training_is_removed_unless_its_lock_is_held(trained):
     out, key, entry = trained
     models = entry.parent
@@ -116,12 +119,14 @@ def test_leftover_of_a_killed_training_is_removed_unless_its_lock_is_held(traine
     assert not stale.exists() and busy.is_dir()
 
 
+@pytest.mark.slow
 def test_metrics_json_is_strict_json(trained):
     out, _, _ = trained
     doc = strict_json((out / "jobs" / "first" / "metrics.json").read_text())
     assert doc["status"] == "ok" and "per_class" in doc["metrics"]
 
 
+@pytest.mark.slow
 def test_a_real_job_record_reads_back_through_the_schema(trained, tmp_path):
     """What experiment writes is what analysis reads: every schema field is written by a job."""
     out, key, _ = trained
@@ -164,6 +169,7 @@ def _wait_for(found, proc: subprocess.Popen, what: str, timeout: float = 120) ->
         time.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_sigterm_stops_a_sweep_records_interrupted_and_rerun_resumes(tmp_path):
     sweep = tmp_path / "sweep"
     args = ["-m", *SMOKE, "schedule.lidar_pretrain_epochs=12", "corruption=none,points50",
@@ -237,6 +243,7 @@ def _alive(pid: int) -> bool:
     return fields[0] != "Z"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(PR_SET_PDEATHSIG) is Linux's")
 def test_dataloader_worker_dies_with_a_killed_training(tmp_path):
     """A SIGKILLed training (the OOM killer) takes its DataLoader workers with it, instead of
@@ -261,6 +268,7 @@ def test_dataloader_worker_dies_with_a_killed_training(tmp_path):
 # 3, 4. config errors and exit codes
 
 
+@pytest.mark.slow
 def test_bad_config_job_is_recorded_the_sweep_goes_on_and_exits_nonzero(tmp_path):
     sweep = tmp_path / "sweep"
     args = ["-m", "data=nuscenes,synthetic", *SMOKE, f"hydra.sweep.dir={sweep}"]
@@ -313,6 +321,7 @@ def test_report_refuses_a_metric_typo_and_never_shrinks_the_grid(tmp_path, capsy
 # 5, 6. checkpoints
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("content", ["random", "empty", "truncated", "pickle"])
 def test_bad_checkpoint_is_named_in_one_line(trained, tmp_path, content):
     _, _, entry = trained
@@ -334,6 +343,7 @@ def test_bad_checkpoint_is_named_in_one_line(trained, tmp_path, content):
     assert "weights_only" not in error
 
 
+@pytest.mark.slow
 def test_eval_mode_reads_the_fusion_step_from_the_checkpoint(trained, tmp_path):
     _, _, entry = trained
     # no fusion= (the default is conv_se): the checkpoint's lidar_only is evaluated
@@ -383,6 +393,7 @@ def test_eval_cli_bad_paths_give_one_line_and_exit_2(tmp_path, capsys):
 # 8, 9. the export round trip, on a quiet console
 
 
+@pytest.mark.slow
 def test_export_round_trip_with_the_printed_command_and_a_quiet_console(tmp_path):
     root = tmp_path / "nus"
     export = run_cli(["format=nuscenes", f"out={root}", "progress=false", "data.max_samples.train=8",

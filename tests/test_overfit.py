@@ -3,6 +3,7 @@ headings and velocities (issue 13: they were not learned even there)."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from fusionlab import experiment
@@ -27,6 +28,7 @@ def settle_batch_norm(model: torch.nn.Module, batch, passes: int = 3) -> None:
     model.eval()
 
 
+@pytest.mark.slow
 def test_overfit_two_scenes(compose_cfg, tmp_path):
     # tiny channels but the small model's 1 m cells, so cones and pedestrians get their own cells
     cfg = compose_cfg("experiment=smoke", "backbone.bev_cell=1.0", "data.max_samples.train=2")

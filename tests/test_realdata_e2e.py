@@ -75,6 +75,7 @@ def assert_ok(record: dict) -> dict:
 # end to end through the CLI
 
 
+@pytest.mark.slow
 def test_nuscenes_export_trains_and_evaluates(work, nus_root):
     rec = run_job(work, "nus", ["data=nuscenes", f"data.root={nus_root}", "data.version=v1.0-mini",
                                 "data.reader.image_scale=1.0", "data.bev_range=[-32,-32,32,32]"])
@@ -94,6 +95,7 @@ def kitti_clean(work, kitti_root) -> dict:
     return rec
 
 
+@pytest.mark.slow
 def test_kitti_export_trains_and_evaluates_with_ap_r40(kitti_clean):
     rec = kitti_clean
     m = assert_ok(rec)
@@ -109,6 +111,7 @@ def test_kitti_export_trains_and_evaluates_with_ap_r40(kitti_clean):
     assert table["Car"]["iou"]["3d"] == 0.7 and table["Pedestrian"]["iou"]["3d"] == 0.5
 
 
+@pytest.mark.slow
 def test_kitti_beam_removal_with_ring64_reuses_the_models(work, kitti_root, kitti_clean):
     base = ["data=kitti", f"data.root={kitti_root}", "corruption=layers4"]
     rec = run_job(work, "kitti_layers4", base)  # the beam table follows data.lidar_sensor

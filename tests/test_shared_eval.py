@@ -26,6 +26,7 @@ def _result(rec, out):
     return rec["metrics"], rec["applied"], files
 
 
+@pytest.mark.slow
 def test_shared_jobs_in_one_process_give_the_fresh_jobs_results(compose_cfg, tmp_path):
     SHARED.clear()
     shared = [_result(_job(compose_cfg, tmp_path / f"s{i}", c), tmp_path / f"s{i}") for i, c in enumerate(CELLS)]

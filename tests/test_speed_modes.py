@@ -17,6 +17,7 @@ from fusionlab.train.builders import build_datamodule, new_detector
 from fusionlab.train.cache import model_key
 
 
+@pytest.mark.slow
 def test_bf16_training_is_deterministic(compose_cfg, tmp_path):
     """The same seed, thread count and precision give the same model in bf16-mixed too: two smoke
     trainings of conv_se from scratch (both streams and the fusion step) in fresh caches."""

@@ -29,6 +29,7 @@ def grid_sweep(tmp_path_factory):
     return out, sweep, args
 
 
+@pytest.mark.slow
 def test_grid_files_and_train_once(grid_sweep):
     _, sweep, _ = grid_sweep
     records = jobs(sweep)
@@ -42,6 +43,7 @@ def test_grid_files_and_train_once(grid_sweep):
         ("conv_se", "none"), ("conv_se", "trans100"), ("ours", "none"), ("ours", "trans100")}
 
 
+@pytest.mark.slow
 def test_misalignment_changes_fusion_metrics(grid_sweep):
     _, sweep, _ = grid_sweep
     by = {(r["choices"]["fusion"], r["choices"]["corruption"]): r for r in jobs(sweep)}
@@ -51,6 +53,7 @@ def test_misalignment_changes_fusion_metrics(grid_sweep):
     assert clean["metrics"] != bad["metrics"]
 
 
+@pytest.mark.slow
 def test_rerun_skips_finished_jobs(grid_sweep):
     out, sweep, args = grid_sweep
     before = {p: p.stat().st_mtime_ns for p in sweep.glob("*/metrics.json")}
@@ -59,6 +62,7 @@ def test_rerun_skips_finished_jobs(grid_sweep):
     assert before == after
 
 
+@pytest.mark.slow
 def test_failed_job_is_recorded_and_grid_still_written(tmp_path):
     sweep = tmp_path / "grid"
     proc = run_cli(["-m", *SMOKE, "fusion=lidar_only", "corruption=points50", "corruption.points.keep=0.5,2.0",
@@ -71,6 +75,7 @@ def test_failed_job_is_recorded_and_grid_still_written(tmp_path):
     assert (sweep / "grid.md").is_file() and "failed" in (sweep / "grid.md").read_text()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
 def test_launchers(tmp_path, launcher):
     sweep = tmp_path / "grid"
@@ -84,6 +89,7 @@ def test_launchers(tmp_path, launcher):
     assert sum(len(r["trained"]) for r in records) == 1
 
 
+@pytest.mark.slow
 def test_ddp_two_cpu_processes(tmp_path):
     """trainer=ddp with 2 gloo processes: rank 0 publishes the model and writes one metrics.json."""
     run = tmp_path / "ddp"

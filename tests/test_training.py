@@ -35,6 +35,7 @@ def test_lr_factor_paper_shape():
     assert warm[0] == pytest.approx(1e-3) and warm[5] == 1.0 and all(a < b for a, b in zip(warm[:5], warm[1:6]))
 
 
+@pytest.mark.slow
 def test_lr_per_epoch_follows_schedule(compose_cfg, tmp_path, monkeypatch):
     cfg = compose_cfg("experiment=smoke", "fusion=lidar_only", "schedule.epochs=6", "schedule.pretrain=false",
                       "schedule.warmup_epochs=0", "schedule.batch_size=4")
@@ -76,6 +77,7 @@ def _noise_datamodule(compose_cfg, tmp_path, workers: int) -> FusionDataModule:
                             0, train_noise=build_augment(cfg.augment))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("epochs", [3, 1])
 def test_noise_only_in_final_epoch_and_reaches_workers(compose_cfg, tmp_path, epochs):
     dm = _noise_datamodule(compose_cfg, tmp_path, workers=1)
@@ -88,6 +90,7 @@ def test_noise_only_in_final_epoch_and_reaches_workers(compose_cfg, tmp_path, ep
     assert probe.val_seen == {False}
 
 
+@pytest.mark.slow
 def test_augmented_model_resumes_clean_checkpoint(compose_cfg, tmp_path):
     clean = experiment.run(compose_cfg("experiment=smoke", "fusion=conv_se", "schedule.epochs=3"), tmp_path / "a")
     aug = experiment.run(compose_cfg("experiment=smoke", "fusion=conv_se", "schedule.epochs=3",
@@ -101,6 +104,7 @@ def test_augmented_model_resumes_clean_checkpoint(compose_cfg, tmp_path):
     assert set(info["streams"]) == {"lidar_only", "camera_only"}
 
 
+@pytest.mark.slow
 def test_record_names_the_threads_the_job_ran_with(compose_cfg, tmp_path):
     """``machine.torch_threads`` is read after the job sets ``trainer.num_threads``, not before."""
     before = torch.get_num_threads()
@@ -125,6 +129,7 @@ class MisalignSeen(pl.Callback):
         self.seen.setdefault(trainer.current_epoch, set()).update(flags)
 
 
+@pytest.mark.slow
 def test_resumed_noisy_epoch_gets_the_noise(compose_cfg, tmp_path):
     """The augmented model resumes the clean model before its final epoch and trains that epoch
     with the noise, through a DataLoader worker. It used to train it clean: a resumed fit makes
@@ -140,6 +145,7 @@ def test_resumed_noisy_epoch_gets_the_noise(compose_cfg, tmp_path):
     assert seen.seen == {2: {True}}
 
 
+@pytest.mark.slow
 def test_noisy_epochs_train_at_augment_lr(compose_cfg, tmp_path, monkeypatch):
     """``augment.lr`` replaces the schedule's lr in the noisy epochs only; ``augment.lr: null``
     keeps the model's cache key."""
@@ -158,6 +164,7 @@ def test_noisy_epochs_train_at_augment_lr(compose_cfg, tmp_path, monkeypatch):
                                      compose_cfg("augment=last_epoch_noise").augment) != keys["1e-4"]
 
 
+@pytest.mark.slow
 def test_resumed_noisy_epoch_starts_at_augment_lr(compose_cfg, tmp_path):
     """The augmented variant resumes the clean model's checkpoint before its final epoch, whose
     run had scheduled 1e-5 for the next step; with ``augment.lr`` every step of it takes that."""
@@ -173,6 +180,7 @@ def test_resumed_noisy_epoch_starts_at_augment_lr(compose_cfg, tmp_path):
     assert list(rec.lrs) == [2] and rec.lrs[2] == pytest.approx([2e-4] * len(rec.lrs[2]))
 
 
+@pytest.mark.slow
 def test_non_finite_loss_names_step_and_term(compose_cfg, tmp_path, monkeypatch):
     from fusionlab.model.detector import Detector
 
@@ -201,18 +209,21 @@ def _metrics(compose_cfg, tmp_path, fusion, corruption):
     return rec
 
 
+@pytest.mark.slow
 def test_lidar_only_ignores_misalignment(compose_cfg, tmp_path):
     recs = [_metrics(compose_cfg, tmp_path, "lidar_only", c) for c in MISALIGN]
     assert all(r["metrics"] == recs[0]["metrics"] for r in recs)
     assert recs[2]["applied"]["trans_norm_mean_m"] > 0.3  # the corruption did run
 
 
+@pytest.mark.slow
 def test_camera_only_ignores_lidar_corruption(compose_cfg, tmp_path):
     recs = [_metrics(compose_cfg, tmp_path, "camera_only", c) for c in LIDAR]
     assert all(r["metrics"] == recs[0]["metrics"] for r in recs)
     assert recs[3]["applied"]["num_rings_kept"] == 1 and recs[6]["applied"]["points_fraction_kept_mean"] < 0.6
 
 
+@pytest.mark.slow
 def test_cached_stream_does_not_depend_on_what_trained_before(compose_cfg, tmp_path):
     """camera_only trained alone equals camera_only trained after lidar_only in one process."""
     alone = experiment.run(compose_cfg("experiment=smoke", "fusion=camera_only",
