@@ -438,8 +438,8 @@ def test_cli_writes_all_four_files(tmp_path):
         assert (tmp_path / "sweep" / name).stat().st_size > 0, name
     assert (tmp_path / "sweep" / "grid.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| conv_se | mAP | **57.20** |" in proc.stdout and "ΔmAP" in proc.stdout
-    # the DESIGN.md command, a shim for the same command line
-    empty = subprocess.run([sys.executable, "-m", "fusionlab.report", str(tmp_path / "nope")],
+    # a missing sweep directory is one line and exit 2
+    empty = subprocess.run([sys.executable, "-m", "fusionlab.analysis", "report", str(tmp_path / "nope")],
                            capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
     assert empty.returncode == 2 and "sweep directory not found" in empty.stderr
 

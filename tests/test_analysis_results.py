@@ -472,8 +472,8 @@ def test_cli_writes_document_and_images(tmp_path):
     assert "python -m fusionlab.analysis results --misalignment" in text
     assert text.count("**PASS**") == 3 and text.count("**reproduced**") == 4
     assert "torch threads 1 (OMP_NUM_THREADS=1)" in text
-    # the command earlier documents print, a shim for the same command line
-    bad = subprocess.run([sys.executable, "-m", "fusionlab.results", "--robustness",
+    # a missing sweep directory is one line and exit 2
+    bad = subprocess.run([sys.executable, "-m", "fusionlab.analysis", "results", "--robustness",
                           str(tmp_path / "nope"), "--out", str(tmp_path / "x.md")],
                          capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
     assert bad.returncode == 2 and "sweep directory not found" in bad.stderr
