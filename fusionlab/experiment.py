@@ -511,7 +511,7 @@ def _module(ctx: Context, detector, fusion: str, epochs: int, key: str, augment)
 
 
 def train_model(ctx: Context, fusion: str, augment, out: Path, key: str, extra_callbacks=()) -> None:
-    """Train one model into ``out`` (a temporary cache entry) following SPEC 3.
+    """Train one model into ``out`` (a temporary cache entry) following docs/recipe.md §3.
 
     ``extra_callbacks``: Lightning callbacks added to the fit (benchmarks/bench_fit.py times the loop).
     """

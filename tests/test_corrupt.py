@@ -236,7 +236,7 @@ def test_translation_spaces_follow_spec():
     metric_norm = np.linalg.norm(draws, axis=1).mean()
     pix_norm = np.linalg.norm(np.linalg.solve(K_NUSC, draws.T).T, axis=1).mean()
     assert abs(metric_norm - 0.0961) < 0.002  # E|U(-a,a)^3| = 0.9605 a
-    assert abs(pix_norm - 0.062) < 0.002  # SPEC 4.3: "only about 6 cm on average"
+    assert abs(pix_norm - 0.062) < 0.002  # docs/recipe.md §4.4: "about 6 cm on average"
 
 
 def test_composition_with_hydra_overrides():

@@ -1,4 +1,4 @@
-"""The corruption suite's families (issue 17): seeded, monotone in severity, touching only their
+"""The corruption suite's families (docs/recipe.md §4.5): seeded, monotone in severity, touching only their
 own sensors, refused on bad values with one line naming the key, composable, visible in
 ``applied``; the synthetic previous keyframe; smoke jobs of the single-sensor references."""
 

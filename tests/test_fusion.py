@@ -18,7 +18,7 @@ from fusionlab.model.fusion import FUSION_STEPS, SE, build_fusion
 ROOT = Path(__file__).resolve().parents[1]
 CC, CL = 256, 384  # paper widths
 
-# SPEC section 2 / notes/paper-code.md 2.x: conv weights + BN affine + biases, no buffers.
+# docs/recipe.md §2.10: conv weights + BN affine + biases, no buffers.
 PAPER_PARAMS = {
     "add": 885_504,
     "concat": 0,
@@ -102,7 +102,7 @@ def test_shapes_at_small_size(name):
     cl = sum(cfg["lidar"]["fpn_channels"])
     cc = cfg["camera"]["bev_channels"][-1]
     # half the paper's LiDAR width, a quarter of its camera's: at a quarter of both (96, the
-    # paper's ratio) the LiDAR stream underfitted (conf/backbone/small.yaml, issue 13)
+    # paper's ratio) the LiDAR stream underfitted (conf/backbone/small.yaml)
     assert (cl, cc) == (CL // 2, CC // 4)
     step = FUSION_STEPS[name](cc, cl).eval()
     torch.manual_seed(0)

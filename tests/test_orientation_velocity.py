@@ -1,4 +1,4 @@
-"""Issue 13's oracles: orientation and velocity survive the head's round trip through the
+"""The oracles of docs/history.md's velocity study: orientation and velocity survive the head's round trip through the
 evaluator, the global training augmentation keeps every projection exact and moves yaw and
 velocity with the boxes, the pillar features see the sweep times, and the error breakdown names
 the kind of error."""

@@ -1,5 +1,5 @@
 """The detector can learn: two fixed synthetic scenes are fitted to a high training mAP, with
-headings and velocities (issue 13: they were not learned even there)."""
+headings and velocities (they once were not learned even there: docs/history.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The speed modes (issue 16): bf16 autocast keeps training deterministic, ``trainer.compile``
+"""The speed modes: bf16 autocast keeps training deterministic, ``trainer.compile``
 gives the eager step's losses and gradients, and neither key moves a model's cache key wrongly."""
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ def test_compiled_step_matches_eager(compose_cfg):
 
 
 def test_gpu_check_runs_its_checks_on_the_cpu_and_refuses_a_missing_gpu(tmp_path):
-    """benchmarks/gpu_check.py (issue 16 item 6) is known to work before a GPU is lent: its
+    """benchmarks/gpu_check.py is known to work before a GPU is lent: its
     training step runs on the CPU at the smallest size, and without CUDA it exits non-zero."""
     script = Path(__file__).resolve().parent.parent / "benchmarks" / "gpu_check.py"
     env = {**os.environ, "FUSIONLAB_OUTPUT": str(tmp_path), "OMP_NUM_THREADS": "1"}

@@ -206,7 +206,7 @@ def test_sample_follows_the_contract(reader, renders):
 
 
 def test_ring_elevations_fall_in_their_spec_bins(renders):
-    # SPEC 4.1, written out independently of the generator.
+    # docs/recipe.md §4.2, written out independently of the generator.
     b = [0.1862]
     for _ in range(30):
         b.append(b[-1] - 0.023275)
@@ -319,7 +319,7 @@ def test_moving_objects_and_ego_move_between_sweeps(renders):
 
 
 def test_walking_pedestrians_move_between_sweeps(renders):
-    """Slow movers too (issue 13: pedestrian velocity goes unlearned): the centroid of a walking
+    """Slow movers too (pedestrian velocity went unlearned: docs/history.md): the centroid of a walking
     pedestrian's points in the key sweep sits v * 0.45 s (0.3-0.8 m) ahead of the earliest's."""
     ped = CLASSES.index("pedestrian")
     errors = []

@@ -1,4 +1,4 @@
-# The paper's sizes (SPEC section 1), for GPUs and real data: 0.5 m BEV cells (200x200 over
+# The paper's sizes (docs/recipe.md §1), for GPUs and real data: 0.5 m BEV cells (200x200 over
 # [-50, 50] m), 0.25 m pillars, LiDAR BEV 384 (SECOND 64/128/256 + FPN 128 x 3), camera BEV 256
 # (LSS, depth 4..45 m step 1, 16 z bins, 64 context channels, BEV encoder 1024->1024->512->512->256).
 # The camera CNN stands in for CB-Swin-T + FPN (no torchvision here); features at stride 8.
@@ -18,7 +18,7 @@ lidar:
   use_intensity: false
   max_points_per_pillar: 64
   dt_scale: 0.5           # seconds that count as 1 in the pillar features (sweep time offset)
-  motion_cells: []        # the paper's HardVFE; backbone=small adds a measured motion cue (issue 13)
+  motion_cells: []        # the paper's HardVFE; backbone=small adds a measured motion cue (docs/model.md)
 camera:
   image_channels: [32, 64, 128, 256, 512]   # strides 2..32; the neck merges 8, 16, 32
   image_blocks: [1, 2, 2, 2, 2]

@@ -1,7 +1,7 @@
 # The CPU default: the paper's model (backbone=paper) scaled down.
 # Cl = 3 x 64 = 192 (SECOND 32/64/128 + FPN 64 each, half the paper's widths; at a quarter,
-# 16/32/64 + 32, it underfitted: the same mAP and mAVE on its training samples as on val; issue 13,
-# README "Orientation and velocity"), Cc = 64; 1 m BEV cells (64x64 over the
+# 16/32/64 + 32, it underfitted: the same mAP and mAVE on its training samples as on val;
+# docs/history.md, "Orientation and velocity"), Cc = 64; 1 m BEV cells (64x64 over the
 # synthetic [-32, 32] m square), 0.5 m pillars; four 96x256 cameras. Speed and FLOPs per step:
 # benchmarks/bench_train.py.
 name: small
@@ -19,16 +19,16 @@ lidar:
   max_points_per_pillar: null   # keep every point (no sort); paper: 64
   dt_scale: 0.5           # seconds that count as 1 in the pillar features (sweep time offset)
   # The measured motion cue (not the paper's): per 1 m and 2 m cell, the slope of the points' x, y
-  # against sweep time above the cell's lowest point, 3 channels per cell size (issue 13, README
-  # "Orientation and velocity"); [] is the paper's HardVFE. Points count from
+  # against sweep time above the cell's lowest point, 3 channels per cell size (docs/model.md);
+  # [] is the paper's HardVFE. Points count from
   # backbone.lidar.motion_min_height (default 0.3 m) above the cell's lowest point.
   motion_cells: [1.0, 2.0]      # m, multiples of the pillar (bev_cell / 2)
   # ++backbone.lidar.time_bins=3: one pillar max per third of [0, dt_scale) (default 1, the
-  # paper's); tried for issue 13, README "Orientation and velocity"
+  # paper's); tried: docs/history.md, "Orientation and velocity"
   # '++backbone.lidar.shift_windows=[2.5]': per pillar, the shift of the points' mean between the
   # oldest and the newest sweep in a window of that size (m, odd pillars), as a velocity (3
-  # channels per window); default [] (off); tried for issue 13, README "Orientation and velocity"
-  # The sweep correlation (not the paper's; issue 13, README "Orientation and velocity"): the
+  # channels per window); default [] (off); tried: docs/history.md, "Orientation and velocity"
+  # The sweep correlation (not the paper's; docs/model.md): the
   # newest sweep's occupancy above the ground matched against the oldest's at every displacement
   # up to radius cells of cell metres (a cost volume), into ++backbone.lidar.correlation_channels
   # (default 16) channels; [] is off. 7 m covers 15 m/s over the sweeps' 0.45 s; the 0.5 m
@@ -51,18 +51,18 @@ head:
   max_detections: 200
   score_threshold: 0.05
   # The velocity output in units of 4 m/s (the head's default 1): vehicles reach 14 m/s where
-  # every other target is about 1 (issue 13, README "Orientation and velocity").
+  # every other target is about 1 (docs/model.md).
   velocity_unit: 4.0
   # ++backbone.head.regression_radius=1: box regression at every cell within 1 of the centre
   # (default 0, CenterPoint's centre cell only); ++backbone.head.separate_regression=true: a
-  # branch per regression term (default one shared branch); each tried for issue 13, README
+  # branch per regression term (default one shared branch); each tried: docs/history.md,
   # "Orientation and velocity"
-  # The moving gate (not the paper's; issue 13, README "Orientation and velocity"): a logit that
+  # The moving gate (not the paper's; docs/model.md): a logit that
   # the object moves, the velocity regressed for moving objects only and decoded as 0 where the
   # gate says still; false is CenterPoint's single velocity regression.
   moving_gate: true
-# The boxes' velocities read from the sweeps (not the paper's; issue 13, README "Orientation and
-# velocity"): each box's keyframe points matched against the earlier sweeps' by a vote over
+# The boxes' velocities read from the sweeps (not the paper's; docs/model.md):
+# each box's keyframe points matched against the earlier sweeps' by a vote over
 # velocities, in place of the head's; null keeps the head's. Decoding only: it trains nothing and
 # is not part of the model-cache key. speeds: per class, the vote's [along, across] range in m/s
 # around the box's heading (classes not listed keep the head's velocity); the nuScenes names

@@ -6,7 +6,7 @@ classes: [car, truck, pedestrian, bicycle, traffic_cone, barrier]
 bev_range: [-32, -32, 32, 32]   # x_min, y_min, x_max, y_max (m): labelled objects lie inside
 z_range: [-5, 3]                # m, LiDAR frame (ground at -lidar_height)
 eval: synthetic                 # metric preset (class ranges etc.)
-splits: {train: 400, val: 800}  # samples per split; val 800: conv_se clean mAP ±0.86 (95 % bootstrap, README)
+splits: {train: 400, val: 800}  # samples per split; val 800: conv_se clean mAP ±0.86 (95 % bootstrap, docs/statistics.md)
 max_samples: {train: null, val: null}   # truncate the key lists (smoke runs)
 val_during_training: 100        # first val samples a training scores each epoch (monitoring only)
 num_workers: 2                  # processes generating / loading samples
@@ -19,7 +19,7 @@ reader:
   z_range: ${data.z_range}
   splits: ${data.splits}
   seed: 0                       # world seed: a different seed gives different scenes per key
-  # LiDAR: spinning 32 beams at the HDL-32E elevations of SPEC 4.1
+  # LiDAR: spinning 32 beams at the HDL-32E elevations of docs/recipe.md §4.2
   num_sweeps: 3                 # keyframe + 2 earlier sweeps
   sweep_interval: 0.225         # s between sweeps: 3 sweeps span 0.45 s, as nuScenes' 10 do
   lidar_height: 1.84            # m above the ground

@@ -1,5 +1,5 @@
 # @package _global_
-# Table row "ours + aug": the proposed step with last-epoch misalignment noise (SPEC 3).
+# Table row "ours + aug": the proposed step with last-epoch misalignment noise (docs/recipe.md §3.5).
 defaults:
   - override /fusion: ours
   - override /augment: last_epoch_noise

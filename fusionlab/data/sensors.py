@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-# SPEC 4.1, the nuScenes HDL-32E as binned by the authors' (= MIT BEVFusion's) code: 32 nominal
+# docs/recipe.md §4.2, the nuScenes HDL-32E as binned by the authors' (= MIT BEVFusion's) code: 32 nominal
 # beam elevations in radians counted from the top: b[0] = 0.1862, b[k] = b[k-1] - 0.023275,
 # b[31] set explicitly to -0.5353. Beam k (k >= 1) holds b[k] - m < theta < b[k-1] - m, m = 0.012.
 HDL32E_ELEVATIONS = np.empty(32)

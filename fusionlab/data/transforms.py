@@ -36,7 +36,7 @@ def resize_images(sample: Sample, size_hw: tuple[int, int]) -> Sample:
 
 
 # ---------------------------------------------------------------------------------------------
-# training-data augmentation (SPEC 3): one global BEV transform per sample and epoch
+# training-data augmentation (docs/recipe.md §3.4): one global BEV transform per sample and epoch
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""What kind of orientation and velocity errors a detector makes, per class (issue 13's diagnosis).
+"""What kind of orientation and velocity errors a detector makes, per class (how docs/history.md's velocity study was diagnosed).
 
 The nuScenes TP errors (AOE, AVE) say how large the errors are, not what they are. Here the
 predictions are matched to ground truth as the devkit matches its true positives (per class, in

@@ -1,4 +1,4 @@
-"""The fusion steps of the study (SPEC section 2), one small class each, depending on torch only.
+"""The fusion steps of the study (docs/recipe.md §2), one small class each, depending on torch only.
 
 Every step is built from the two input widths, ``cam_channels`` (Cc) and ``lidar_channels`` (Cl),
 exposes ``out_channels`` and is called as ``step(cam_bev, lidar_bev)``, camera first. Every

@@ -35,10 +35,10 @@ MOVING_CHANNEL = REG_CHANNELS
 LOSS_TERMS = ("heatmap", "offset", "z", "size", "yaw", "velocity", "moving")
 # CenterPoint's weighting: heatmap 1, box regression 0.25 per term. CenterPoint also scales
 # velocity by 0.2 (0.05 in all); at this training length (a few thousand steps) that left the
-# velocity term unlearned even on 2 overfitted scenes (issue 13), so it weighs like the others.
+# velocity term unlearned even on 2 overfitted scenes (tests/test_overfit.py), so it weighs like the others.
 # Velocity is a smooth L1 (Huber) loss, the other terms L1: most objects stand still, and L1's
 # constant pull of every static object towards exactly 0 (the median) held the prediction at 0
-# for every object, moving or not, even while memorising 40 training scenes (issue 13).
+# for every object, moving or not, even while memorising 40 training scenes (docs/history.md, "Orientation and velocity").
 VELOCITY_BETA = 2.0  # m/s: the Huber loss is quadratic below this error
 DEFAULT_WEIGHTS = {
     "heatmap": 1.0,
@@ -146,9 +146,9 @@ class CenterHead(nn.Module):
             raise ValueError(f"backbone.head.velocity_unit must be > 0 (m/s), got {velocity_unit}")
         # The velocity channels predict in units of velocity_unit m/s: targets reach 14 m/s where
         # every other target is about 1, and Adam moves an output weight by about lr per step,
-        # so a unit of u m/s reaches a speed with 1/u of the weight. Alone (u = 4, issue 13) it
+        # so a unit of u m/s reaches a speed with 1/u of the weight. Alone (u = 4) it
         # lowered mAVE early in training, hardly at the end; backbone=small uses it beside the
-        # sweep correlation (README "Orientation and velocity"); the default stays 1.
+        # sweep correlation (docs/history.md, "Orientation and velocity"); the default stays 1.
         self.velocity_unit = float(velocity_unit)
         self.separate_regression = bool(separate_regression)
         # The moving gate (not CenterPoint's): a logit per object that it moves faster than
@@ -156,13 +156,13 @@ class CenterHead(nn.Module):
         # objects only and decoded as 0 where the gate says still. Without it one regression
         # serves a mixture of still objects (most parked cars and bicycles, standing people) and
         # moving ones, and it predicted 0.15-0.5 m/s for still objects of every class, cones and
-        # barriers included (issue 13, README "Orientation and velocity").
+        # barriers included (docs/history.md, "Orientation and velocity").
         self.moving_gate = bool(moving_gate)
         self.reg_channels = REG_CHANNELS + int(self.moving_gate)
         self.weights = {**DEFAULT_WEIGHTS, **dict(weights or {})}
         # Classes that look the same turned by pi (the devkit scores barrier yaw modulo pi): their
         # yaw target is folded into [-pi/2, pi/2), else a flipped copy of the same barrier asks
-        # for the opposite (sin, cos) and the regression learns their average (issue 13).
+        # for the opposite (sin, cos) and the regression learns their average (docs/model.md).
         self.register_buffer(
             "half_turn", torch.tensor([c in set(half_turn_classes) for c in self.classes]),
             persistent=False,

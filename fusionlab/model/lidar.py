@@ -83,14 +83,14 @@ class PillarFeatureNet(nn.Module):
     grid's extent, dt by ``dt_scale`` seconds, offsets by the pillar size): raw, dt (< 0.5 s) and
     the offsets (< 0.25 m) were some 100x smaller than x and y (metres) and barely reached the
     features through one linear layer in a few thousand steps, so velocity and sub-cell offsets
-    went unlearned (issue 13). Everything is vectorised: pillar ids are flat canvas indices, means come
+    went unlearned (docs/history.md). Everything is vectorised: pillar ids are flat canvas indices, means come
     from ``index_add_`` and the max from ``scatter_reduce('amax')``; no loop over pillars or points.
 
     ``time_bins`` T > 1 takes the max separately over the points of each of T equal time bins of
     [0, ``dt_scale``) and stacks them (C per bin, T * C channels): with one max over all sweeps an
     object that moves less than a pillar between sweeps (a pedestrian: 0.3-0.8 m in 0.45 s) shows
     its motion only through a correlation of dt and offset that one max barely keeps; per bin, the
-    convolutions see where each sweep's points lie (issue 13). T = 1 is the paper's HardVFE.
+    convolutions see where each sweep's points lie (tried: docs/history.md). T = 1 is the paper's HardVFE.
 
     ``shift_windows`` (window sizes in m, odd multiples of the pillar) adds 3 channels per window:
     the displacement of the points' mean between the oldest and the newest sweep in a window
@@ -100,7 +100,7 @@ class PillarFeatureNet(nn.Module):
     per pillar, which pillars the newest sweep's points above the ground occupy, matched against
     the oldest sweep's at every displacement up to ``radius`` cells of ``cell`` metres
     (``sweep_correlation``), through a learned 1x1 conv per entry, summed, BN and ReLU. The motion
-    cue reads a slope inside one cell, which a vehicle's cells do not show (issue 13).
+    cue reads a slope inside one cell, which a vehicle's cells do not show (docs/model.md).
 
     ``max_points_per_pillar``: None keeps every point (the default for small grids: nothing is
     thrown away and no sort is needed); an int keeps the first N points of each pillar in input

@@ -2,7 +2,7 @@
 earlier sweeps' points by a vote over displacements, in place of the head's regressed velocity.
 
 Why: the head reads motion from BEV features on a 1 m grid, and for moving objects it stays off
-by 1.7 m/s (cars) to 2.2 m/s (trucks) whatever was tried (issue 13, README "Orientation and
+by 1.7 m/s (cars) to 2.2 m/s (trucks) whatever was tried (docs/history.md, "Orientation and
 velocity"), while the points themselves show it: an object's surface seen at time -dt sits
 ``velocity * dt`` behind where the keyframe sees it. For every keyframe point q inside a box
 and every earlier point p near the box, ``(q - p) / dt`` is a candidate velocity; the velocity

@@ -10,7 +10,7 @@ def lr_factor(step: int, steps_per_epoch: int, epochs: int, milestones, gamma: f
     """Multiplier of the base lr at optimiser step ``step`` (0-based).
 
     Milestones are fractions of ``epochs``: with 6 epochs, [0.5, 0.8333] steps down after epochs
-    3 and 5 (epochs 1-3 at lr, 4-5 at lr*gamma, 6 at lr*gamma^2), as in SPEC 3. ``final`` =
+    3 and 5 (epochs 1-3 at lr, 4-5 at lr*gamma, 6 at lr*gamma^2), as in docs/recipe.md §3.3. ``final`` =
     (n, factor): the last n epochs run at ``factor`` instead (``augment.lr`` for the noisy epochs).
     """
     epoch = step // max(1, steps_per_epoch)

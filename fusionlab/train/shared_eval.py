@@ -3,7 +3,7 @@ outputs on inputs seen before.
 
 Hydra's basic launcher runs a sweep's jobs one after another in one process, and the corruption
 suite evaluates each model on 40 cells in a row. Loading the model is cheap; the forward pass is
-most of a cell's time (README, "Evaluation time per job"), and about half the cells leave one
+most of a cell's time (docs/guide.md, "Evaluation time per job"), and about half the cells leave one
 sensor's input untouched: a LiDAR family leaves the images and calibration as they were, a camera
 family the points, and the three clean cells both. So the camera and LiDAR streams' outputs of
 the clean inputs are kept, keyed by a digest of the exact input bytes, and returned again for

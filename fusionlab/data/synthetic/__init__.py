@@ -19,7 +19,7 @@ Modules, in the order a sample is made:
 - ``layout``: ``build_scene``, the named builders of road, buildings, vehicles, people, look-alikes;
 - ``surfaces``: ground materials and object patterns (colour and LiDAR reflectivity);
 - ``raycast``: nearest hits of many rays against boxes, cylinders and the ground;
-- ``lidar``: the beam table (SPEC 4.1) and one sweep of the spinning LiDAR;
+- ``lidar``: the beam table (docs/recipe.md §4.2) and one sweep of the spinning LiDAR;
 - ``camera``: the rig's calibration and the renderer;
 - ``reader``: ``SyntheticReader`` (the Reader protocol) and ``render_sample``.
 """

@@ -1,7 +1,7 @@
 """The spinning 32-beam LiDAR: one instantaneous revolution per sweep, with range noise,
 reflectivity- and range-dependent dropouts and intensities.
 
-Beam k (k = 0 at the top) fires at the centre of its bin of the SPEC 4.1 elevation table,
+Beam k (k = 0 at the top) fires at the centre of its bin of the elevation table of docs/recipe.md §4.2,
 ``(b[k] - 0.012, b[k-1] - 0.012)`` with ``b[-1] := b[0] + 0.023275`` for the top beam, plus a
 small jitter that stays well inside the bin, so ``asin(z / |xyz|)`` in the sweep's own sensor
 frame always falls in the bin of the point's ring.
@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from .params import WorldParams
     from .scene import Primitives, Scene
 
-# SPEC 4.1 elevation bins (radians, beam 0 = top).
+# The elevation bins of docs/recipe.md §4.2 (radians, beam 0 = top).
 RING_BIN_LO = HDL32E_ELEVATIONS - HDL32E_MARGIN
 _BIN_TOPS = np.concatenate([[HDL32E_ELEVATIONS[0] + 0.023275], HDL32E_ELEVATIONS[:-1]])
 RING_BIN_HI = _BIN_TOPS - HDL32E_MARGIN
