@@ -9,19 +9,27 @@ moving objects), on
 - ``val_no_dt``: the same with every sweep's time offset set to 0 (what the LiDAR stream takes
   from the sweep times: if velocity is read from them, AVE rises);
 - ``train``: the first ``+diagnose.train_samples=N`` (default 100) training samples, unaugmented
-  (a gap to ``val`` is generalisation; the same errors on both are not).
+  (a gap to ``val`` is generalisation; the same errors on both are not): the train-set fit;
+- for a fused model, ``val_no_camera`` and ``val_no_lidar``: the same val samples with that
+  sensor's BEV map replaced by zeros before the fusion step (``zeroed``), so the drop from
+  ``val`` is what the model takes from that sensor, per class and per distance band;
+- for a model with a camera, ``camera_depth``: the view transform's expected depth against the
+  nearest LiDAR return on labelled objects' pixels, per distance band (``camera_depth``).
 
-Prints one table per set and writes ``diagnose.json`` into the Hydra run directory.
+``+diagnose.val_samples=N`` scores only the first N val samples (default all). Prints one table
+per set and writes ``diagnose.json`` into the Hydra run directory.
 """
 
 from __future__ import annotations
 
 import json
 import sys
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
 import hydra
+import numpy as np
 import torch
 from omegaconf import DictConfig
 
@@ -35,6 +43,27 @@ from .utils import CONFIG_DIR
 def without_sweep_times(sample: Sample) -> Sample:
     """The sample with every sweep's time offset set to 0 (points and poses unchanged)."""
     return replace(sample, sweeps=tuple(replace(sw, dt=0.0) for sw in sample.sweeps))
+
+
+@contextmanager
+def zeroed(detector, sensor: str):
+    """Within the block, ``detector``'s ``sensor`` stream ("camera" or "lidar") outputs zeros of
+    its BEV map's shape, so the fusion step sees the other sensor alone; a diagnostic only (a
+    forward hook, removed on exit: no evaluation of a job ever runs under it)."""
+    stream = getattr(detector, sensor, None)
+    if stream is None:
+        raise ValueError(f"fusion {detector.fusion.name!r} has no {sensor} stream to zero")
+    handle = stream.register_forward_hook(lambda _module, _inputs, out: torch.zeros_like(out))
+    try:
+        yield detector
+    finally:
+        handle.remove()
+
+
+def band_line(metrics: dict) -> str:
+    """mAP per distance band, one line."""
+    bands = metrics.get("by_range") or {}
+    return "mAP by distance: " + ", ".join(f"{b} {v['mAP']:.4f}" for b, v in bands.items())
 
 
 def score(ctx, detector, keys: list[str], transform=None, batch_size: int = 4) -> dict:
@@ -73,16 +102,122 @@ def diagnose(cfg: DictConfig, out_dir: Path) -> dict:
     detector = new_detector(ctx, fusion)
     ckpt = experiment.load_checkpoint(ctx.models.entry(key) / "model.ckpt")
     detector.load_state_dict(experiment.detector_state(ckpt))
-    n_train = int(cfg.get("diagnose", {}).get("train_samples", 100))
-    sets = {"val": score(ctx, detector, ctx.val_keys),
-            "val_no_dt": score(ctx, detector, ctx.val_keys, without_sweep_times),
+    opts = cfg.get("diagnose", {})
+    n_train = int(opts.get("train_samples", 100))
+    n_val = opts.get("val_samples")
+    val_keys = ctx.val_keys if n_val is None else ctx.val_keys[: int(n_val)]
+    sets = {"val": score(ctx, detector, val_keys),
+            "val_no_dt": score(ctx, detector, val_keys, without_sweep_times),
             "train": score(ctx, detector, ctx.train_keys[:n_train])}
-    out = {"model": key, **{name: {k: m[k] for k in ("mAP", "NDS", "mAOE", "mAVE", "per_class", "errors")}
-                            for name, m in sets.items()}}
+    if detector.camera is not None and detector.lidar is not None:
+        for sensor in ("camera", "lidar"):
+            with zeroed(detector, sensor):
+                sets[f"val_no_{sensor}"] = score(ctx, detector, val_keys)
+    kept = ("mAP", "NDS", "mAOE", "mAVE", "per_class", "errors", "by_range")
+    out = {"model": key, **{name: {k: m[k] for k in kept if k in m} for name, m in sets.items()}}
+    if detector.camera is not None:
+        out["camera_depth"] = camera_depth(ctx, detector, val_keys)
     (out_dir / "diagnose.json").write_text(json.dumps(out, indent=1, default=float))
     for name, m in sets.items():
-        print(format_breakdown(name, m), end="\n\n")
+        print(format_breakdown(name, m), band_line(m), sep="\n", end="\n\n")
+    if "camera_depth" in out:
+        print(format_depth(out["camera_depth"]))
     return out
+
+
+DEPTH_BANDS = ((0.0, 10.0), (10.0, 20.0), (20.0, 32.0), (32.0, float("inf")))
+"""Ego-distance bands (m) of the depth report."""
+
+
+def camera_depth(ctx, detector, keys: list[str], batch_size: int = 4) -> dict:
+    """The camera's depth: per distance band of the LiDAR returns inside labelled boxes, the
+    view transform's expected depth (sum of bin centre x probability) at the feature cell the
+    return projects into, against the nearest such return's camera depth. Returns per band the
+    cells, the mean error (bias), the mean absolute error and the share within one depth bin."""
+    lss = detector.camera.lss
+    centres = lss.d_min + (torch.arange(lss.num_depth, dtype=torch.float32) + 0.5) * lss.d_step
+    captured: list[torch.Tensor] = []
+    hook = lss.depth_net.register_forward_hook(
+        lambda _m, _i, out: captured.append(out[:, : lss.num_depth].softmax(1)))
+    errors: dict[int, list[float]] = {i: [] for i in range(len(DEPTH_BANDS))}
+    detector.eval()
+    try:
+        for i in range(0, len(keys), batch_size):
+            samples = [resize_images(ctx.samples.get(k), ctx.cfg.backbone.image_size)
+                       for k in keys[i:i + batch_size]]
+            batch = collate(samples)
+            captured.clear()
+            with torch.no_grad():
+                detector.camera(batch.images, batch.lidar2img)
+            expected = (captured[0] * centres.view(1, -1, 1, 1)).sum(1)  # (B*C, fh, fw)
+            ncam = batch.images.shape[1]
+            ih, iw = batch.images.shape[-2:]
+            for b, s in enumerate(samples):
+                for band, err in _depth_errors(s, batch.lidar2img[b].double(),
+                                               expected[b * ncam:(b + 1) * ncam], (ih, iw)):
+                    errors[band].append(err)
+    finally:
+        hook.remove()
+    out = {}
+    for band, (lo, hi) in enumerate(DEPTH_BANDS):
+        e = torch.tensor(errors[band], dtype=torch.float64)
+        name = f"{lo:g}-{hi:g}m" if hi != float("inf") else f"{lo:g}m+"
+        out[name] = {"cells": len(e),
+                     "bias": float(e.mean()) if len(e) else float("nan"),
+                     "abs": float(e.abs().mean()) if len(e) else float("nan"),
+                     "within_bin": float((e.abs() <= lss.d_step).double().mean())
+                     if len(e) else float("nan")}
+    return out
+
+
+def _depth_errors(sample: Sample, lidar2img: torch.Tensor, expected: torch.Tensor, image_hw):
+    """(band, expected - LiDAR depth) per feature cell hit by a keyframe return inside a box."""
+    from .eval.geometry import points_in_box
+
+    xyz = sample.sweeps[0].points[:, :3].astype(np.float64)
+    boxes = sample.boxes
+    if not len(boxes) or not len(xyz):
+        return []
+    inside = np.zeros(len(xyz), bool)
+    for center, size, yaw in zip(boxes.center, boxes.size, boxes.yaw):
+        inside |= points_in_box(xyz, center, size, yaw)
+    pts = torch.as_tensor(xyz[inside])
+    ncam, fh, fw = expected.shape
+    ih, iw = image_hw
+    dist = torch.linalg.norm(pts[:, :2], dim=1)
+    homo = torch.cat([pts, torch.ones(len(pts), 1, dtype=pts.dtype)], 1)
+    out = []
+    for c in range(ncam):
+        p = homo @ lidar2img[c].T
+        z = p[:, 2]
+        ok = z > 0.5
+        u, v = p[:, 0] / z.clamp(min=1e-6), p[:, 1] / z.clamp(min=1e-6)
+        cu = torch.floor((u + 0.5) * fw / iw).long()
+        cv = torch.floor((v + 0.5) * fh / ih).long()
+        ok &= (cu >= 0) & (cu < fw) & (cv >= 0) & (cv < fh)
+        cell = (cv * fw + cu)[ok]
+        if not len(cell):
+            continue
+        zc, dc = z[ok], dist[ok]
+        order = torch.argsort(zc, descending=True)  # the nearest return per cell is written last
+        nearest = torch.full((fh * fw,), float("nan"), dtype=torch.float64)
+        band_of = torch.zeros(fh * fw, dtype=torch.long)
+        nearest[cell[order]] = zc[order]
+        band_of[cell[order]] = torch.bucketize(dc[order], torch.tensor(
+            [hi for _, hi in DEPTH_BANDS[:-1]], dtype=torch.float64), right=True)
+        hit = ~torch.isnan(nearest)
+        err = expected[c].reshape(-1).double()[hit] - nearest[hit]
+        out += list(zip(band_of[hit].tolist(), err.tolist()))
+    return out
+
+
+def format_depth(depth: dict) -> str:
+    """The depth report as one Markdown table."""
+    lines = ["### camera_depth: expected depth minus the nearest LiDAR return on objects", "",
+             "| band | cells | bias (m) | mean abs (m) | within one bin |", "|---|---:|---:|---:|---:|"]
+    lines += [f"| {b} | {v['cells']} | {v['bias']:.2f} | {v['abs']:.2f} | {v['within_bin']:.2f} |"
+              for b, v in depth.items()]
+    return "\n".join(lines)
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")

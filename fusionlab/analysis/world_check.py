@@ -55,7 +55,7 @@ class Target:
 
     def line(self) -> str:
         verdict = {True: "PASS", False: "FAIL", None: "MISSING"}[self.passed]
-        value = "missing" if not math.isfinite(self.value) else f"{self.value:+.3g}{self.unit}"
+        value = "missing" if not math.isfinite(self.value) else f"{self.value:+.2f}{self.unit}"
         sign = ">=" if self.at_least else "<="
         return f"{verdict:8s}{self.name:44s}{value:>10s}   target {sign} {self.threshold:g}{self.unit}"
 

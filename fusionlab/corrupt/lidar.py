@@ -15,6 +15,7 @@ import numpy as np
 
 from ..data.sample import RING, Sample, Sweep
 from ..data.sensors import HDL32E_ELEVATIONS, HDL32E_MARGIN
+from ..eval.geometry import points_in_box
 from ..seeding import rng_for
 from .common import at_range, map_sweeps, ranges, sweep_rng
 from .family import degrees_half_fov, family, positive, probability
@@ -224,11 +225,7 @@ def fov_loss(sample: Sample, half_angle: float) -> Sample:
     return map_sweeps(sample, "fov_loss", sweep, {"half_angle_deg": float(half_angle)})
 
 
-def _in_box(xyz: np.ndarray, center, size, yaw) -> np.ndarray:
-    d = xyz - center
-    c, s = np.cos(yaw), np.sin(yaw)
-    lx, ly = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
-    return (np.abs(lx) <= size[0] / 2) & (np.abs(ly) <= size[1] / 2) & (np.abs(d[:, 2]) <= size[2] / 2)
+
 
 
 @family(("lidar",), p=probability)
@@ -245,7 +242,7 @@ def object_failure(sample: Sample, p: float) -> Sample:
         for i in failed:
             centre = b.center[i].astype(np.float64).copy()
             centre[:2] -= np.nan_to_num(b.velocity[i]) * sw.dt
-            gone |= _in_box(xyz, centre, b.size[i], b.yaw[i])
+            gone |= points_in_box(xyz, centre, b.size[i], b.yaw[i])
         return sw.points[~gone], {}
 
     return map_sweeps(sample, "object_failure", sweep,

@@ -101,6 +101,14 @@ BOX_EDGES = np.array([(i, (i + 1) % 4) for i in range(4)] + [(4 + i, 4 + (i + 1)
                      + [(i, i + 4) for i in range(4)])
 
 
+def points_in_box(xyz: np.ndarray, center, size, yaw) -> np.ndarray:
+    """(N,) mask of the points inside one upright box (size l, w, h; yaw about z)."""
+    d = xyz - center
+    c, s = np.cos(yaw), np.sin(yaw)
+    lx, ly = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+    return (np.abs(lx) <= size[0] / 2) & (np.abs(ly) <= size[1] / 2) & (np.abs(d[:, 2]) <= size[2] / 2)
+
+
 def bev_corners(boxes: np.ndarray) -> np.ndarray:
     """(N, 5) BEV boxes -> (N, 4, 2) corners in the order above."""
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
