@@ -57,6 +57,7 @@ from .train.cache import (
     model_key,
     published_sha,
     training_payload,
+    verify_checkpoint,
 )
 from .train.callbacks import AugmentationEpoch, LastEpochNoise, SaveBeforeFinalEpoch
 from .train.compiling import compile_seconds, use_compile_cache
@@ -149,6 +150,7 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
             validate_config(cfg)
             if cfg.mode == "eval":
                 ckpt = Path(str(cfg.ckpt))
+                verify_checkpoint(ckpt)  # a cache entry's file, as published
                 cfg = config_from_checkpoint(cfg, ckpt, _explicit_overrides())
                 record.choices, record.config = choices_of(cfg), _config_record(cfg)
             previous = _finished(out_dir, record)
@@ -636,4 +638,10 @@ def _finished(out_dir: Path, record: JobRecord) -> JobRecord | None:
         return {k: v for k, v in (config or {}).items() if k != "sweep"}
 
     same = job(previous.config) == job(json.loads(json.dumps(strict_json(record.config), default=json_default)))
-    return previous if previous.status == "ok" and same else None
+    if not (previous.status == "ok" and same):
+        return None
+    problem = previous.boxes_problem(out_dir)
+    if problem is not None:  # its boxes are not the ones it scored: evaluated again
+        log.warning("%s; evaluating the job again", problem)
+        return None
+    return previous

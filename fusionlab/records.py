@@ -7,6 +7,7 @@ JSON (NaN and infinities as ``null``) and written atomically.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import platform
@@ -31,6 +32,11 @@ its model (``python -m fusionlab.eval --gt JOB/gt.json.gz --pred JOB/predictions
 
 class RecordError(ValueError):
     """A metrics.json that is not a job record (unreadable, not an object, a field of the wrong type)."""
+
+
+class BoxesMismatch(RecordError):
+    """Saved boxes that are not the ones their record scored (swapped, or rewritten by a later run
+    of the job folder that did not finish): never scored or bootstrapped as that record's."""
 
 
 @dataclass
@@ -60,8 +66,9 @@ class JobRecord:
     """The weights evaluated (``ModelCache.lineage``): the model's SHA-256 and {stream: SHA-256}
     of the streams it was trained from, so a pairing by seed can check the streams agree."""
     predictions: dict | None = None
-    """The saved boxes (``save_predictions``): file names, bytes, the metric config that re-scores
-    them (``metric``) and the metrics key that reproduces (``mAP_key``)."""
+    """The saved boxes (``save_predictions``): file names, bytes, their SHA-256 (``sha256``: the boxes
+    these metrics are of), the metric config that re-scores them (``metric``) and the metrics key
+    that reproduces (``mAP_key``)."""
     error: str | None = None
     traceback: str | None = None
 
@@ -99,17 +106,51 @@ class JobRecord:
         path = Path(job_dir) / FILENAME
         try:
             doc = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:
-            raise RecordError(str(exc)) from None
-        return cls.from_json(doc)
+        except OSError as exc:
+            raise RecordError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+        except ValueError as exc:
+            raise RecordError(f"{path} is not valid JSON (truncated or damaged: {exc})") from None
+        try:
+            return cls.from_json(doc)
+        except RecordError as exc:
+            raise RecordError(f"{path}: {exc}") from None
 
     def boxes(self, job_dir: Path) -> tuple[dict, dict] | None:
-        """The saved (gt, pred) of this job, None when it saved none (records from before)."""
-        saved = self.predictions or {}
-        paths = [Path(job_dir) / str(saved.get(k, "")) for k in ("gt", "pred")]
-        if not saved or not all(p.is_file() for p in paths):
+        """The saved (gt, pred) of this job, None when it saved none (records from before);
+        BoxesMismatch when a file is not the one this record scored."""
+        if self.missing_boxes(job_dir) is not None:
             return None
-        return load_boxes(paths[0]), load_boxes(paths[1])
+        problem = self.boxes_problem(job_dir)
+        if problem is not None:
+            raise BoxesMismatch(problem)
+        saved = self.predictions
+        return load_boxes(Path(job_dir) / saved["gt"]), load_boxes(Path(job_dir) / saved["pred"])
+
+    def missing_boxes(self, job_dir: Path) -> str | None:
+        """Which saved box file is absent (None when both are there): the one to name."""
+        saved = self.predictions or {}
+        if not saved:
+            return f"{PREDICTIONS} (its record lists none)"
+        for k in ("gt", "pred"):
+            path = Path(job_dir) / str(saved.get(k, ""))
+            if not path.is_file():
+                return str(path)
+        return None
+
+    def boxes_problem(self, job_dir: Path) -> str | None:
+        """Why the saved boxes beside this record are not the ones it scored (None when they are,
+        or when the record is from before it recorded their SHA-256)."""
+        saved = self.predictions or {}
+        sums = saved.get("sha256")
+        if not isinstance(sums, dict):
+            return None
+        record = Path(job_dir) / FILENAME
+        for k in ("gt", "pred"):
+            path = Path(job_dir) / str(saved.get(k, ""))
+            if path.is_file() and file_sha256(path) != sums.get(k):
+                return (f"{path} is not the file {record} scored (its SHA-256 differs from the one "
+                        f"recorded): swapped, or rewritten by a later run that did not finish; rerun the job")
+        return None
 
     def metric_values(self) -> dict[str, Any]:
         """The evaluator's scalar metrics (per_class and other nested results left out)."""
@@ -137,7 +178,18 @@ def save_predictions(job_dir: Path, gt: dict, pred: dict, metric: dict, mAP_key:
     save_boxes(job_dir / GROUND_TRUTH, gt)
     save_boxes(job_dir / PREDICTIONS, pred)
     size = sum((job_dir / name).stat().st_size for name in (GROUND_TRUTH, PREDICTIONS))
-    return {"gt": GROUND_TRUTH, "pred": PREDICTIONS, "bytes": size, "metric": metric, "mAP_key": mAP_key}
+    sums = {"gt": file_sha256(job_dir / GROUND_TRUTH), "pred": file_sha256(job_dir / PREDICTIONS)}
+    return {"gt": GROUND_TRUTH, "pred": PREDICTIONS, "bytes": size, "metric": metric, "mAP_key": mAP_key,
+            "sha256": sums}
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file, read in chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def _cpu_model() -> str:

@@ -581,8 +581,8 @@ def test_bootstrap_cache_is_keyed_by_version(tmp_path, monkeypatch):
     cache = saved / rescore.CACHE
     (key,) = json.loads(cache.read_text())
     entry = json.loads(cache.read_text())[key]
-    cache.write_text(json.dumps({key: {**entry, "draws": [7.0] * 20}}))  # trusted under its own key
-    assert list(rescore.job_draws(rescore.load_job(saved), resamples=20)) == [7.0] * 20
+    cache.write_text(json.dumps({key: {**entry, "draws": [0.7] * 20}}))  # trusted under its own key
+    assert list(rescore.job_draws(rescore.load_job(saved), resamples=20)) == [0.7] * 20
     monkeypatch.setattr(rescore, "CACHE_VERSION", rescore.CACHE_VERSION + 1)
     again = rescore.job_draws(rescore.load_job(saved), resamples=20)
     assert np.array_equal(again, fresh) and len(json.loads(cache.read_text())) == 2

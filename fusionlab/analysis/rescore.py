@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,10 +21,12 @@ from typing import Any
 import numpy as np
 
 from ..eval.nuscenes import DetectionConfig, evaluate, get_config, weighted_mAP, with_ranges
-from ..records import PREDICTIONS, JobRecord, RecordError
+from ..records import BoxesMismatch, JobRecord, RecordError
 from ..train.cache import config_hash
 from ..utils import write_json
 from .stats import CONFIDENCE, Bootstrap, bootstrap_draws, bootstrap_interval
+
+log = logging.getLogger("fusionlab")
 
 RESAMPLES = 1000
 BOOTSTRAP_SEED = 0
@@ -58,11 +61,11 @@ def load_job(job_dir: str | Path) -> SavedJob:
     """A job's record and saved boxes; ValueError when it saved none."""
     job_dir = Path(job_dir)
     record = JobRecord.read(job_dir)
-    boxes = record.boxes(job_dir)
-    if boxes is None:
-        raise ValueError(f"{job_dir}: no saved predictions ({PREDICTIONS}); the job ran before "
+    missing = record.missing_boxes(job_dir)
+    if missing is not None:
+        raise ValueError(f"{job_dir}: no saved predictions: {missing} is missing; the job ran before "
                          "jobs saved them, or did not finish")
-    return SavedJob(job_dir, record, *boxes)
+    return SavedJob(job_dir, record, *record.boxes(job_dir))
 
 
 def metric_config(job_dir: str | Path, preset: str | None = None,
@@ -105,24 +108,47 @@ def _read_cache(job_dir: Path) -> dict:
     return cache if isinstance(cache, dict) else {}
 
 
+class BadDraws(ValueError):
+    """A cached entry that cannot be draws of an mAP (not numbers, or outside [0, 1])."""
+
+
+def draws_problem(entry: dict, resamples: int) -> str | None:
+    """Why a cached entry's draws cannot be an mAP's (None when they can): ``resamples`` finite
+    fractions in [0, 1], and a sample count and keys digest to pair them by."""
+    draws = entry.get("draws")
+    if not isinstance(draws, list) or len(draws) != resamples:
+        return f"not {resamples} draws"
+    for d in draws:
+        if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0.0 <= d <= 1.0:
+            return f"a draw of {d!r}, not an mAP fraction in [0, 1]"
+    samples = entry.get("samples")
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1 \
+            or not isinstance(entry.get("keys"), str):
+        return "no val-sample count and keys digest"
+    return None
+
+
 def job_draws(job: SavedJob, resamples: int = RESAMPLES, seed: int = BOOTSTRAP_SEED,
               config: DetectionConfig | None = None) -> np.ndarray:
     """The job's mAP (by ``config``, default its own) on each bootstrap draw, from its cache file
     when computed before."""
     config = config or job.config
     keys = sorted(job.gt)
-    blob = (job.job_dir / PREDICTIONS).read_bytes()
+    blob = (job.job_dir / str(job.record.predictions["pred"])).read_bytes()
+    pred_sha = hashlib.sha256(blob).hexdigest()
     ident = config_hash({"version": CACHE_VERSION, "resamples": resamples, "seed": seed,
-                     "metric": config.to_dict(), "pred": hashlib.sha256(blob).hexdigest(),
-                     "keys": keys})
+                     "metric": config.to_dict(), "pred": pred_sha, "keys": keys})
     cache = _read_cache(job.job_dir)
     entry = cache.get(ident)
-    if isinstance(entry, dict) and isinstance(entry.get("draws"), list) and len(entry["draws"]) == resamples:
-        return np.asarray(entry["draws"], dtype=np.float64)
+    if isinstance(entry, dict):
+        problem = draws_problem(entry, resamples)
+        if problem is None:
+            return np.asarray(entry["draws"], dtype=np.float64)
+        log.warning("%s: a cached entry has %s; computing its draws again", job.job_dir / CACHE, problem)
     draws = bootstrap_draws(job.gt, job.pred, mAP_draws(config), resamples, seed)
     entry = {"draws": [round(float(d), 7) for d in draws], "resamples": resamples, "seed": seed,
              "metric": config_hash(config.to_dict()), "keys": config_hash(keys), "samples": len(keys),
-             "mAP": job.record.metrics.get("mAP") if config == job.config else None}
+             "mAP": job.record.metrics.get("mAP") if config == job.config else None, "pred": pred_sha}
     try:
         write_json(job.job_dir / CACHE, {**cache, ident: entry})
     except OSError:
@@ -143,10 +169,15 @@ def cached_draws(job_dir: str | Path, resamples: int = RESAMPLES,
     mAP = (record.metrics or {}).get("mAP")
     if metric is None or mAP is None:
         return None
+    pred = ((record.predictions or {}).get("sha256") or {}).get("pred")
     for entry in _read_cache(job_dir).values():
         if (isinstance(entry, dict) and entry.get("resamples") == resamples
                 and entry.get("seed") == seed and entry.get("metric") == config_hash(metric)
-                and entry.get("mAP") == mAP and len(entry.get("draws") or ()) == resamples):
+                and entry.get("mAP") == mAP and (pred is None or entry.get("pred", pred) == pred)):
+            problem = draws_problem(entry, resamples)
+            if problem is not None:  # without the boxes they cannot be computed again
+                raise BadDraws(f"{job_dir / CACHE}: the cached draws of this job have {problem}; "
+                               f"delete the file, or restore the job's boxes to compute them again")
             return {**entry, "value": float(mAP)}
     return None
 
@@ -164,8 +195,13 @@ def cell_bootstrap(job_dirs: Sequence[str | Path], resamples: int = RESAMPLES,
     for d in job_dirs:
         try:
             jobs.append(load_job(d))
+        except BoxesMismatch as err:  # never the record's draws, cached or not
+            return str(err)
         except ValueError:
-            entry = cached_draws(d, resamples, seed) if config is None else None
+            try:
+                entry = cached_draws(d, resamples, seed) if config is None else None
+            except BadDraws as err:
+                return str(err)
             if entry is None:
                 return "no saved predictions"
             cached.append(entry)

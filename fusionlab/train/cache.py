@@ -25,6 +25,7 @@ from filelock import FileLock, Timeout
 from omegaconf import DictConfig, OmegaConf
 
 from ..corrupt import build_augment
+from ..utils import CONFIG_DIR
 
 # Bumped whenever code changes what a given config trains into (features, targets, losses,
 # augmentation), so cached models from older code retrain instead of being reused.
@@ -64,6 +65,32 @@ def model_epochs(schedule: DictConfig, fusion: str) -> int:
     return int(schedule.epochs)
 
 
+def _fusion_identity(node: dict) -> dict:
+    """What of a fusion node builds the model: all but the report keys, ``_target_`` as the class
+    it imports (so a built-in name and its own class path are one step)."""
+    from ..model import REPORT_KEYS, step_class
+
+    out = {k: v for k, v in node.items() if k not in REPORT_KEYS}
+    try:
+        cls = step_class(out)
+    except ValueError:  # not importable here: compared as written
+        return out
+    out["_target_"] = f"{cls.__module__}.{cls.__qualname__}"
+    return out
+
+
+def fusion_in_key(cfg: DictConfig, fusion: str) -> dict | None:
+    """The job's fusion node where it builds another model than ``conf/fusion/<fusion>.yaml`` does
+    (another class or arguments under the same name), else None: a step as its own file defines it
+    keeps the key it had when keys held its name only."""
+    if str(cfg.fusion.get("name")) != fusion:
+        return None  # a step the job does not configure (the streams): built from its own file
+    mine = _fusion_identity(OmegaConf.to_container(cfg.fusion, resolve=True))
+    path = Path(CONFIG_DIR) / "fusion" / f"{fusion}.yaml"
+    own = OmegaConf.to_container(OmegaConf.load(path), resolve=True) if path.is_file() else {"name": fusion}
+    return None if mine == _fusion_identity(own) else mine
+
+
 def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -> dict:
     """The part of the config that determines a trained model (the cache key's content)."""
     data = OmegaConf.to_container(cfg.data, resolve=True)
@@ -93,12 +120,16 @@ def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -
     backbone = OmegaConf.to_container(cfg.backbone, resolve=True)
     for key in DECODING_ONLY_BACKBONE_KEYS:
         backbone.pop(key, None)
-    return {
+    payload = {
         "data": data, "backbone": backbone, "fusion": fusion,
         "augment": aug, "schedule": schedule,
         "seed": int(cfg.seed), "precision": str(cfg.trainer.precision),
         "training_version": TRAINING_VERSION,
     }
+    node = fusion_in_key(cfg, fusion)
+    if node is not None:
+        payload["fusion_node"] = node
+    return payload
 
 
 def model_key(cfg: DictConfig, fusion: str, augment) -> str:
@@ -123,6 +154,32 @@ def published_sha(entry: Path, name: str = MODEL) -> str | None:
         return None
     sha = sums.get(name, {}).get("sha256") if isinstance(sums, dict) else None
     return sha if isinstance(sha, str) else None
+
+
+def checkpoint_key(ckpt: dict) -> str | None:
+    """The cache key a loaded checkpoint records (``hyper_parameters.cache_key``), None if none."""
+    hp = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
+    key = hp.get("cache_key") if isinstance(hp, dict) else None
+    return key if isinstance(key, str) and key else None
+
+
+def verify_checkpoint(ckpt: Path) -> None:
+    """A checkpoint in a cache entry (``mode=eval ckpt=<entry>/model.ckpt``) must be the file its
+    ``checksums.json`` recorded when the entry was published; one line naming it otherwise."""
+    ckpt = Path(ckpt)
+    want = None
+    try:
+        sums = json.loads((ckpt.parent / SUMS).read_text())
+        want = sums.get(ckpt.name) if isinstance(sums, dict) else None
+    except FileNotFoundError:
+        return  # not an entry (or one from before checksums): nothing recorded to compare
+    except (OSError, ValueError) as err:
+        raise ValueError(f"ckpt={ckpt}: its entry's {SUMS} cannot be read ({type(err).__name__})") from None
+    if not isinstance(want, dict):
+        return
+    if file_sum(ckpt) != {"size": want.get("size"), "sha256": want.get("sha256")}:
+        raise ValueError(f"ckpt={ckpt} does not match the size and SHA-256 that {ckpt.parent / SUMS} "
+                         f"recorded when the entry was published: it was replaced or damaged")
 
 
 def _read_info(entry: Path) -> dict:
@@ -152,7 +209,7 @@ class ModelCache:
         """
         ckpt = Path(ckpt)
         inside = ckpt.parent.parent == self.root  # else a checkpoint from elsewhere (mode=eval)
-        model = (published_sha(ckpt.parent, ckpt.name) if inside else None) or file_sum(ckpt)["sha256"]
+        model = file_sum(ckpt)["sha256"]  # the file that ran, whatever its entry published
         if fusion in STREAMS:
             return {"model": model, "streams": {fusion: model}}
         return {"model": model, "streams": self.streams_of(cfg, ckpt.parent) if inside else None}
@@ -216,16 +273,20 @@ class ModelCache:
         return None
 
     def _adopt(self, entry: Path) -> str | None:
-        """Check an entry without checksums by loading its checkpoints; record them if they load."""
+        """Check an entry without checksums by loading its checkpoints and reading the key each
+        records (a file that loads may hold another key's model); record them if both hold."""
         import torch
 
         names = [n for n in (MODEL, BEFORE_FINAL, INFO) if (entry / n).is_file()]
         for name in names:
             if name.endswith(".ckpt"):
                 try:
-                    torch.load(entry / name, map_location="cpu", weights_only=True)
+                    ckpt = torch.load(entry / name, map_location="cpu", weights_only=True)
                 except Exception as err:  # noqa: BLE001 - any unreadable checkpoint is rebuilt
                     return f"{entry / name} cannot be loaded ({type(err).__name__})"
+                recorded = checkpoint_key(ckpt)
+                if recorded != entry.name:
+                    return f"{entry / name} holds the model of cache key {recorded}, not {entry.name}"
         _write_sums(entry, names)
         return None
 

@@ -1,0 +1,243 @@
+"""Fault injection, continued: every result tied to what produced it.
+
+A cache key that sees the fusion step's class, checkpoints checked against what their entry
+published and against the key they record, saved boxes tied to their record by SHA-256, cached
+bootstrap draws checked on reading.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from fusionlab import experiment
+from fusionlab.analysis import rescore as rescore_mod
+from fusionlab.analysis.cli import main as analysis_main
+from fusionlab.cli import CONFIG_DIR
+from fusionlab.model.fusion import LidarOnly
+from fusionlab.records import BoxesMismatch, JobRecord
+from fusionlab.train import cache as model_cache
+
+SMOKE = ["experiment=smoke", "fusion=lidar_only"]
+STEPS = sorted(p.stem for p in (Path(CONFIG_DIR) / "fusion").glob("*.yaml"))
+
+
+class LidarOnlyNegated(LidarOnly):
+    """The same layers as lidar_only (none of its own), another forward: other weights to train."""
+
+    def forward(self, cam_bev, lidar_bev):
+        return -super().forward(cam_bev, lidar_bev)
+
+
+def compose_in(out: Path, *overrides: str):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return compose(config_name="config", overrides=[f"paths.output_dir={out}", *SMOKE, *overrides])
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """One smoke LiDAR stream trained in-process into a cache of this module's own, and its job."""
+    out = tmp_path_factory.mktemp("faults_results")
+    rec = experiment.run(compose_in(out), out / "jobs" / "first")
+    assert rec["status"] == "ok", rec.get("error")
+    (key,) = rec["trained"]
+    return out, key, out / "cache" / "models" / key
+
+
+@pytest.fixture
+def entry_restored(trained):
+    """The trained entry's files, put back after a test that damages them."""
+    _, _, entry = trained
+    saved = {p.name: p.read_bytes() for p in entry.iterdir() if p.is_file()}
+    yield
+    for p in entry.iterdir():
+        if p.is_file() and p.name not in saved:
+            p.unlink()
+    for name, blob in saved.items():
+        (entry / name).write_bytes(blob)
+
+
+def _copy_job(trained, tmp_path: Path) -> Path:
+    out, _, _ = trained
+    job = tmp_path / "job"
+    shutil.copytree(out / "jobs" / "first", job, ignore=shutil.ignore_patterns("tb", "bootstrap.json"))
+    return job
+
+
+# ---------------------------------------------------------------------------------------------
+# the model cache key sees the fusion step's class
+
+
+@pytest.mark.parametrize("step", STEPS)
+def test_the_keys_of_the_fusion_steps_as_their_files_define_them_are_unchanged(compose_cfg, step):
+    """The key holds the fusion node only where it differs from conf/fusion/<name>.yaml: every
+    model trained before keeps its key (the payload has exactly the fields it had)."""
+    cfg = compose_cfg("experiment=smoke", f"fusion={step}")
+    for name in {step, "lidar_only", "camera_only"}:
+        payload = model_cache.training_payload(cfg, name, cfg.augment)
+        assert set(payload) == {"data", "backbone", "fusion", "augment", "schedule", "seed", "precision",
+                                "training_version"}
+        assert payload["fusion"] == name
+    # labels and descriptions are what the reports show: no model of their own
+    relabelled = compose_cfg("experiment=smoke", f"fusion={step}", "fusion.label=x", "fusion.order=99")
+    assert model_cache.model_key(relabelled, step, cfg.augment) == model_cache.model_key(cfg, step, cfg.augment)
+
+
+def test_another_class_under_a_fusion_steps_name_trains_its_own_model(trained, tmp_path):
+    out, key, _ = trained
+    target = f"{__name__}.LidarOnlyNegated"
+    cfg = compose_in(out, f"fusion._target_={target}")
+    other = model_cache.model_key(cfg, "lidar_only", cfg.augment)
+    assert other != key and other.startswith("lidar_only-")
+    assert model_cache.training_payload(cfg, "lidar_only", cfg.augment)["fusion_node"]["_target_"] == target
+    # the built-in name's own class path is the same step as its file's
+    same = compose_in(out, "fusion._target_=fusionlab.model.fusion.LidarOnly")
+    assert model_cache.model_key(same, "lidar_only", same.augment) == key
+    rec = experiment.run(cfg, out / "jobs" / "negated")
+    assert rec["status"] == "ok", rec.get("error")
+    assert rec["trained"] == [other]  # not the weights of the other forward
+
+
+# ---------------------------------------------------------------------------------------------
+# checkpoints: the file that runs is the one published, and holds the key of its entry
+
+
+def _replace_weights(ckpt: Path, key: str | None = None) -> None:
+    """Another valid fusionlab checkpoint in place of ``ckpt``: one weight changed (and its
+    recorded cache key set to ``key``)."""
+    state = torch.load(ckpt, map_location="cpu", weights_only=True)
+    name = next(k for k, v in state["state_dict"].items() if v.is_floating_point() and v.numel() > 1)
+    state["state_dict"][name] = state["state_dict"][name] + 1.0
+    if key is not None:
+        state["hyper_parameters"]["cache_key"] = key
+    torch.save(state, ckpt)
+
+
+def test_eval_of_a_replaced_cache_entry_checkpoint_is_refused(trained, entry_restored, tmp_path):
+    _, _, entry = trained
+    ckpt = entry / "model.ckpt"
+    _replace_weights(ckpt)
+    rec = experiment.run(compose_in(tmp_path, "mode=eval", f"ckpt={ckpt}"), tmp_path / "job")
+    assert rec["status"] == "failed"
+    assert f"ckpt={ckpt} does not match" in rec["error"] and "\n" not in rec["error"]
+    assert "checksums.json" in rec["error"]
+
+
+def test_eval_records_the_sha_of_the_file_it_loaded(trained, tmp_path):
+    _, _, entry = trained
+    copy = tmp_path / "elsewhere" / "model.ckpt"
+    copy.parent.mkdir()
+    shutil.copy(entry / "model.ckpt", copy)
+    _replace_weights(copy)  # outside any cache entry: evaluated, under its own SHA
+    rec = experiment.run(compose_in(tmp_path, "mode=eval", f"ckpt={copy}"), tmp_path / "job")
+    assert rec["status"] == "ok", rec.get("error")
+    assert rec["lineage"]["model"] == model_cache.file_sum(copy)["sha256"]
+    assert rec["lineage"]["model"] != model_cache.published_sha(entry)
+    intact = experiment.run(compose_in(tmp_path, "mode=eval", f"ckpt={entry / 'model.ckpt'}"),
+                            tmp_path / "intact")
+    assert intact["status"] == "ok", intact.get("error")
+    assert intact["lineage"]["model"] == model_cache.published_sha(entry)
+
+
+def test_an_entry_without_checksums_is_adopted_only_with_its_own_key(trained, tmp_path):
+    _, key, entry = trained
+    models = tmp_path / "models"
+    shutil.copytree(entry, models / key)
+    (models / key / "checksums.json").unlink()  # as published by earlier code
+    cache = model_cache.ModelCache(models)
+    other = "lidar_only-0123456789abcdef"
+    _replace_weights(models / key / "model.ckpt", key=other)  # it loads, but is another key's
+    problem = cache.problem(key)
+    assert problem is not None and f"cache key {other}, not {key}" in problem
+    assert not (models / key / "checksums.json").exists()
+    _replace_weights(models / key / "model.ckpt", key=key)
+    assert cache.problem(key) is None and (models / key / "checksums.json").is_file()
+
+
+# ---------------------------------------------------------------------------------------------
+# saved boxes are the ones their record scored
+
+
+def _swap_predictions(job: Path) -> None:
+    """Other boxes under the record's file name: the first sample's predictions dropped."""
+    path = job / "predictions.json.gz"
+    boxes = json.loads(gzip.decompress(path.read_bytes()))
+    boxes[sorted(boxes)[0]] = {k: [] for k in boxes[sorted(boxes)[0]]}
+    path.write_bytes(gzip.compress(json.dumps(boxes).encode()))
+
+
+def test_the_record_holds_the_sha256_of_its_boxes(trained):
+    out, _, _ = trained
+    job = out / "jobs" / "first"
+    sums = JobRecord.read(job).predictions["sha256"]
+    assert sums == {"gt": model_cache.file_sum(job / "gt.json.gz")["sha256"],
+                    "pred": model_cache.file_sum(job / "predictions.json.gz")["sha256"]}
+
+
+def test_swapped_boxes_are_refused_naming_the_file_and_get_no_bootstrap(trained, tmp_path, capsys):
+    job = _copy_job(trained, tmp_path)
+    _swap_predictions(job)
+    with pytest.raises(BoxesMismatch, match="predictions.json.gz is not the file"):
+        rescore_mod.rescore(job)
+    reason = rescore_mod.cell_bootstrap([job], resamples=20)
+    assert isinstance(reason, str) and "predictions.json.gz" in reason
+    assert not (job / "bootstrap.json").exists()  # no draws for boxes that are not the record's
+    assert analysis_main(["rescore", str(job), "--bootstrap", "20"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "predictions.json.gz is not the file" in err[0]
+
+
+def test_a_finished_job_whose_boxes_were_swapped_is_evaluated_again(trained, tmp_path):
+    out, _, _ = trained
+    job = _copy_job(trained, tmp_path)
+    _swap_predictions(job)
+    rec = experiment.run(compose_in(out), job)  # the same config: skipped today, boxes and all
+    assert rec["status"] == "ok"
+    assert JobRecord.read(job).boxes_problem(job) is None
+    assert rescore_mod.rescore(job)["mAP"] == pytest.approx(rec["metrics"]["mAP"])
+
+
+def test_rescore_without_the_ground_truth_names_it(trained, tmp_path, capsys):
+    job = _copy_job(trained, tmp_path)
+    (job / "gt.json.gz").unlink()
+    assert analysis_main(["rescore", str(job)]) == 2
+    err = capsys.readouterr().err
+    assert "gt.json.gz is missing" in err and "predictions.json.gz" not in err
+
+
+def test_a_truncated_record_is_named_with_its_file(trained, tmp_path, capsys):
+    job = _copy_job(trained, tmp_path)
+    text = (job / "metrics.json").read_text()
+    (job / "metrics.json").write_text(text[: len(text) // 2])
+    assert analysis_main(["rescore", str(job)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(job / "metrics.json") in err[0] and "not valid JSON" in err[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# cached bootstrap draws are checked on reading
+
+
+@pytest.mark.parametrize("bad", ["strings", "impossible"])
+def test_bad_cached_draws_are_computed_again_or_named(trained, tmp_path, bad):
+    job = _copy_job(trained, tmp_path)
+    good = rescore_mod.cell_bootstrap([job], resamples=20)
+    assert not isinstance(good, str), good
+    cache = json.loads((job / "bootstrap.json").read_text())
+    (ident, entry), = cache.items()
+    entry["draws"] = ["0.5"] * 20 if bad == "strings" else [5.0] * 20  # 500 %
+    (job / "bootstrap.json").write_text(json.dumps(cache))
+    again = rescore_mod.cell_bootstrap([job], resamples=20)  # the boxes are there: recomputed
+    assert not isinstance(again, str) and again == good
+    assert json.loads((job / "bootstrap.json").read_text())[ident]["draws"] == [
+        round(float(d), 7) for d in rescore_mod.job_draws(rescore_mod.load_job(job), 20)]
+    (job / "bootstrap.json").write_text(json.dumps(cache))
+    (job / "predictions.json.gz").unlink()  # a committed record: its draws stand in for the boxes
+    reason = rescore_mod.cell_bootstrap([job], resamples=20)
+    assert isinstance(reason, str) and str(job / "bootstrap.json") in reason
