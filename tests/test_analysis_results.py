@@ -155,7 +155,7 @@ def test_bad_world_fails_everything(tmp_path):
     checks = {v.key: v for v in judge.sensor_checks(mis, rob)}
     assert {k: v.verdict for k, v in checks.items()} == {"a": FAIL, "b": FAIL, "c": FAIL}
     b = "\n".join(checks["b"].lines)
-    assert "loss at trans100: 55.00 − 53.00 = 2.00 points" in b and "too small" in b
+    assert "loss at trans100: 55.00 − 53.00 = 2.00 points, 3.6 % of clean" in b and "too small" in b
     assert ("loss(trans10) = 4.00 vs loss(trans100) = 2.00, not decisively larger (paired over 3 "
             "seeds: mean difference +2.00, std 0.00, 95% t-interval [+2.00, +2.00]") in b
     assert "violated" in b and "loss(rot1)" in b and b.count("violated") == 1
@@ -167,6 +167,22 @@ def test_bad_world_fails_everything(tmp_path):
     assert "margin -3.00 points: conv_se 55.00 vs next best ours 58.00" in claims["clean"].summary
     assert "smallest gain -3.00 points at robustness/points50" in claims["aug"].summary
     assert "margin -4.00 points: concat 52.00 vs next worst conv 48.00" in claims["concat"].summary
+
+
+def test_sensor_checks_ask_for_the_balance_of_real_data(tmp_path):
+    """A world the old margins (3 points each) passed: the camera at 0.3 of the LiDAR, fusion
+    +3.5 points and conv_se losing 6 % at trans100 fail (a) and (b) now."""
+    w = good_world()
+    mis, rob = w["misalignment"], w["robustness"]
+    rob[("camera_only", "none")] = 13.5          # 0.30 of lidar_only's 45
+    rob[("conv_se", "none")] = 48.5              # +3.5 over lidar_only, +35 over camera_only
+    mis[("conv_se", "trans100")] = 55.0 * 0.94   # 3.3 points, 6 % of clean
+    mis_grid, rob_grid = grids(make_world(tmp_path, w))
+    checks = {v.key: v for v in judge.sensor_checks(mis_grid, rob_grid)}
+    assert checks["a"].verdict == FAIL and checks["b"].verdict == FAIL
+    assert "below 4 points" in checks["a"].summary and "0.30 of the LiDAR" in checks["a"].summary
+    assert "loss at trans100 6.0 % < 7 %" in checks["b"].summary
+    assert "loss at rot3" not in checks["b"].summary  # 15 % of clean, decisive: it holds
 
 
 def test_one_seed_rules(tmp_path):

@@ -463,3 +463,36 @@ def test_range_dropout_thins_far_returns_only():
     low, high = ranges(0.0), ranges(3.0)
     assert (high > 40).sum() < 0.7 * (low > 40).sum()
     assert (high < 10).sum() > 0.95 * (low < 10).sum()
+
+
+def test_narrow_roadsides_without_parking_place_their_lookalikes():
+    """Two keys whose car look-alike had no room between curb and buildings raised
+    ``high - low < 0``; they load now (and every other sample keeps its digest above)."""
+    reader = SyntheticReader(splits={"train": 2700})
+    for key in ("synthetic-train-000519", "synthetic-train-002699"):
+        assert len(reader.load(key).boxes) > 0
+
+
+def test_lookalikes_built_from_class_parts_have_the_class_shape_in_other_paint():
+    from fusionlab.data.synthetic.layout import build_scene
+    from fusionlab.data.synthetic.params import WorldParams
+
+    def lookalike_parts(params, key):
+        scene = build_scene(key, params)
+        prims = scene.primitives
+        out = {}
+        for o, kind in enumerate(scene.owner_kind):
+            if kind.startswith("lookalike_"):
+                out.setdefault(kind, []).append(int((prims.owner == o).sum()))
+        return out
+
+    keys = [f"synthetic-train-{i:06d}" for i in range(6)]
+    boxes = [lookalike_parts(WorldParams(), k) for k in keys]
+    shaped = [lookalike_parts(WorldParams(lookalike_parts=1.0), k) for k in keys]
+    assert all(n == 1 for d in boxes for ns in d.values() for n in ns)  # one box each
+    cars = [n for d in shaped for n in d.get("lookalike_car", [])]
+    assert cars and all(n == 2 for n in cars)  # a car's body and cab
+    assert any(n > 2 for d in shaped for n in d.get("lookalike_pedestrian", []))
+    with pytest.raises(ValueError, match="data.reader.lookalike_parts"):
+        WorldParams(lookalike_parts=1.5)
+    assert SyntheticReader(lookalike_parts=0.0).fingerprint() == SyntheticReader().fingerprint()

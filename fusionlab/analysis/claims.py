@@ -19,6 +19,7 @@ from .labels import CLEAN, Method, family_members, method_label
 from .stats import CONFIDENCE, Comparison, Replicate, compare, relative_change, sample_std
 from .sweep import Sweep, finite, load_sweeps, replicate_key, sorted_seeds
 from .table import Stat, Table, build_table
+from .world_check import CAMERA_SHARE, FUSION_GAIN, LAYERS1_KEEP, MISALIGNMENT_LOSS
 
 SIMPLE_STEPS = ("add", "concat", "fc", "conv")
 PAPER_STEPS = (*SIMPLE_STEPS, "conv_encdec", "conv_se", "ours")  # the steps a claim ranks
@@ -29,10 +30,6 @@ PASS, FAIL, INCONCLUSIVE = "PASS", "FAIL", "INCONCLUSIVE"
 REPRODUCED, NOT_REPRODUCED, UNCLEAR = "reproduced", "not reproduced", "inconclusive"
 AUG_WORDS = {REPRODUCED: "helps", NOT_REPRODUCED: "hurts", UNCLEAR: "undecided"}
 
-SENSOR_MARGIN = 3.0
-"""mAP points that issue 8 asks for (fusion gain, misalignment loss)."""
-LAYERS1_KEEP = 0.25
-"""Largest fraction of its clean mAP that lidar_only may keep with one LiDAR layer."""
 ONE_SEED_TOLERANCE = 0.5
 """Monotonicity slack in mAP points when only one seed exists (no interval to go by)."""
 ONE_SEED_CLAIM_MARGIN = 1.0
@@ -52,17 +49,19 @@ that share no seed are compared *unpaired*: the difference of their means agains
 pooled seed std sqrt((s1² + s2²) / 2), or against {ONE_SEED_CLAIM_MARGIN:g} point when either has
 one seed.
 
-**Sensor checks** (issue 8, item 1):
+**Sensor checks** (the balance of real data the world must show, docs/world.md):
 
 - (a) *fusion helps*: conv_se clean mAP minus lidar_only and minus camera_only (robustness grid,
-  corruption none) must each be >= {SENSOR_MARGIN:g} points **and** decisively positive (the
-  comparison's interval above zero). With one seed: INCONCLUSIVE if the
-  {SENSOR_MARGIN:g}-point margins hold, FAIL if not.
-- (b) *misalignment hurts*: conv_se loses >= {SENSOR_MARGIN:g} points (clean minus corrupted
-  mean) at rot3 and at trans100 (misalignment grid), and the loss grows with severity: the
-  milder corruption's loss (trans10, rot1) is not decisively larger than the severer one's
-  (trans100, rot3), by the paired comparison of the two corrupted cells; with one seed, not
-  larger by more than {ONE_SEED_TOLERANCE:g} points.
+  corruption none) must each be >= {FUSION_GAIN:g} points **and** decisively positive (the
+  comparison's interval above zero), and camera_only must reach {CAMERA_SHARE:g} of lidar_only's
+  clean mAP (nuScenes: 0.51). With one seed: INCONCLUSIVE if the margins and the share hold,
+  FAIL if not.
+- (b) *misalignment hurts*: conv_se loses >= {MISALIGNMENT_LOSS:g} % of its clean mAP (clean
+  minus corrupted mean) at rot3 and at trans100 (misalignment grid), each loss decisively
+  positive by the paired comparison of clean and corrupted cells, and the loss grows with
+  severity: the milder corruption's loss (trans10, rot1) is not decisively larger than the
+  severer one's (trans100, rot3), by the paired comparison of the two corrupted cells; with one
+  seed, not larger by more than {ONE_SEED_TOLERANCE:g} points.
 - (c) *LiDAR degradation hurts LiDAR*: lidar_only at layers1 keeps <= {LAYERS1_KEEP:.0%} of its
   clean mAP, and a fusion model keeps a decisively larger fraction than lidar_only: the paired
   comparison of the per-seed fractions kept, its interval above zero (conv_se and ours are each
@@ -185,7 +184,8 @@ def fmt_margin(x: float) -> str:
 
 
 def check_fusion_helps(rob: Grid | None) -> Verdict:
-    """Issue 8 (a): conv_se clean beats both single-sensor references by >= 3 and > 2 std."""
+    """(a) conv_se clean beats both references by >= FUSION_GAIN points, decisively, and the
+    camera reaches CAMERA_SHARE of the LiDAR (nuScenes' balance, docs/world.md)."""
     title = "(a) Fusion helps: conv_se clean mAP vs lidar_only and camera_only"
     if rob is None:
         return Verdict("a", title, INCONCLUSIVE, "no robustness sweep was given")
@@ -201,24 +201,32 @@ def check_fusion_helps(rob: Grid | None) -> Verdict:
                     math.inf)
         one_seed |= c.n < 2
         ok_noise &= c.side > 0
-        ok_margin &= c.margin >= SENSOR_MARGIN
+        ok_margin &= c.margin >= FUSION_GAIN
         lines.append(f"conv_se {fused.text()} − {name} {ref.text()}: {fmt_margin(c.margin)} points "
-                     f"(needs >= {SENSOR_MARGIN:g}); {c.test}")
-    if not ok_margin:
+                     f"(needs >= {FUSION_GAIN:g}); {c.test}")
+    lidar, camera = refs["lidar_only"].mean, refs["camera_only"].mean
+    share = camera / lidar if lidar else math.nan
+    ok_share = share >= CAMERA_SHARE
+    lines.append(f"camera_only / lidar_only: {share:.2f} (needs >= {CAMERA_SHARE:g})")
+    if not (ok_margin and ok_share):
         verdict = FAIL
     elif one_seed:
         verdict = INCONCLUSIVE
     else:
         verdict = PASS if ok_noise else FAIL
-    summary = {PASS: "both margins >= 3 points and decisively positive",
-               INCONCLUSIVE: "both margins >= 3 points, but one seed gives no interval",
-               FAIL: "a margin is below 3 points" if not ok_margin
-               else "a margin is not decisively positive"}[verdict]
+    why = [f"a margin is below {FUSION_GAIN:g} points"] * (not ok_margin) + \
+        [f"the camera reaches {share:.2f} of the LiDAR, under {CAMERA_SHARE:g}"] * (not ok_share)
+    summary = {PASS: f"both margins >= {FUSION_GAIN:g} points and decisively positive; camera / "
+                     f"LiDAR {share:.2f}",
+               INCONCLUSIVE: f"both margins >= {FUSION_GAIN:g} points and camera / LiDAR "
+                             f"{share:.2f}, but one seed gives no interval",
+               FAIL: "; ".join(why) or "a margin is not decisively positive"}[verdict]
     return Verdict("a", title, verdict, summary, lines)
 
 
 def check_misalignment_hurts(mis: Grid | None) -> Verdict:
-    """Issue 8 (b): conv_se loses >= 3 at rot3 and trans100; losses grow with severity."""
+    """(b) conv_se loses >= MISALIGNMENT_LOSS % at rot3 and trans100, decisively; losses grow
+    with severity."""
     title = "(b) Misalignment hurts: conv_se mAP loss against its clean mAP"
     if mis is None:
         return Verdict("b", title, INCONCLUSIVE, "no misalignment sweep was given")
@@ -231,12 +239,17 @@ def check_misalignment_hurts(mis: Grid | None) -> Verdict:
                        f"conv_se / {', '.join(absent)} {_missing(mis, 'misalignment')}")
     clean = stats[CLEAN]
     loss = {c: clean.mean - stats[c].mean for c in need[1:]}
+    rel = {c: 100 * v / clean.mean if clean.mean else math.nan for c, v in loss.items()}
     lines, fails = [f"conv_se clean {clean.text()}"], []
     for c in ("rot3", "trans100"):
-        ok = loss[c] >= SENSOR_MARGIN
-        fails += [] if ok else [f"loss at {c} < {SENSOR_MARGIN:g}"]
-        lines.append(f"loss at {c}: {clean.mean:.2f} − {stats[c].mean:.2f} = {loss[c]:.2f} points "
-                     f"(needs >= {SENSOR_MARGIN:g}): {'ok' if ok else 'too small'}")
+        paired = compare(mis.per_seed(m, CLEAN), mis.per_seed(m, c), ONE_SEED_TOLERANCE)
+        decided = paired.n < 2 or paired.side > 0  # one seed: no interval to ask for
+        ok = rel[c] >= MISALIGNMENT_LOSS and decided
+        fails += [] if ok else [f"loss at {c} {rel[c]:.1f} % < {MISALIGNMENT_LOSS:g} %"
+                                if rel[c] < MISALIGNMENT_LOSS else f"loss at {c} not decisive"]
+        lines.append(f"loss at {c}: {clean.mean:.2f} − {stats[c].mean:.2f} = {loss[c]:.2f} points, "
+                     f"{rel[c]:.1f} % of clean (needs >= {MISALIGNMENT_LOSS:g} %, its interval "
+                     f"above zero; {paired.test}): {'ok' if ok else 'too small'}")
     for mild, severe in (("trans10", "trans100"), ("rot1", "rot3")):
         # loss(mild) - loss(severe) = mAP(severe) - mAP(mild), seed by seed
         c = compare(mis.per_seed(m, severe), mis.per_seed(m, mild), ONE_SEED_TOLERANCE)
@@ -250,7 +263,7 @@ def check_misalignment_hurts(mis: Grid | None) -> Verdict:
                      f"not decisively larger ({how}): {'ok' if ok else 'violated'}")
     verdict = FAIL if fails else PASS
     summary = "; ".join(fails) if fails else (
-        f"loses {loss['rot3']:.2f} at rot3 and {loss['trans100']:.2f} at trans100; "
+        f"loses {rel['rot3']:.1f} % at rot3 and {rel['trans100']:.1f} % at trans100; "
         "losses grow with severity within tolerance")
     return Verdict("b", title, verdict, summary, lines)
 
