@@ -50,16 +50,18 @@ from .train.builders import (
 from .train.cache import (
     BEFORE_FINAL,
     INFO,
+    LAST,
     MODEL,
     STREAMS,
     ModelCache,
+    checkpoint_key,
     model_epochs,
     model_key,
     published_sha,
     training_payload,
     verify_checkpoint,
 )
-from .train.callbacks import AugmentationEpoch, LastEpochNoise, SaveBeforeFinalEpoch
+from .train.callbacks import AugmentationEpoch, KeepLastEpoch, LastEpochNoise, SaveBeforeFinalEpoch
 from .train.compiling import compile_seconds, use_compile_cache
 from .train.module import DetectorModule
 from .train.shared_eval import SHARED as SHARED_EVAL
@@ -501,6 +503,29 @@ def load_checkpoint(path: Path) -> dict:
     return ckpt
 
 
+def _interrupted_run(out: Path, key: str) -> dict | None:
+    """The last-epoch checkpoint an interrupted training of ``key`` left in its work folder, when it
+    loads and records that very key (else it is removed and the training starts afresh)."""
+    last = out / LAST
+    for stray in out.glob(f".{LAST}.*.tmp"):  # a checkpoint being written when it was killed
+        stray.unlink(missing_ok=True)
+    if not last.is_file():
+        return None
+    try:
+        ckpt = load_checkpoint(last)
+    except ValueError as err:
+        log.warning("model cache: %s; training %s from the start", err, key)
+        last.unlink(missing_ok=True)
+        return None
+    recorded = checkpoint_key(ckpt)
+    if recorded != key or not isinstance(ckpt.get("epoch"), int):
+        log.warning("model cache: %s holds a training of cache key %s, not %s; training from the start",
+                    last, recorded, key)
+        last.unlink(missing_ok=True)
+        return None
+    return ckpt
+
+
 def detector_state(ckpt: dict) -> dict:
     return {k[len("detector."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("detector.")}
 
@@ -547,6 +572,12 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str, extra_c
             resume = clean  # the authors' procedure: clean model after epoch E-1, train epoch E only
             stream_shas = ctx.models.streams_of(ctx.cfg, clean.parent)  # what the clean model loaded
     start = epochs - 1 if resume else 0  # set on the samples now: a resumed fit iterates before its hooks
+    interrupted = _interrupted_run(out, key)
+    if interrupted is not None:
+        start = int(interrupted["epoch"]) + 1
+        if KeepLastEpoch.GENERATOR in interrupted:
+            dm.resume_shuffling(interrupted[KeepLastEpoch.GENERATOR])
+    callbacks.append(KeepLastEpoch(out / LAST, dm))
     if augmentation.enabled:
         callbacks.append(AugmentationEpoch(dm, start))
     if not noise.is_identity:
@@ -555,9 +586,12 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str, extra_c
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir / "tb"), name=f"train_{key}", version="",
                                default_hp_metric=False)
     trainer = build_trainer(ctx, epochs, logger, callbacks, validate_each_epoch=True)
-    log.info("training %s for %d epochs%s", key, epochs, f" (resuming {resume})" if resume else "")
+    fit_from = out / LAST if interrupted is not None else resume
+    log.info("training %s for %d epochs%s", key, epochs,
+             f" (resuming the interrupted training after epoch {start} of {epochs})" if interrupted is not None
+             else f" (resuming {resume})" if resume else "")
     compiling = compile_seconds()
-    trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None, weights_only=True)
+    trainer.fit(module, datamodule=dm, ckpt_path=str(fit_from) if fit_from else None, weights_only=True)
     compiling = compile_seconds() - compiling
     trainer.save_checkpoint(out / MODEL, weights_only=False)  # a collective (barrier) that writes on rank 0 only
     if not trainer.is_global_zero:  # so this rank keeps its own (identical) weights for evaluation

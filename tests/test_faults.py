@@ -190,7 +190,8 @@ def test_sigterm_stops_a_sweep_records_interrupted_and_rerun_resumes(tmp_path):
     assert rec["status"] == "interrupted" and "SIGTERM" in rec["error"]
     assert not list(sweep.glob("1_*"))  # the sweep stopped instead of going on
     models = tmp_path / "cache" / "models"
-    assert not [p for p in models.iterdir() if p.is_dir()]  # nothing half-trained published
+    published = [p for p in models.iterdir() if p.is_dir() and not p.name.endswith(".resume")]
+    assert not published  # nothing half-trained published; its work folder is kept to resume from
     rerun = run_cli(args, tmp_path)
     assert rerun.returncode == 0
     records = [json.loads(p.read_text()) for p in sorted(sweep.glob("*/metrics.json"))]

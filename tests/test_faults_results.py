@@ -2,14 +2,17 @@
 
 A cache key that sees the fusion step's class, checkpoints checked against what their entry
 published and against the key they record, saved boxes tied to their record by SHA-256, cached
-bootstrap draws checked on reading.
+bootstrap draws checked on reading, an interrupted training resumed from its last epoch.
 """
 
 from __future__ import annotations
 
 import gzip
 import json
+import logging
+import os
 import shutil
+import signal
 from pathlib import Path
 
 import pytest
@@ -23,6 +26,7 @@ from fusionlab.cli import CONFIG_DIR
 from fusionlab.model.fusion import LidarOnly
 from fusionlab.records import BoxesMismatch, JobRecord
 from fusionlab.train import cache as model_cache
+from fusionlab.train import callbacks as model_callbacks
 
 SMOKE = ["experiment=smoke", "fusion=lidar_only"]
 STEPS = sorted(p.stem for p in (Path(CONFIG_DIR) / "fusion").glob("*.yaml"))
@@ -241,3 +245,60 @@ def test_bad_cached_draws_are_computed_again_or_named(trained, tmp_path, bad):
     (job / "predictions.json.gz").unlink()  # a committed record: its draws stand in for the boxes
     reason = rescore_mod.cell_bootstrap([job], resamples=20)
     assert isinstance(reason, str) and str(job / "bootstrap.json") in reason
+
+
+# ---------------------------------------------------------------------------------------------
+# an interrupted training resumes from its last epoch
+
+
+class _TermAfterFirstEpoch(model_callbacks.KeepLastEpoch):
+    """SIGTERM to this process once the first epoch's checkpoint is kept (as ``kill`` would)."""
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        super().on_train_epoch_end(trainer, pl_module)
+        if trainer.current_epoch == 0:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _weights(entry: Path) -> dict:
+    return torch.load(entry / "model.ckpt", map_location="cpu", weights_only=True)["state_dict"]
+
+
+@pytest.mark.slow
+def test_an_interrupted_training_resumes_and_equals_an_uninterrupted_one(tmp_path, monkeypatch, caplog):
+    caplog.set_level(logging.INFO, logger="fusionlab")
+    two = "schedule.lidar_pretrain_epochs=2"
+    whole = experiment.run(compose_in(tmp_path / "whole", two), tmp_path / "whole" / "job")
+    assert whole["status"] == "ok", whole.get("error")
+    (key,) = whole["trained"]
+    out = tmp_path / "cut"
+    monkeypatch.setattr(experiment, "KeepLastEpoch", _TermAfterFirstEpoch)
+    with pytest.raises(experiment.Interrupted):
+        experiment.run(compose_in(out, two), out / "job")
+    monkeypatch.undo()
+    models = out / "cache" / "models"
+    work = models / f".{key}.resume"
+    assert not (models / key).exists() and (work / "last.ckpt").is_file()  # kept, not published
+    assert JobRecord.read(out / "job").status == "interrupted"
+    rec = experiment.run(compose_in(out, two), out / "job")
+    assert rec["status"] == "ok" and rec["trained"] == [key]
+    assert any("resuming the interrupted training after epoch 1 of 2" in r.getMessage() for r in caplog.records)
+    assert not work.exists() and not (models / key / "last.ckpt").exists()
+    a, b = _weights(tmp_path / "whole" / "cache" / "models" / key), _weights(models / key)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert rec["metrics"]["mAP"] == whole["metrics"]["mAP"]
+
+
+def test_a_kept_epoch_of_another_key_is_never_resumed(trained, tmp_path, caplog):
+    _, key, entry = trained
+    work = tmp_path / "work"
+    work.mkdir()
+    shutil.copy(entry / "model.ckpt", work / "last.ckpt")  # a training of ``key``, left in another's folder
+    (work / ".last.ckpt.123.tmp").write_bytes(b"half")  # written when it was killed
+    assert experiment._interrupted_run(work, "lidar_only-0123456789abcdef") is None
+    assert not (work / "last.ckpt").exists() and not (work / ".last.ckpt.123.tmp").exists()
+    assert any(f"cache key {key}, not lidar_only-0123456789abcdef" in r.getMessage() for r in caplog.records)
+    shutil.copy(entry / "model.ckpt", work / "last.ckpt")
+    assert experiment._interrupted_run(work, key) is not None
+    (work / "last.ckpt").write_bytes(b"truncated")
+    assert experiment._interrupted_run(work, key) is None and not (work / "last.ckpt").exists()

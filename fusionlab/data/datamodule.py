@@ -68,6 +68,13 @@ class FusionDataModule(pl.LightningDataModule):
                                        augmentation=augmentation)
         self.val_set = SampleDataset(cache, val_keys, image_size, transform=corruption)
         self.batch_size, self.num_workers, self.seed = batch_size, num_workers, seed
+        self.train_generator: torch.Generator | None = None
+        self._resume_generator: torch.Tensor | None = None
+
+    def resume_shuffling(self, state: torch.Tensor) -> None:
+        """Start the training shuffles where an interrupted fit's had reached (the generator's
+        state its last-epoch checkpoint kept), so a resumed fit draws the epochs it would have."""
+        self._resume_generator = state
 
     def set_train_noise(self, on: bool) -> None:
         self.train_set.noise_on = bool(on)
@@ -86,7 +93,11 @@ class FusionDataModule(pl.LightningDataModule):
         )
 
     def train_dataloader(self) -> DataLoader:
-        return self._loader(self.train_set, shuffle=True)
+        loader = self._loader(self.train_set, shuffle=True)
+        if self._resume_generator is not None:
+            loader.generator.set_state(self._resume_generator)
+        self.train_generator = loader.generator
+        return loader
 
     def val_dataloader(self) -> DataLoader:
         return self._loader(self.val_set, shuffle=False)

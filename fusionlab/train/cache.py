@@ -15,7 +15,6 @@ import logging
 import os
 import re
 import shutil
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict
@@ -46,8 +45,11 @@ reuses the trained model."""
 VAL_SPLIT_IN_KEY = 100
 """What every key holds for ``splits.val``, whatever the config asks: the val split trains nothing,
 and models trained while it was in the key (at its default, 100) keep their keys."""
-# what tempfile.mkdtemp(prefix=f".{key}.") leaves behind when its training is killed
-_LEFTOVER = re.compile(r"^\.(?P<key>.+-[0-9a-f]{16})\.[a-z0-9_]+$")
+LAST = "last.ckpt"
+"""In a training's work folder: the checkpoint after its latest epoch, to resume from."""
+# what tempfile.mkdtemp(prefix=f".{key}.") left behind when its training was killed (code before
+# trainings resumed); not the work folder ``.<key>.resume`` of an interrupted training
+_LEFTOVER = re.compile(r"^\.(?P<key>.+-[0-9a-f]{16})\.(?!resume$)[a-z0-9_]+$")
 
 log = logging.getLogger("fusionlab")
 
@@ -315,17 +317,24 @@ class ModelCache:
                 os.replace(final, aside)
                 log.warning("model cache: %s; moved the entry aside to %s and retraining it",
                             problem, aside)
-            tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=self.root))
+            tmp = self.work_dir(key)
+            tmp.mkdir(exist_ok=True)
             try:
                 train(tmp)
                 if not (tmp / MODEL).is_file():
                     raise RuntimeError(f"training for cache entry {key} wrote no {MODEL}")
+                (tmp / LAST).unlink(missing_ok=True)  # the entry holds what its checksums list
                 _write_sums(tmp, [n for n in (MODEL, BEFORE_FINAL, INFO) if (tmp / n).is_file()])
                 os.replace(tmp, final)
-            finally:
-                if tmp.exists():
-                    shutil.rmtree(tmp, ignore_errors=True)
+            except Exception:  # a failed training's state is not resumed; an interrupted one's is
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise
         return self.entry(key)
+
+    def work_dir(self, key: str) -> Path:
+        """Where the training of ``key`` writes until it is published: kept when the training is
+        interrupted (a signal, or killed outright), so a rerun resumes from its last epoch."""
+        return self.root / f".{key}.resume"
 
     def _aside_path(self, key: str) -> Path:
         """A free ``<key>.damaged-<time>[-n]`` name: a second damage within the same second (a

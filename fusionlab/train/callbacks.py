@@ -1,8 +1,9 @@
-"""Training callbacks: the augmentation epoch, the last-epoch noise switch and the checkpoint kept
-before the final epoch."""
+"""Training callbacks: the augmentation epoch, the last-epoch noise switch, the checkpoint kept
+before the final epoch and the one kept after every epoch (to resume an interrupted training)."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -65,3 +66,29 @@ class SaveBeforeFinalEpoch(pl.Callback):
     def on_train_epoch_end(self, trainer, pl_module) -> None:
         if trainer.current_epoch + 1 == trainer.max_epochs - 1:
             trainer.save_checkpoint(self.path, weights_only=False)  # resumable: optimizer too
+
+
+class KeepLastEpoch(pl.Callback):
+    """After every epoch, the checkpoint an interrupted training resumes from (optimiser, scheduler,
+    loops and the training shuffles' generator), replaced atomically so a kill leaves the previous
+    one whole. Added after ``SaveBeforeFinalEpoch``: the epoch is kept only once that file is."""
+
+    GENERATOR = "fusionlab_train_generator"
+
+    def __init__(self, path: Path, datamodule):
+        self.path, self.datamodule = Path(path), datamodule
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self._saving = True
+        try:
+            trainer.save_checkpoint(tmp, weights_only=False)  # a collective; written on rank 0
+        finally:
+            self._saving = False
+        if trainer.is_global_zero:
+            os.replace(tmp, self.path)
+
+    def on_save_checkpoint(self, trainer, pl_module, checkpoint) -> None:
+        gen = getattr(self.datamodule, "train_generator", None)
+        if getattr(self, "_saving", False) and gen is not None:
+            checkpoint[self.GENERATOR] = gen.get_state()
