@@ -2,7 +2,8 @@
 
     python benchmarks/bench_data.py [--n 40] [--workers 2]
 
-Prints figures for this machine; nothing is asserted (tests never time anything).
+Prints figures for this machine and appends them to benchmarks/results/bench_data.csv
+(``--no-record``: print only); nothing is asserted (tests never time anything).
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+from record import record, strip_record_flag  # noqa: E402
+
 from fusionlab.data.cache import SampleCache  # noqa: E402
 from fusionlab.data.synthetic import SyntheticReader  # noqa: E402
 
@@ -23,7 +26,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=40, help="samples per measurement")
     ap.add_argument("--workers", type=int, default=2, help="processes for the parallel build")
-    args = ap.parse_args()
+    args = ap.parse_args(strip_record_flag())
+    figures: dict[str, object] = {"samples": args.n, "workers": args.workers}
     reader = SyntheticReader()
     keys = reader.keys("train")[: args.n]
     reader.load(keys[0])  # warm caches (pixel rays) and imports
@@ -39,6 +43,7 @@ def main() -> None:
         pts += sum(len(sw.points) for sw in s.sweeps)
         boxes += len(s.boxes)
     dt = time.perf_counter() - t
+    figures["generate_per_s"] = args.n / dt
     print(
         f"generate, 1 process:        {args.n / dt:6.1f} samples/s  "
         f"({1000 * dt / args.n:.0f} ms each; {pts / args.n:.0f} points, {boxes / args.n:.1f} boxes per sample)"
@@ -49,6 +54,7 @@ def main() -> None:
         t = time.perf_counter()
         cache.prepare(keys, workers=args.workers, progress=False)
         dt = time.perf_counter() - t
+        figures["generate_write_workers_per_s"] = args.n / dt
         print(
             f"generate + write, {args.workers} workers: {args.n / dt:6.1f} samples/s  "
             "(includes process start-up)"
@@ -62,10 +68,13 @@ def main() -> None:
             for k in keys:
                 c.get(k)
             dt = time.perf_counter() - t
+            figures[f"load_{label}_per_s"] = args.n / dt
+            figures[f"{label}_mb_per_sample"] = size / 1e6
             print(
                 f"cached load ({label}):{' ' * (13 - len(label))}{args.n / dt:6.1f} samples/s  "
                 f"({size / 1e6:.2f} MB per sample on disk)"
             )
+    record("bench_data", figures)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ devkit its ``DetectionBox``/``EvalBoxes`` and fusionlab the same boxes read back
 both see identical floats, yaw included), and times
 - devkit: ``filter_eval_boxes`` (range, points) + ``DetectionEval.evaluate``;
 - fusionlab: ``fusionlab.eval.evaluate`` (validation, filtering, matching, metrics).
-Prints both times, their ratio and the largest absolute difference over every metric.
+Prints both times, their ratio and the largest absolute difference over every metric. Each run appends a
+row to benchmarks/results/bench_eval.csv (``--no-record``: print only).
 
     .venv/bin/python benchmarks/bench_eval.py --bootstrap [--samples 800] [--resamples 1000]
 
@@ -24,6 +25,7 @@ import argparse
 import time
 
 import numpy as np
+from record import record, strip_record_flag
 
 from fusionlab.analysis.stats import draw_weights, resample
 from fusionlab.eval.devkit import (
@@ -124,6 +126,10 @@ def bench_bootstrap(args) -> None:
           f"scores mixing a true and a false positive: the old way orders them by pick position)")
     print(f"|mAP difference| to evaluate on resample 0 with each sample's copies adjacent: "
           f"{abs(new[0] - exact):.3g}")
+    record("bench_eval", {"mode": "bootstrap", "samples": args.samples, "gt_boxes": n_gt,
+                          "predictions": n_pred, "resamples": args.resamples,
+                          "baseline_s": t_old, "fusionlab_s": t_new, "speed_up": t_old / t_new,
+                          "max_diff": float(diff)})
 
 
 def main() -> None:
@@ -138,7 +144,7 @@ def main() -> None:
     ap.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples")
     ap.add_argument("--old-resamples", type=int, default=20,
                     help="resamples the old way is timed on (then extrapolated)")
-    args = ap.parse_args()
+    args = ap.parse_args(strip_record_flag())
     if args.bootstrap:
         args.samples = 800 if args.samples is None else args.samples
         bench_bootstrap(args)
@@ -178,6 +184,9 @@ def main() -> None:
     print(f"max |metric difference| : {diff:.3g}  (same floats as the devkit's boxes)")
     print(f"max |metric difference| : {diff_own_yaw:.3g}  (fusionlab's own yaw, before the quaternion "
           f"round trip)")
+    record("bench_eval", {"mode": "devkit", "samples": args.samples, "gt_boxes": n_gt,
+                          "predictions": n_pred, "baseline_s": t_dev, "fusionlab_s": t_fl,
+                          "speed_up": t_dev / t_fl, "max_diff": float(diff)})
 
 
 if __name__ == "__main__":
