@@ -204,3 +204,27 @@ def build_table(
     return Table(methods, corruptions, metrics, cells, _marks(cells, methods, corruptions, metrics),
                  issues, configs, infos)
 
+
+
+GLANCE_COLUMNS = ("none", "rot3", "trans100")
+
+
+def glance_markdown(table: Table, corruptions: Sequence[str] = GLANCE_COLUMNS) -> str:
+    """The README's "Results at a glance": one row per method, its seed count, mAP as mean ± std
+    over seeds at each column, and beside each corrupted column the relative drop ΔmAP."""
+    head = ["method", "seeds"]
+    for c in corruptions:
+        head += ["clean mAP"] if c == CLEAN else [f"{c} mAP", f"{c} ΔmAP"]
+    lines = ["| " + " | ".join(head) + " |", "|---|---:|" + "---:|" * (len(head) - 2)]
+    for method in table.methods:
+        cells = [table.label(method), str(table.cell(method, CLEAN).n("mAP"))]
+        for c in corruptions:
+            stat = table.stat(method, c)
+            text = MISSING if stat is None else (
+                f"{stat.mean:.2f} ± {stat.std:.2f}" if stat.n > 1 else f"{stat.mean:.2f}")
+            cells.append(text)
+            if c != CLEAN:
+                d = table.delta(method, c)
+                cells.append(MISSING if not math.isfinite(d) else f"{d:+.1f} %")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
