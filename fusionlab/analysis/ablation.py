@@ -1,5 +1,5 @@
-"""Training variants of a model, each compared with its reference row by seed: issue 18's
-ablations (does the variant keep more of its mAP at rot3 and trans100?) and issue 16's precision
+"""Training variants of a model, each compared with its reference row by seed: the
+ablations (does the variant keep more of its mAP at rot3 and trans100?) and the precision
 check (is bf16's mAP that of fp32 within the seed noise?).
 
 A variant is told apart by the values its jobs' records hold for the ablation's config keys

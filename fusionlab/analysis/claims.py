@@ -1,4 +1,5 @@
-"""The sensor checks (issue 8) and the paper's four claims, each decided by a stated rule.
+"""The sensor checks (does the world behave like real data?) and the paper's four claims, each
+decided by a stated rule.
 
 A verdict names its test: cells that share seeds are compared by their per-seed differences (a
 paired t-interval, with the exact sign-flip p beside it); only cells sharing no seed fall back to
@@ -269,7 +270,7 @@ def check_misalignment_hurts(mis: Grid | None) -> Verdict:
 
 
 def check_lidar_degradation(rob: Grid | None) -> Verdict:
-    """Issue 8 (c): lidar_only keeps <= 25 % at layers1, a fusion model keeps decisively more."""
+    """Sensor check (c): lidar_only keeps <= 25 % at layers1, a fusion model keeps decisively more."""
     title = "(c) LiDAR degradation hurts LiDAR: fraction of clean mAP kept at layers1"
     if rob is None:
         return Verdict("c", title, INCONCLUSIVE, "no robustness sweep was given")
@@ -317,7 +318,7 @@ def check_lidar_degradation(rob: Grid | None) -> Verdict:
 
 
 def sensor_checks(mis: Grid | None, rob: Grid | None) -> list[Verdict]:
-    """Issue 8 item 1, checks (a)-(c)."""
+    """The sensor checks (a)-(c)."""
     return [check_fusion_helps(rob), check_misalignment_hurts(mis), check_lidar_degradation(rob)]
 
 
