@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import inspect
 import json
 import logging
 import math
@@ -67,6 +68,7 @@ from .train.module import DetectorModule
 from .train.shared_eval import SHARED as SHARED_EVAL
 from .train.shared_eval import share_budget
 from .utils import (
+    CONFIG_DIR,
     git_commit,
     json_default,
     split_keys,
@@ -81,6 +83,7 @@ CHOICE_GROUPS = ("data", "backbone", "fusion", "corruption", "augment", "schedul
 # Lightning's precision names (lightning.fabric.connector._PRECISION_INPUT_STR)
 PRECISIONS = ("64-true", "32-true", "16-true", "bf16-true", "16-mixed", "bf16-mixed", "transformer-engine",
               "transformer-engine-float16", "64", "32", "16", "bf16")
+MAX_SEED = 2**32 - 1
 # what a checkpoint fixes about the model it holds; mode=eval takes them from the checkpoint
 FROM_CHECKPOINT = ("fusion", "backbone", "augment", "seed")
 
@@ -250,6 +253,8 @@ def validate_top_level(cfg: DictConfig) -> None:
                          f"(data={cfg.data.get('name', '?')})")
     if not _is_int(cfg.get("seed")):
         raise ValueError(f"seed must be an integer, got {cfg.get('seed')!r}")
+    if not 0 <= cfg.seed <= MAX_SEED:  # numpy's and Lightning's seeding take 32-bit unsigned seeds
+        raise ValueError(f"seed must be in [0, {MAX_SEED}], got {cfg.seed}")
     mode = cfg.get("mode")
     if mode not in ("train", "eval"):
         raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
@@ -298,7 +303,8 @@ def validate_config(cfg: DictConfig) -> None:
         check_sequences(cfg)
     validate_augment(cfg.augment)
     share_budget(OmegaConf.select(cfg, "sweep.share_eval_mb", default=0))
-    step_class(cfg.fusion)
+    check_fusion_step(cfg.fusion)
+    check_severity_applies(cfg.corruption, corruption, _explicit_overrides())
     sensor = cfg.data.get("lidar_sensor")
     if sensor and corruption.beams is not None and corruption.sensor != sensor:
         raise ValueError(f"corruption.beams.sensor is {corruption.sensor!r} but data.lidar_sensor is {sensor!r} "
@@ -308,11 +314,43 @@ def validate_config(cfg: DictConfig) -> None:
     for key in ("epochs", "lidar_pretrain_epochs", "camera_pretrain_epochs", "batch_size"):
         if int(s[key]) < 1:
             raise ValueError(f"schedule.{key} must be >= 1, got {s[key]}")
-    if float(s.lr) <= 0:
-        raise ValueError(f"schedule.lr must be positive, got {s.lr}")
+    if not math.isfinite(float(s.lr)) or float(s.lr) <= 0:
+        raise ValueError(f"schedule.lr must be a positive finite number, got {s.lr}")
     if any(not 0 < float(m) <= 1 for m in s.milestones):
         raise ValueError(f"schedule.milestones are fractions of the epochs in (0, 1], got {list(s.milestones)}")
     global_augmentation(cfg)
+
+
+def check_fusion_step(node: DictConfig) -> None:
+    """A fusion node names its step and a class built as ``cls(cam_channels, lidar_channels)``:
+    refused here rather than after both streams have trained."""
+    name = node.get("name")
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"fusion.name is missing (got {name!r}): a fusion YAML names its step, the name its "
+                         f"models are cached and reported under (e.g. name: <the file's name>)")
+    cls = step_class(node)
+    try:
+        inspect.signature(cls).bind(1, 1)
+    except TypeError:
+        raise ValueError(f"fusion._target_={node.get('_target_', cls.__name__)}: a fusion step is built as "
+                         f"{cls.__name__}(cam_channels, lidar_channels), but its constructor takes "
+                         f"{inspect.signature(cls)}") from None
+
+
+def check_severity_applies(node: DictConfig, corruption, explicit: list[str]) -> None:
+    """A severity picks a step of a family's ladder (``effects``); on a preset without one it would
+    be recorded, move the cell to another report column and change nothing, so it is refused. The
+    clean preset takes any (a suite's severity axis leaves it clean)."""
+    if node.get("effects") or corruption.is_identity:
+        return
+    name = str(node.get("name", ""))
+    path = Path(CONFIG_DIR) / "corruption" / f"{name}.yaml"
+    own = OmegaConf.load(path).get("severity") if path.is_file() else None
+    given = "corruption.severity" in explicit or (path.is_file() and node.get("severity") != own)
+    if given:
+        raise ValueError(f"corruption.severity={node.get('severity')}: corruption={name} has no severity "
+                         f"ladder (no effects), so a severity would change nothing; drop corruption.severity "
+                         f"or choose a family preset (e.g. corruption=spatial_misalignment)")
 
 
 def check_sequences(cfg: DictConfig) -> None:
@@ -391,8 +429,21 @@ def _without(node: dict, key: str) -> dict:
     return {k: v for k, v in node.items() if k != key}
 
 
+def make_reader(cfg: DictConfig):
+    """The data reader of ``cfg.data.reader``; its own refusal is raised as it is (one line naming
+    what it refused), not inside Hydra's three-line ``Error in call to target`` wrapper."""
+    from hydra.errors import InstantiationException
+
+    try:
+        return instantiate(cfg.data.reader)
+    except InstantiationException as err:
+        if isinstance(err.__cause__, Exception):
+            raise err.__cause__ from None
+        raise
+
+
 def make_context(cfg: DictConfig, out_dir: Path) -> Context:
-    reader = instantiate(cfg.data.reader)
+    reader = make_reader(cfg)
     keys = split_keys(reader, cfg.data.get("max_samples"))
     for split, k in keys.items():
         if not k:

@@ -23,7 +23,7 @@ from fusionlab import experiment
 from fusionlab.analysis import rescore as rescore_mod
 from fusionlab.analysis.cli import main as analysis_main
 from fusionlab.cli import CONFIG_DIR
-from fusionlab.model.fusion import LidarOnly
+from fusionlab.model.fusion import FusionStep, LidarOnly
 from fusionlab.records import BoxesMismatch, JobRecord
 from fusionlab.train import cache as model_cache
 from fusionlab.train import callbacks as model_callbacks
@@ -302,3 +302,46 @@ def test_a_kept_epoch_of_another_key_is_never_resumed(trained, tmp_path, caplog)
     assert experiment._interrupted_run(work, key) is not None
     (work / "last.ckpt").write_bytes(b"truncated")
     assert experiment._interrupted_run(work, key) is None and not (work / "last.ckpt").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# errors caught before the work, in one line naming the key
+
+
+class NoChannels(FusionStep):
+    """A fusion step whose constructor does not take (cam_channels, lidar_channels)."""
+
+    name = "no_channels"
+
+    def __init__(self):
+        super().__init__(1, 1)
+
+
+@pytest.mark.parametrize("override,words", [
+    (f"fusion._target_={__name__}.NoChannels", "fusion._target_"),
+    ("~fusion.name", "fusion.name"),
+    ("schedule.lr=nan", "schedule.lr"),
+    ("schedule.lr=inf", "schedule.lr"),
+    ("seed=-1", "seed must be in"),
+    (f"seed={2**32}", "seed must be in"),
+    ("corruption=rot3 corruption.severity=1", "corruption.severity=1"),
+    ("corruption=points50 corruption.severity=2", "corruption.severity=2"),
+])
+def test_bad_settings_are_refused_before_any_sample_in_one_line(tmp_path, override, words):
+    rec = experiment.run(compose_in(tmp_path, *override.split()), tmp_path / "job")
+    assert rec["status"] == "failed" and words in rec["error"] and "\n" not in rec["error"], rec.get("error")
+    assert not (tmp_path / "cache" / "data").exists()  # refused before any sample was built
+
+
+def test_a_severity_on_a_ladder_or_the_clean_preset_is_taken(tmp_path):
+    for override in ("corruption=fog corruption.severity=1", "corruption=none corruption.severity=3",
+                     "corruption=rot3"):
+        cfg = compose_in(tmp_path, *override.split())
+        experiment.validate_config(cfg)  # no refusal
+
+
+def test_a_readers_refusal_is_one_line_without_hydras_wrapper(tmp_path):
+    rec = experiment.run(compose_in(tmp_path, "data=nuscenes", f"data.root={tmp_path}"), tmp_path / "job")
+    assert rec["status"] == "failed" and "\n" not in rec["error"], rec["error"]
+    assert "Error in call to target" not in rec["error"] and "full_key" not in rec["error"]
+    assert rec["error"].startswith("FileNotFoundError: ") and str(tmp_path) in rec["error"]
