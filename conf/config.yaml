@@ -9,7 +9,7 @@ defaults:
   - augment: none
   - schedule: paper
   - trainer: cpu
-  - optional method: null     # a table row: a fusion step, or a combined row of conf/method (ours_aug)
+  - optional method: null     # a table row: a fusion step, or a combined row (conf/method/README.md)
   - scale: full               # smoke: the tiniest sizes, for tests and trying commands
   - _self_
   - experiment: null
