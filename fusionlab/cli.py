@@ -10,6 +10,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 from .data.realdata import register_resolver
+from .records import RecordNotWritten
 from .utils import CONFIG_DIR
 
 
@@ -43,6 +44,8 @@ def main(cfg: DictConfig) -> float:
     out_dir = HydraConfig.get().runtime.output_dir
     try:
         record = experiment.run(cfg, out_dir)
+    except RecordNotWritten as err:  # a full or read-only disk: what ran is lost, said in one line
+        raise SystemExit(f"fusionlab: {err}") from None
     except experiment.Interrupted as err:
         print(f"fusionlab: {err}; the job is recorded as interrupted in {out_dir}/metrics.json; "
               f"rerun the same command to resume", file=sys.stderr)

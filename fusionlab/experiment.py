@@ -37,7 +37,7 @@ from .data.cache import SampleCache, has_sequences
 from .data.realdata import register_resolver
 from .grid import BEVGrid
 from .model import step_class
-from .records import JobRecord, RecordError, save_predictions, this_machine
+from .records import JobRecord, RecordError, RecordNotWritten, save_predictions, this_machine
 from .train.builders import (
     Context,
     build_datamodule,
@@ -197,8 +197,14 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
 
 @rank_zero_only
 def _write_record(record: JobRecord, out_dir: Path) -> None:
-    """One result file per job, whatever the number of DDP ranks."""
-    record.write(out_dir)
+    """One result file per job, whatever the number of DDP ranks; a record that cannot be written
+    says so in one line, with the job's own error when it had one (a full disk fails both)."""
+    try:
+        record.write(out_dir)
+    except RecordNotWritten as err:
+        if record.error:
+            raise RecordNotWritten(f"{err}; the job had ended with {record.error}") from None
+        raise
 
 
 def objective(record: dict) -> float:

@@ -34,6 +34,10 @@ class RecordError(ValueError):
     """A metrics.json that is not a job record (unreadable, not an object, a field of the wrong type)."""
 
 
+class RecordNotWritten(OSError):
+    """metrics.json could not be written (a full or read-only disk): said in one line, naming it."""
+
+
 class BoxesMismatch(RecordError):
     """Saved boxes that are not the ones their record scored (swapped, or rewritten by a later run
     of the job folder that did not finish): never scored or bootstrapped as that record's."""
@@ -85,8 +89,14 @@ class JobRecord:
         return {f.name: v for f in dataclasses.fields(self) if (v := getattr(self, f.name)) is not None}
 
     def write(self, job_dir: Path) -> Path:
+        """Write ``job_dir/metrics.json`` atomically; RecordNotWritten (one line naming it) when the
+        disk refuses, leaving no temporary file."""
         path = Path(job_dir) / FILENAME
-        write_json(path, self.to_json())
+        try:
+            write_json(path, self.to_json())
+        except OSError as err:
+            raise RecordNotWritten(f"the job record could not be written to {path}: "
+                                   f"{err.strerror or err}") from None
         return path
 
     @classmethod

@@ -21,8 +21,12 @@ def write_json(path: Path, payload: dict) -> None:
     """Atomic write of strict JSON (NaN and infinities as null): temp file + rename, so a reader
     never sees half a file."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(strict_json(payload), indent=2, allow_nan=False, default=json_default))
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(strict_json(payload), indent=2, allow_nan=False, default=json_default))
+        os.replace(tmp, path)
+    except BaseException:  # a full disk, say: no half-written temporary file is left behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def strict_json(obj):

@@ -7,16 +7,20 @@ bootstrap draws checked on reading, an interrupted training resumed from its las
 
 from __future__ import annotations
 
+import errno
 import gzip
 import json
 import logging
 import os
 import shutil
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import torch
+from conftest import REPO
 from hydra import compose, initialize_config_dir
 
 from fusionlab import experiment
@@ -24,7 +28,7 @@ from fusionlab.analysis import rescore as rescore_mod
 from fusionlab.analysis.cli import main as analysis_main
 from fusionlab.cli import CONFIG_DIR
 from fusionlab.model.fusion import FusionStep, LidarOnly
-from fusionlab.records import BoxesMismatch, JobRecord
+from fusionlab.records import BoxesMismatch, JobRecord, RecordNotWritten
 from fusionlab.train import cache as model_cache
 from fusionlab.train import callbacks as model_callbacks
 
@@ -345,3 +349,80 @@ def test_a_readers_refusal_is_one_line_without_hydras_wrapper(tmp_path):
     assert rec["status"] == "failed" and "\n" not in rec["error"], rec["error"]
     assert "Error in call to target" not in rec["error"] and "full_key" not in rec["error"]
     assert rec["error"].startswith("FileNotFoundError: ") and str(tmp_path) in rec["error"]
+
+
+# ---------------------------------------------------------------------------------------------
+# a full disk
+
+
+def _full_disk_for(monkeypatch, suffix: str) -> None:
+    """Writes of files whose name ends with ``suffix`` fail half-way, as on a full disk."""
+    write_text = Path.write_text
+
+    def full(self, data, *args, **kwargs):
+        if self.name.endswith(suffix):
+            write_text(self, data[: len(data) // 2], *args, **kwargs)
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self))
+        return write_text(self, data, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "write_text", full)
+
+
+def test_a_full_disk_while_the_record_is_written_says_so_and_leaves_no_temporary_file(
+        trained, tmp_path, monkeypatch):
+    out, _, _ = trained
+    _full_disk_for(monkeypatch, ".tmp")
+    job = tmp_path / "job"
+    with pytest.raises(RecordNotWritten) as err:
+        experiment.run(compose_in(out, "corruption=points80"), job)
+    message = str(err.value)
+    assert f"could not be written to {job / 'metrics.json'}" in message and "\n" not in message
+    assert "No space left on device" in message
+    assert not list(job.glob(".metrics.json.*")) and not (job / "metrics.json").exists()
+
+
+_FULL_DISK_CLI = """
+import errno, os, pathlib, sys
+write_text = pathlib.Path.write_text
+def full(self, data, *args, **kwargs):
+    if self.name.startswith(".metrics.json."):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self))
+    return write_text(self, data, *args, **kwargs)
+pathlib.Path.write_text = full
+sys.argv = ["fusionlab", *sys.argv[1:]]
+from fusionlab.cli import main
+main()
+"""
+
+
+def test_the_cli_says_in_one_line_that_the_record_could_not_be_written(trained, tmp_path):
+    out, _, _ = trained
+    run_dir = tmp_path / "run"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-c", _FULL_DISK_CLI, *SMOKE, f"paths.output_dir={out}",
+                           "corruption=points90", f"hydra.run.dir={run_dir}"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("fusionlab: the job record could not be written to ") and str(run_dir) in last
+
+
+def test_a_full_disk_while_samples_are_written_names_the_folder(tmp_path, monkeypatch, capfd):
+    from fusionlab.data import cache as sample_cache
+
+    fdopen = os.fdopen
+
+    def full(fd, mode="r", *args, **kwargs):
+        if "w" in mode and "b" in mode:
+            os.close(fd)
+            return open("/dev/full", mode)
+        return fdopen(fd, mode, *args, **kwargs)
+
+    monkeypatch.setattr(sample_cache.os, "fdopen", full)
+    rec = experiment.run(compose_in(tmp_path), tmp_path / "job")
+    assert rec["status"] == "failed"
+    (folder,) = (tmp_path / "cache" / "data").iterdir()
+    assert f"sample cache: cannot write a sample to {folder}" in rec["error"] and "\n" not in rec["error"]
+    assert not list(folder.glob("*.tmp")) and not list(folder.glob("*.npz"))
+    assert "ZipFile" not in capfd.readouterr().err

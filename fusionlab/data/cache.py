@@ -9,6 +9,7 @@ name; a file that cannot be read anyway is rebuilt with a warning naming it.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import signal
@@ -129,14 +130,27 @@ class SampleCache:
         return None if prev is None else self.get(prev)
 
     def _write(self, path: Path, sample: Sample) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise _unwritable(path.parent, err) from None
         self._write_meta()
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp", dir=path.parent)
+        # the archive is built in memory, so a full disk fails one plain write (named below), not a
+        # ZipFile that complains again when it is collected
+        buf = io.BytesIO()
+        (np.savez_compressed if self.compress else np.savez)(buf, **sample_to_arrays(sample))
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp", dir=path.parent)
+        except OSError as err:
+            raise _unwritable(path.parent, err) from None
         try:
             with os.fdopen(fd, "wb") as f:
-                (np.savez_compressed if self.compress else np.savez)(f, **sample_to_arrays(sample))
+                f.write(buf.getbuffer())
             os.chmod(tmp, 0o644)  # mkstemp makes it private; cache files are shared
             os.replace(tmp, path)
+        except OSError as err:
+            Path(tmp).unlink(missing_ok=True)
+            raise _unwritable(path.parent, err) from None
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
@@ -147,21 +161,27 @@ class SampleCache:
         describe = getattr(self.reader, "describe", None)
         if meta.exists() or describe is None:
             return
-        fd, tmp = tempfile.mkstemp(prefix=".reader.", suffix=".tmp", dir=self.root)
-        with os.fdopen(fd, "w") as f:
-            json.dump(
-                {
-                    "reader": type(self.reader).__qualname__,
-                    "fingerprint": self.reader.fingerprint(),
-                    "params": describe(),
-                },
-                f,
-                indent=1,
-                sort_keys=True,
-                default=str,
-            )
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, meta)
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=".reader.", suffix=".tmp", dir=self.root)
+        except OSError:
+            return  # the sample's own write says why
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(
+                    {
+                        "reader": type(self.reader).__qualname__,
+                        "fingerprint": self.reader.fingerprint(),
+                        "params": describe(),
+                    },
+                    f,
+                    indent=1,
+                    sort_keys=True,
+                    default=str,
+                )
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, meta)
+        except OSError:
+            Path(tmp).unlink(missing_ok=True)
 
     def prepare(self, keys, workers: int = 0, progress: bool = True) -> int:
         """Build every missing sample of ``keys`` (in ``workers`` processes; 0 or 1 = here).
@@ -198,6 +218,14 @@ class SampleCache:
 
     def __repr__(self) -> str:
         return f"SampleCache({self.root})"
+
+
+def _unwritable(folder: Path, err: OSError) -> OSError:
+    """One line naming the sample cache folder a sample could not be written to."""
+    out = OSError(f"sample cache: cannot write a sample to {folder} ({err.strerror or err}); free space "
+                  f"there or point paths.cache_dir elsewhere")
+    out.errno = err.errno
+    return out
 
 
 @contextlib.contextmanager
