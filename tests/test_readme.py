@@ -122,7 +122,7 @@ def test_results_at_a_glance_is_what_the_committed_records_give():
     sweeps = load_sweeps(sorted((REPO / "docs" / "sweeps").glob("misalignment_v4_*")))
     table = build_table([row for sw in sweeps for row in sw.rows])
     assert block == glance_markdown(table)
-    assert len(table.methods) >= 9
+    assert block.count("\n| ") == 9  # the nine methods, the augmented row aside
 
 
 def test_glance_shows_mean_std_seeds_and_relative_drop(tmp_path):

@@ -209,14 +209,18 @@ def build_table(
 GLANCE_COLUMNS = ("none", "rot3", "trans100")
 
 
-def glance_markdown(table: Table, corruptions: Sequence[str] = GLANCE_COLUMNS) -> str:
-    """The README's "Results at a glance": one row per method, its seed count, mAP as mean ± std
-    over seeds at each column, and beside each corrupted column the relative drop ΔmAP."""
+def glance_markdown(table: Table, corruptions: Sequence[str] = GLANCE_COLUMNS,
+                    augmented: bool = False) -> str:
+    """The README's "Results at a glance": one row per method (trained without a training variant
+    unless ``augmented``), its seed count, mAP as mean ± std over seeds at each column, and beside
+    each corrupted column the relative drop ΔmAP."""
     head = ["method", "seeds"]
     for c in corruptions:
         head += ["clean mAP"] if c == CLEAN else [f"{c} mAP", f"{c} ΔmAP"]
     lines = ["| " + " | ".join(head) + " |", "|---|---:|" + "---:|" * (len(head) - 2)]
     for method in table.methods:
+        if method.augment != "none" and not augmented:
+            continue
         cells = [table.label(method), str(table.cell(method, CLEAN).n("mAP"))]
         for c in corruptions:
             stat = table.stat(method, c)
