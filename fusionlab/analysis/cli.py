@@ -16,10 +16,13 @@ from .document import write_results
 from .lineage import backfill
 from .report import write_report
 from .rescore import RESAMPLES, cell_bootstrap, metric_config, rescore
+from .store import DEFAULT_ROOT, Store
+from .study import Study, glance
 from .suite import DEFAULT_BASELINE
 from .world_check import write_world_check
 
 PROG = "python -m fusionlab.analysis"
+DEFAULT_OUT = Path("docs/results.md")
 
 
 def _report_args(sub) -> None:
@@ -44,6 +47,9 @@ def _results_args(sub) -> None:
                        description="docs/results.md from the real sweeps: provenance, grids, plots, sensor "
                                    "checks and the paper's claims. Several sweeps of one kind (one per seed) "
                                    "are pooled.")
+    p.add_argument("--study", type=Path, default=None, metavar="MANIFEST",
+                   help="the record store's study manifest (results/study.yaml): its sweeps, by role, "
+                        "instead of the sweep folders below")
     p.add_argument("--misalignment", nargs="+", type=Path, default=[], metavar="SWEEP_DIR",
                    help="experiment=misalignment_grid sweep directories (Table III)")
     p.add_argument("--robustness", nargs="+", type=Path, default=[], metavar="SWEEP_DIR",
@@ -53,13 +59,48 @@ def _results_args(sub) -> None:
     p.add_argument("--ablation", nargs="+", action="append", default=[], metavar=("NAME", "SWEEP_DIR"),
                    help=f"an ablation's sweeps, repeatable: NAME ({', '.join(ABLATIONS)}) then its "
                         "sweep directories; the misalignment sweeps give its reference rows")
-    p.add_argument("--baseline", default=DEFAULT_BASELINE,
-                   help="the suite's baseline for RRA and CE (default: %(default)s)")
-    p.add_argument("--out", type=Path, default=Path("docs/results.md"),
-                   help="Markdown file to write (default docs/results.md)")
+    p.add_argument("--baseline", default=None,
+                   help=f"the suite's baseline for RRA and CE (default: the manifest's, else {DEFAULT_BASELINE})")
+    p.add_argument("--out", type=Path, default=None,
+                   help="Markdown file to write (default: the manifest's, else docs/results.md)")
     p.add_argument("--img-dir", type=Path, default=None, help="where the plots go (default: img/ beside --out)")
-    p.add_argument("--bootstrap", type=int, default=RESAMPLES, metavar="N",
-                   help=f"bootstrap resamples per cell over val samples (default {RESAMPLES}; 0: none)")
+    p.add_argument("--bootstrap", type=int, default=None, metavar="N",
+                   help=f"bootstrap resamples per cell over val samples (default: the manifest's, else "
+                        f"{RESAMPLES}; 0: none)")
+
+
+def _glance_args(sub) -> None:
+    p = sub.add_parser("glance", help="the 9 methods at clean, rot3 and trans100, one Markdown table",
+                       description="Prints the misalignment grid's methods (augmentation aside) at "
+                                   "clean, rot3 and trans100: mAP mean ± std over seeds, from the "
+                                   "study's record store.")
+    p.add_argument("--study", type=Path, required=True, metavar="MANIFEST")
+    p.add_argument("--link", default="docs/results.md",
+                   help="where the table's footnote points for the whole grid (default: %(default)s)")
+
+
+def _store_args(sub) -> None:
+    p = sub.add_parser("store", help="the record store: add a finished sweep, list, prune",
+                       description="The record store (results/ by default): job records, bootstrap "
+                                   "draws and the sweep index, kept as data.")
+    actions = p.add_subparsers(dest="action", required=True)
+    add = actions.add_parser("add", help="put finished sweep folders in (again: replaced, same files)")
+    add.add_argument("sweep_dirs", nargs="+", type=Path, metavar="SWEEP_DIR")
+    add.add_argument("--name", default=None,
+                     help="the sweep's name in the store (one SWEEP_DIR; default: the folder's name "
+                          "without the machine's SIMD level)")
+    add.add_argument("--bootstrap", type=int, default=RESAMPLES, metavar="N",
+                     help=f"bootstrap resamples to keep per job (default {RESAMPLES}; computed first "
+                          "where the job's boxes are still there; 0: none)")
+    listing = actions.add_parser("list", help="one line per sweep")
+    prune = actions.add_parser("prune", help="take sweeps out, by name pattern or world")
+    prune.add_argument("--sweep", nargs="+", default=[], metavar="PATTERN",
+                       help="names or shell patterns (misalignment_*)")
+    prune.add_argument("--world", nargs="+", default=[], metavar="WORLD",
+                       help="worlds as `store list` shows them: every sweep holding a record of one goes")
+    for q in (add, listing, prune):
+        q.add_argument("--store", type=Path, default=DEFAULT_ROOT, metavar="DIR",
+                       help="the store's folder (default: %(default)s)")
 
 
 def _world_check_args(sub) -> None:
@@ -112,18 +153,63 @@ def _print_rescore(args) -> None:
 
 
 def _results_command(args) -> str:
-    """The command line that regenerates the document, as the document shows it."""
+    """The command line that regenerates the document, as the document shows it: with a study,
+    the manifest says where it goes, so wherever this run wrote it the command is the same."""
     words = [*PROG.split(), "results"]
+    if args.study is not None:
+        words += ["--study", str(args.study)]
+        return shlex.join(words + (["--bootstrap", str(args.bootstrap)] if args.bootstrap is not None else []))
     for flag, dirs in (("--misalignment", args.misalignment), ("--robustness", args.robustness),
                        ("--suite", args.suite)):
         if dirs:
             words += [flag] + [str(d) for d in dirs]
     for name, *dirs in args.ablation:
         words += ["--ablation", name, *dirs]
-    if args.suite and args.baseline != DEFAULT_BASELINE:
+    if args.suite and args.baseline not in (None, DEFAULT_BASELINE):
         words += ["--baseline", args.baseline]
-    words += ["--out", str(args.out)] + (["--img-dir", str(args.img_dir)] if args.img_dir else [])
-    return shlex.join(words + (["--bootstrap", str(args.bootstrap)] if args.bootstrap != RESAMPLES else []))
+    words += ["--out", str(args.out or DEFAULT_OUT)] + (["--img-dir", str(args.img_dir)] if args.img_dir else [])
+    return shlex.join(words + (["--bootstrap", str(args.bootstrap)]
+                               if args.bootstrap not in (None, RESAMPLES) else []))
+
+
+def _write_results(args) -> Path:
+    """``results``: from a study manifest's store, or from the sweep folders given."""
+    command = _results_command(args)
+    if args.study is None:
+        return write_results(args.misalignment, args.robustness, args.out or DEFAULT_OUT, args.img_dir,
+                             command=command, resamples=RESAMPLES if args.bootstrap is None else args.bootstrap,
+                             suite=args.suite, baseline=args.baseline or DEFAULT_BASELINE,
+                             ablations=_ablations(args.ablation))
+    if args.misalignment or args.robustness or args.suite or args.ablation:
+        raise ValueError("--study names the sweeps: give no --misalignment, --robustness, --suite "
+                         "or --ablation with it")
+    study = Study.read(args.study)
+    return write_results(study.refs("misalignment"), study.refs("robustness"), args.out or study.out,
+                         args.img_dir or study.img_dir, command=command,
+                         resamples=study.bootstrap if args.bootstrap is None else args.bootstrap,
+                         suite=study.refs("suite"), baseline=args.baseline or study.baseline,
+                         ablations=study.ablation_refs())
+
+
+def _store(args) -> None:
+    store = Store(args.store)
+    if args.action == "add":
+        if args.name and len(args.sweep_dirs) > 1:
+            raise ValueError("--name names one sweep: give one SWEEP_DIR with it")
+        lines = [store.add(d, args.name, args.bootstrap, save=False) for d in args.sweep_dirs]
+        store.save()
+        print("\n".join(lines))
+    elif args.action == "list":
+        for row in store.index:
+            machines = ", ".join(sorted({str(m.get("cpu_capability") or m.get("cpu")) for m in row["machines"]}))
+            print(f"{row['name']}: {row['ok']}/{row['jobs']} ok, seeds "
+                  f"{', '.join(map(str, row['seeds'])) or 'none'}, world {', '.join(row['worlds']) or '?'}, "
+                  f"on {machines or '?'}")
+    else:
+        if not args.sweep and not args.world:
+            raise ValueError("give --sweep PATTERN... and/or --world WORLD...")
+        gone = store.prune(args.sweep, args.world)
+        print(f"pruned {len(gone)} sweep{'s' * (len(gone) != 1)}" + (f": {', '.join(gone)}" if gone else ""))
 
 
 def _ablations(given: list[list[str]]) -> dict[str, list[Path]]:
@@ -144,6 +230,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     _rescore_args(sub)
     _lineage_args(sub)
     _world_check_args(sub)
+    _glance_args(sub)
+    _store_args(sub)
     args = parser.parse_args(argv)
     try:
         if args.command == "report":
@@ -157,12 +245,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "lineage":
             for sweep in args.sweep_dirs:
                 print("\n".join(backfill(sweep, args.models)))
+        elif args.command == "store":
+            _store(args)
+        elif args.command == "glance":
+            print(glance(Study.read(args.study), args.link), end="")
         else:
-            path = write_results(args.misalignment, args.robustness, args.out, args.img_dir,
-                                 command=_results_command(args), resamples=args.bootstrap,
-                                 suite=args.suite, baseline=args.baseline,
-                                 ablations=_ablations(args.ablation))
-            print(f"wrote {path}")
+            print(f"wrote {_write_results(args)}")
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -20,7 +20,8 @@ from .claims import RULES_TEXT, Grid, Verdict, load_grid, paper_claims, sensor_c
 from .paper import range_section, table_iii_section
 from .plot import plot_grid
 from .render import format_markdown, format_noise, image_link
-from .rescore import RESAMPLES, grid_noise
+from .rescore import RESAMPLES
+from .store import grid_noise
 from .suite import DEFAULT_BASELINE, document_section, listed_issues
 from .sweep import sorted_seeds
 
@@ -51,7 +52,7 @@ def _provenance(grids: dict[str, Grid | None]) -> list[str]:
             "Each sweep was launched as below (from its multirun.yaml), in the directory shown:", ""]
     for kind, sw in sweeps:
         where = f" (cwd {sw.cwd})" if sw.cwd else ""
-        out.append(f"- {kind}, `{sw.path}`{where}:")
+        out.append(f"- {kind}, `{sw.label}`{where}:")
         out.append("")
         out.append("  ```")
         out.append(f"  {sw.command or '(unknown: no readable multirun.yaml in the sweep)'}")
@@ -158,7 +159,7 @@ def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path,
         return out + [f"No {kind} sweep was given (`--{kind}`), so this grid is not shown.", ""]
     if grid.table is None:
         return out + [f"The {kind} sweep{'s' * (len(grid.sweeps) > 1)} "
-                      f"({', '.join(f'`{s.path}`' for s in grid.sweeps)}) hold no job yet.", ""]
+                      f"({', '.join(f'`{s.label}`' for s in grid.sweeps)}) hold no job yet.", ""]
     out.append(format_markdown(grid.table, delta=True, issues=False))  # issues: their own section
     img_dir.mkdir(parents=True, exist_ok=True)
     names = {str(r.get("data")) for r in grid.rows}

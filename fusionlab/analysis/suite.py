@@ -366,9 +366,9 @@ def document_section(grid: Grid, img_dir: Path, out_dir: Path, baseline: str = D
     out = ["## Corruption suite: robustness scores", ""]
     if grid.table is None:
         return out + [f"The suite sweep{'s' * (len(grid.sweeps) > 1)} "
-                      f"({', '.join(f'`{s.path}`' for s in grid.sweeps)}) hold no job yet.", ""]
+                      f"({', '.join(f'`{s.label}`' for s in grid.sweeps)}) hold no job yet.", ""]
     out += ["Made by:", "", "```"]
-    out += [sw.command or f"(unknown: no readable multirun.yaml in {sw.path})" for sw in grid.sweeps]
+    out += [sw.command or f"(unknown: no readable multirun.yaml in {sw.label})" for sw in grid.sweeps]
     out += ["```", ""]
     suite = build_suite(grid.rows, baseline)
     if suite is None:

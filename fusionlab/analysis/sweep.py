@@ -66,19 +66,6 @@ def _read_yaml(path: Path) -> Any:
         return yaml.safe_load(f)
 
 
-def _job_overrides(job_dir: Path) -> dict[str, str]:
-    try:
-        items = _read_yaml(job_dir / ".hydra" / "overrides.yaml") or []
-    except (OSError, yaml.YAMLError):
-        return {}
-    out: dict[str, str] = {}
-    for item in items if isinstance(items, list) else []:
-        parsed = parse_override(item)
-        if parsed is not None and isinstance(parsed[1], str):
-            out[parsed[0]] = parsed[1]
-    return out
-
-
 def _multirun_hydra(sweep_dir: Path) -> dict:
     """The ``hydra`` node of the sweep's multirun.yaml ({} when there is none); ValueError if unreadable."""
     path = sweep_dir / "multirun.yaml"
@@ -263,28 +250,89 @@ def _shown_path(path: Path) -> str:
         return str(full)
 
 
-def read_job(root: Path, job_dir: Path) -> dict[str, Any]:
-    """One row: choices, status (ok / failed / missing) and error, scalar metrics, timings."""
+@dataclass
+class JobSource:
+    """What a job left that its row is made of, wherever it is kept: a job folder
+    (``job_source``) or the record store (``store``), so both give the same row."""
+
+    job: str
+    """The job's folder below its sweep (``0_corruption=none,...``)."""
+    job_dir: str
+    """Where it is shown as being (a folder, or ``<sweep>/<job>`` in the store)."""
+    overrides: list[str] | None
+    """``.hydra/overrides.yaml`` as written; None without one."""
+    asked: dict[str, Any]
+    """What it was asked to run (``_asked_choices``), for a record that lacks a choice."""
+    record: dict | None = None
+    """The parsed metrics.json; None without one."""
+    error: str | None = None
+    """Why metrics.json is not a record (then ``record`` is None)."""
+    mtime: float | None = None
+    """metrics.json's mtime, the finish time of a record from before it recorded one."""
+
+
+def job_source(root: Path, job_dir: Path) -> JobSource:
+    """The materials of one job folder."""
     rel = job_dir.relative_to(root).as_posix() if job_dir != root else "."
-    overrides = _job_overrides(job_dir)
+    overrides_path = job_dir / ".hydra" / "overrides.yaml"
+    overrides: list[str] | None = None
+    if overrides_path.is_file():
+        try:
+            items = _read_yaml(overrides_path) or []
+        except (OSError, yaml.YAMLError):
+            items = []
+        overrides = [str(i) for i in items] if isinstance(items, list) else []
+    src = JobSource(rel, _shown_path(job_dir), overrides, _asked_choices(job_dir, _parse_overrides(overrides)))
+    path = job_dir / FILENAME
+    if not path.is_file():
+        return src
+    try:
+        JobRecord.read(job_dir)  # its own words for what is wrong
+        src.record = json.loads(path.read_text())
+    except RecordError as exc:
+        src.error = str(exc)
+    if not finite(((src.record or {}).get("timing") or {}).get("finished_at")):
+        src.mtime = path.stat().st_mtime  # a checkout resets it: only for records without the time
+    return src
+
+
+def _parse_overrides(items: list[str] | None) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in items or []:
+        parsed = parse_override(item)
+        if parsed is not None and isinstance(parsed[1], str):
+            out[parsed[0]] = parsed[1]
+    return out
+
+
+def job_row(src: JobSource) -> dict[str, Any]:
+    """One row: choices, status (ok / failed / missing) and error, scalar metrics, timings."""
+    overrides = _parse_overrides(src.overrides)
     row: dict[str, Any] = {
-        "job": rel, "job_dir": _shown_path(job_dir), "status": "missing", "error": "",
+        "job": src.job, "job_dir": src.job_dir, "status": "missing", "error": "",
         "overrides": " ".join(f"{k}={v}" for k, v in overrides.items()),
-        "_overrides": overrides, "_has_overrides": (job_dir / ".hydra" / "overrides.yaml").is_file(),
-        "_config": {},
+        "_overrides": overrides, "_has_overrides": src.overrides is not None,
+        "_config": {}, "_mtime": src.mtime,
     }
-    asked = _asked_choices(job_dir, overrides)
-    if not (job_dir / FILENAME).is_file():
+    asked = dict(src.asked)
+    if src.record is None and src.error is None:
         row["error"] = "no metrics.json (job did not finish)"
         row.update(asked)
         return row
     try:
-        rec = JobRecord.read(job_dir)
+        if src.record is None:
+            raise RecordError(src.error)
+        rec = JobRecord.from_json(src.record)
     except RecordError as exc:
         row.update(asked, status="failed", error=f"unreadable metrics.json: {exc}")
         return row
     _record_row(rec, row, asked)
     return row
+
+
+def read_job(root: Path, job_dir: Path) -> dict[str, Any]:
+    """One job folder's row (``job_row``)."""
+    return job_row(job_source(root, job_dir))
 
 
 def _fill_unanimous(rows: list[dict[str, Any]]) -> None:
@@ -348,7 +396,12 @@ def collect(sweep_dir: str | Path) -> list[dict[str, Any]]:
     root = Path(sweep_dir)
     if not root.is_dir():
         raise FileNotFoundError(f"sweep directory not found: {root}")
-    rows = [read_job(root, d) for d in find_job_dirs(root)]
+    return collect_sources([job_source(root, d) for d in find_job_dirs(root)])
+
+
+def collect_sources(sources: Iterable[JobSource]) -> list[dict[str, Any]]:
+    """The rows of one sweep's jobs, in job order, their methods named (``collect``)."""
+    rows = [job_row(src) for src in sources]
     rows.sort(key=lambda r: _job_sort_key(r["job"]))
     _fill_from_method(rows)
     _fill_unanimous(rows)
@@ -379,9 +432,15 @@ def describe(row: dict[str, Any]) -> str:
 def expected_cells(sweep_dir: str | Path, rows: list[dict[str, Any]]) -> set[tuple[Method, str]]:
     """(method, corruption) cells the sweep's multirun.yaml asked for; empty when unknown."""
     try:
-        swept = swept_values(_multirun_hydra(Path(sweep_dir)))
+        hydra = _multirun_hydra(Path(sweep_dir))
     except ValueError:
         return set()
+    return cells_asked(hydra, rows)
+
+
+def cells_asked(hydra: dict, rows: list[dict[str, Any]]) -> set[tuple[Method, str]]:
+    """``expected_cells`` from the ``hydra`` node of a multirun.yaml."""
+    swept = swept_values(hydra)
     axes = {k: v for k, v in swept.items() if k in AXES}
     if not axes.keys() & {"method", "fusion", "corruption"}:
         return set()
@@ -420,7 +479,11 @@ def sweep_command(sweep_dir: str | Path) -> tuple[str | None, str | None, dict[s
     ``hydra.mode=MULTIRUN`` is what ``-m`` sets, so it is not repeated. Without multirun.yaml the
     command is None: the jobs' own overrides hold the swept values, not the command that asked.
     """
-    hydra = _multirun_hydra(Path(sweep_dir))
+    return command_of(_multirun_hydra(Path(sweep_dir)))
+
+
+def command_of(hydra: dict) -> tuple[str | None, str | None, dict[str, str]]:
+    """``sweep_command`` from the ``hydra`` node of a multirun.yaml ({}: none)."""
     if not hydra:
         return None, None, {}
     overrides = hydra.get("overrides") or {}
@@ -436,17 +499,29 @@ def sweep_command(sweep_dir: str | Path) -> tuple[str | None, str | None, dict[s
     return command, (str(cwd) if cwd else None), raw
 
 
-def _jobs_asked(sweep_dir: Path) -> int | None:
-    """How many jobs multirun.yaml's sweep launches: the product of its swept value lists, as
+def jobs_asked(hydra: dict) -> int | None:
+    """How many jobs a multirun.yaml's sweep launches: the product of its swept value lists, as
     Hydra's basic sweeper expands them (a suite's three severities of ``none`` are three jobs,
-    one cell); None without a readable multirun.yaml."""
-    try:
-        hydra = _multirun_hydra(sweep_dir)
-    except ValueError:
-        return None
+    one cell); None without one."""
     if not hydra:
         return None
     return math.prod(len(v) for v in swept_values(hydra).values() if isinstance(v, list))
+
+
+def sweep_hydra(hydra: dict) -> dict:
+    """What the analysis reads of a multirun.yaml's ``hydra`` node: the sweeper's params, the
+    overrides and the cwd (the rest is Hydra's own defaults)."""
+    if not hydra:
+        return {}
+    overrides = hydra.get("overrides") or {}
+    out: dict[str, Any] = {
+        "sweeper": {"params": dict((hydra.get("sweeper") or {}).get("params") or {})},
+        "overrides": {k: list(overrides.get(k) or []) for k in ("task", "hydra")},
+    }
+    cwd = (hydra.get("runtime") or {}).get("cwd")
+    if cwd:
+        out["runtime"] = {"cwd": cwd}
+    return out
 
 
 def sorted_seeds(values: Iterable[Any]) -> list[Any]:
@@ -497,30 +572,61 @@ def _finished_at(row: dict[str, Any]) -> float | None:
     """When a job wrote metrics.json: its recorded finish time, else (older records) the mtime."""
     if finite(row.get("finished_at")):
         return float(row["finished_at"])
-    path = Path(row["job_dir"]) / FILENAME
+    return row.get("_mtime")
+
+
+def multirun_mtime(sweep_dir: Path) -> float | None:
+    path = Path(sweep_dir) / "multirun.yaml"
     return path.stat().st_mtime if path.is_file() else None
 
 
 def load_sweep(sweep_dir: str | Path, label: str | None = None) -> Sweep:
-    """Collect one sweep and its provenance; job names get ``label/`` prefixed."""
+    """Collect one sweep folder and its provenance; job names get ``label/`` prefixed."""
     root = Path(sweep_dir)
     rows = collect(root)
-    label = label or root.name
-    cells = expected_cells(root, rows)
+    return build_sweep(root, label or root.name, _multirun_hydra(root), rows, multirun_mtime(root))
+
+
+def build_sweep(path: Path, label: str, hydra: dict, rows: list[dict[str, Any]],
+                started_fallback: float | None = None) -> Sweep:
+    """A ``Sweep`` from its rows (``collect_sources``) and its multirun.yaml's ``hydra`` node;
+    ``started_fallback`` (multirun.yaml's mtime) stands in for a start no record names."""
+    cells = cells_asked(hydra, rows)
     for r in rows:
         r["job"] = f"{label}/{r['job']}"
-    command, cwd, params = sweep_command(root)
+    command, cwd, params = command_of(hydra)
     done = [t for r in rows if (t := _finished_at(r)) is not None]
     starts = [float(r["started_at"]) for r in rows if finite(r.get("started_at"))]
-    if starts:
-        start = min(starts)
-    else:  # records written before metrics.json had timestamps
-        start = (root / "multirun.yaml").stat().st_mtime if (root / "multirun.yaml").is_file() else None
-    return Sweep(root, label, command, cwd, params, rows, start, min(done) if done else None,
-                 max(done) if done else None, cells, _jobs_asked(root))
+    start = min(starts) if starts else started_fallback  # records from before timestamps
+    return Sweep(path, label, command, cwd, params, rows, start, min(done) if done else None,
+                 max(done) if done else None, cells, jobs_asked(hydra))
 
 
-def load_sweeps(sweep_dirs: Sequence[str | Path]) -> list[Sweep]:
-    """Several sweeps, labelled by folder name (the whole path where two names clash)."""
-    names = [Path(d).name for d in sweep_dirs]
-    return [load_sweep(d, Path(d).name if names.count(Path(d).name) == 1 else str(d)) for d in sweep_dirs]
+class SweepRef:
+    """A sweep to load by name (the record store's, or a folder under another label); each
+    ``load`` gives fresh rows, since pooling tags them."""
+
+    label: str
+
+    def load(self) -> Sweep:
+        raise NotImplementedError
+
+
+@dataclass
+class FolderSweep(SweepRef):
+    """A sweep folder shown under ``label`` (the name the store gives it)."""
+
+    path: Path
+    label: str
+
+    def load(self) -> Sweep:
+        return load_sweep(self.path, self.label)
+
+
+def load_sweeps(sweep_dirs: Sequence[str | Path | SweepRef]) -> list[Sweep]:
+    """Several sweeps: folders labelled by folder name (the whole path where two names clash),
+    ``SweepRef``s by their own label."""
+    names = [Path(d).name for d in sweep_dirs if not isinstance(d, SweepRef)]
+    return [d.load() if isinstance(d, SweepRef)
+            else load_sweep(d, Path(d).name if names.count(Path(d).name) == 1 else str(d))
+            for d in sweep_dirs]

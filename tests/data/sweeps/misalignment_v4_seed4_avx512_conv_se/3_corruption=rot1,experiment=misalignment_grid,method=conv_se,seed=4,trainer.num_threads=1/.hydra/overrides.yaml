@@ -1,0 +1,5 @@
+- method=conv_se
+- corruption=rot1
+- experiment=misalignment_grid
+- seed=4
+- trainer.num_threads=1
