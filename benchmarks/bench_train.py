@@ -13,6 +13,7 @@ against eager fp32 of the same run, the achieved GFLOP/s and its ratio to the ma
 precision, the time spent waiting for data, and for compiled modes the compile time (spent in the
 warm-up steps, outside the measurement). ``--profile`` adds, per fusion step and mode, where the
 step's time goes (torch.profiler, operators by self CPU time). ``--bf16`` is ``--modes eager,bf16``.
+Each fusion step and mode is one row of benchmarks/results/bench_train.csv (``--no-record``: print only).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import time
 
 import torch
 from hydra import compose, initialize_config_dir
+from record import record, strip_record_flag
 from torch.profiler import ProfilerActivity, profile
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -118,7 +120,7 @@ def main() -> None:
     ap.add_argument("--bf16", action="store_true", help="the same as --modes eager,bf16")
     ap.add_argument("--profile", action="store_true", help="print where each step's time goes")
     ap.add_argument("overrides", nargs="*")
-    args = ap.parse_args()
+    args = ap.parse_args(strip_record_flag())
     modes = ["eager", "bf16"] if args.bf16 else list(dict.fromkeys(
         m.strip() for m in args.modes.split(",") if m.strip()))
     unknown = [m for m in modes if m not in MODES]
@@ -148,6 +150,12 @@ def main() -> None:
             print(f"{fusion:<12} {mode:<13} {r['samples_s']:9.2f} {speed} {r['gflop_step']:10.2f} "
                   f"{r['gflops']:8.1f} {r['gflops'] / own:6.2f} {r['data_wait']:8.1%} {r['compile_s']:9.1f}",
                   flush=True)
+            record("bench_train", {
+                "backbone": cfg.backbone.name, "batch": int(cfg.schedule.batch_size), "steps": args.steps,
+                "fusion": fusion, "mode": mode, "samples_s": r["samples_s"],
+                "vs_eager": r["samples_s"] / base if base else "", "gflop_step": r["gflop_step"],
+                "gflops": r["gflops"], "ratio": r["gflops"] / own, "data_wait": r["data_wait"],
+                "compile_s": r["compile_s"], "matmul_fp32": ref["fp32"], "matmul_bf16": ref["bf16"]})
             if r["profile"]:
                 print(r["profile"])
 

@@ -102,12 +102,12 @@ def strip_record_flag(argv: list[str] | None = None) -> list[str]:
 
 
 def render(results: Path = RESULTS) -> str:
-    """docs/benchmarks.md: the introduction, then one table per CSV file, rows in file order."""
+    """docs/benchmarks.md: the introduction, then one table per CSV file (any script may write
+    one), rows in file order."""
     out = [INTRO.rstrip(), ""]
     for path in sorted(results.glob("*.csv")):
         fields, rows = _read(path)
-        out += [f"## `{path.stem}.py`", "",
-                f"From `benchmarks/results/{path.name}`.", ""]
+        out += [f"## `benchmarks/results/{path.name}`", ""]
         shown = fields
         out.append("| " + " | ".join(shown) + " |")
         out.append("|" + "|".join("---" for _ in shown) + "|")

@@ -213,7 +213,7 @@ def test_a_benchmark_run_appends_one_row_with_its_machine(tmp_path):
     assert [r["a"] for r in rows] == ["1.235", "2"] and [r["b"] for r in rows] == ["", "5"]
     assert rows[0]["command"] == "python benchmarks/bench_x.py --n 3"
     assert rows[0]["cpu"] and rows[0]["commit"] and rows[0]["date"]
-    assert "## `bench_x.py`" in record.render(tmp_path)
+    assert "## `benchmarks/results/bench_x.csv`" in record.render(tmp_path)
 
 
 # ---------------------------------------------------------------------------------------------
