@@ -426,3 +426,77 @@ def test_a_full_disk_while_samples_are_written_names_the_folder(tmp_path, monkey
     assert f"sample cache: cannot write a sample to {folder}" in rec["error"] and "\n" not in rec["error"]
     assert not list(folder.glob("*.tmp")) and not list(folder.glob("*.npz"))
     assert "ZipFile" not in capfd.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------
+# fixed data on disk is read again; a broken table is named
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """Five synthetic samples in the nuScenes and KITTI layouts."""
+    from fusionlab.data.synthetic import SyntheticReader
+    from fusionlab.export import export_kitti, export_nuscenes
+    from fusionlab.utils import split_keys
+
+    synth = SyntheticReader(splits={"train": 3, "val": 2}, num_cameras=6, image_hw=[32, 88],
+                            azimuth_res_deg=2.0)
+    base = tmp_path_factory.mktemp("exported")
+    splits = split_keys(synth, None)
+    nus = export_nuscenes(synth, splits, base / "nuscenes", progress=False)
+    export_kitti(synth, splits, base / "kitti", progress=False)
+    return {"base": base, "splits": splits, "cameras": nus["cameras"]}
+
+
+def _nus(root: Path, **kw):
+    from fusionlab.data.nuscenes import NuScenesReader
+
+    return NuScenesReader(root, version="v1.0-mini", progress=False,
+                          classes=["car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier"], **kw)
+
+
+def test_a_restored_nuscenes_lidar_file_is_read_again(exported, tmp_path):
+    root = Path(shutil.copytree(exported["base"] / "nuscenes", tmp_path / "nus"))
+    bad = exported["splits"]["train"][1]
+    sd = json.loads((root / "v1.0-mini" / "sample_data.json").read_text())
+    rec = next(x for x in sd if x["sample_token"] == bad and x["is_key_frame"] and x["filename"].endswith(".bin"))
+    path = root / rec["filename"]
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2 + 7])
+    index = tmp_path / "index"
+    with pytest.warns(UserWarning, match=f"{len(data) // 2 + 7} bytes"):
+        assert bad not in _nus(root, cameras=exported["cameras"], index_dir=index).keys("train")
+    damaged = _nus(root, cameras=exported["cameras"], index_dir=index).fingerprint()
+    path.write_bytes(data[: len(data) // 2 + 3])  # damaged otherwise: the refusal quotes it as it is now
+    with pytest.warns(UserWarning, match=f"{len(data) // 2 + 3} bytes"):
+        _nus(root, cameras=exported["cameras"], index_dir=index).keys("train")
+    path.write_bytes(data)  # restored: the stored index (same tables) no longer skips it
+    restored = _nus(root, cameras=exported["cameras"], index_dir=index)
+    assert bad in restored.keys("train") and restored.fingerprint() != damaged
+    assert len(list(index.glob("*.npz"))) == 1  # the same index, checked again
+
+
+def test_a_kitti_label_edited_in_place_is_read_again(exported, tmp_path):
+    from fusionlab.data.cache import SampleCache
+    from fusionlab.data.kitti import KittiReader
+
+    root = Path(shutil.copytree(exported["base"] / "kitti", tmp_path / "kitti"))
+    key = next(k for k in KittiReader(root).keys("train")
+               if len(KittiReader(root).load(k).boxes) > 0)
+    before = SampleCache(KittiReader(root), tmp_path / "cache").get(key)
+    assert len(before.boxes) > 0
+    label = root / "training" / "label_2" / f"{key}.txt"
+    mtime = (label.parent.stat().st_atime_ns, label.parent.stat().st_mtime_ns)
+    label.write_text("")  # fixed in place: no boxes (the folder's mtime does not move)
+    os.utime(label.parent, ns=mtime)
+    after = SampleCache(KittiReader(root), tmp_path / "cache").get(key)
+    assert len(after.boxes) == 0
+
+
+def test_a_truncated_nuscenes_table_is_named(exported, tmp_path):
+    root = Path(shutil.copytree(exported["base"] / "nuscenes", tmp_path / "nus"))
+    table = root / "v1.0-mini" / "sample_annotation.json"
+    text = table.read_text()
+    table.write_text(text[: len(text) // 2])
+    with pytest.raises(ValueError, match=r"sample_annotation\.json is not valid JSON"):
+        _nus(root, cameras=exported["cameras"]).keys("train")

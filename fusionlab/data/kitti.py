@@ -46,6 +46,7 @@ from .realdata import (
     apply_bad_policy,
     check_lidar_bin,
     check_policy,
+    files_digest,
     load_rgb,
     pad_or_crop,
     points_in_boxes,
@@ -131,16 +132,36 @@ class KittiReader:
                       K=K[None], lidar2cam=lidar2cam[None], boxes=boxes)
 
     def fingerprint(self) -> str:
+        """The config, the split files and the size and mtime of every frame file the splits list
+        (scan, image, calibration, labels): a file edited in place is read again, which a folder's
+        mtime does not show. One stat per file."""
         sets = [self.root / p for p in self.split_files.values()]
-        dirs = [self.root / s / f for s in ("training", "testing")
-                for f in ("velodyne", "image_2", "calib", "label_2")]
         return short_hash({
             "reader": "kitti", "format": READER_FORMAT_VERSION, "root": str(self.root),
             "splits": self.split_files, "classes": self.classes,
             "image_size": self.image_size, "image_scale": self.image_scale,
             "num_rings": self.num_rings, "ring_from": self.ring_from,
-            "files": stat_signature(sets + dirs),
+            "files": stat_signature(sets), "frames": files_digest(self._frame_files()),
         })
+
+    def _frame_files(self) -> list[Path]:
+        """Every file ``load`` reads for the frames of the configured split files."""
+        out = []
+        for split, rel in sorted(self.split_files.items()):
+            path = self.root / rel
+            if not path.is_file():
+                continue  # keys() refuses it, naming the file
+            sub = "testing" if split == "test" else "training"
+            d = self.root / sub
+            for line in path.read_text().splitlines():
+                fid = line.strip()
+                if not fid.isdigit():
+                    continue
+                fid = f"{int(fid):06d}"
+                out += [d / "velodyne" / f"{fid}.bin", d / "image_2" / f"{fid}.png", d / "calib" / f"{fid}.txt"]
+                if sub == "training":
+                    out.append(d / "label_2" / f"{fid}.txt")
+        return out
 
     def describe(self) -> dict:
         """What the fingerprint stands for (written next to the sample cache)."""

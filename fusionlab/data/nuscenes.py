@@ -15,6 +15,7 @@ removal reads the true elevations; ``sensor2key`` = key<-global @ ego_pose(sweep
 
 from __future__ import annotations
 
+import json
 import os
 import warnings
 from pathlib import Path
@@ -28,6 +29,7 @@ from .realdata import (
     apply_bad_policy,
     check_lidar_bin,
     check_policy,
+    files_digest,
     inv_rigid,
     load_rgb,
     pose,
@@ -168,17 +170,27 @@ class NuScenesReader:
         prev = rec.get("prev") or None
         return None if prev is None or prev in index["bad"] or prev not in index["samples"] else prev
 
+    def _tables_key(self) -> str:
+        """The config and the JSON tables' size and mtime: what the index is built from (its
+        file's name; the LiDAR checks it holds are redone on loading it)."""
+        vdir = self.root / self.version
+        return short_hash({
+            "reader": "nuscenes", "format": READER_FORMAT_VERSION, "root": str(self.root),
+            "version": self.version, "num_sweeps": self.num_sweeps, "cameras": self.cameras,
+            "classes": self.classes, "image_scale": self.image_scale,
+            "splits": self.split_names,
+            "tables": stat_signature([vdir / f"{t}.json" for t in TABLES]
+                                     + [vdir / "splits.json"]),
+        })
+
     def fingerprint(self) -> str:
+        """The tables' key and the size and mtime of every LiDAR and camera file the index lists,
+        so a file fixed or restored in place is read again (one stat per file)."""
         if self._fingerprint is None:
-            vdir = self.root / self.version
-            self._fingerprint = short_hash({
-                "reader": "nuscenes", "format": READER_FORMAT_VERSION, "root": str(self.root),
-                "version": self.version, "num_sweeps": self.num_sweeps, "cameras": self.cameras,
-                "classes": self.classes, "image_scale": self.image_scale,
-                "splits": self.split_names,
-                "tables": stat_signature([vdir / f"{t}.json" for t in TABLES]
-                                         + [vdir / "splits.json"]),
-            })
+            index = self._get_index()
+            files = [self.root / f["path"] for rec in index["samples"].values()
+                     for f in (*rec["sweeps"], *rec["cams"])]
+            self._fingerprint = short_hash({"tables": self._tables_key(), "files": files_digest(files)})
         return self._fingerprint
 
     def describe(self) -> dict:
@@ -210,7 +222,7 @@ class NuScenesReader:
     def _index_path(self) -> Path | None:
         if self.index_dir is None:
             return None
-        return self.index_dir / f"nuscenes-{self.version}-{self.fingerprint()}-i{INDEX_VERSION}.npz"
+        return self.index_dir / f"nuscenes-{self.version}-{self._tables_key()}-i{INDEX_VERSION}.npz"
 
     def _get_index(self) -> dict:
         if self._index is not None:
@@ -220,6 +232,7 @@ class NuScenesReader:
             try:
                 with np.load(path, allow_pickle=False) as f:
                     self._index = _index_from_arrays(f)
+                self._recheck_bad(self._index)
                 return self._index
             except Exception as err:  # noqa: BLE001 - any unreadable index is rebuilt
                 warnings.warn(f"nuScenes index: unreadable file {path} ({type(err).__name__}: {err}); "
@@ -232,6 +245,35 @@ class NuScenesReader:
             os.replace(tmp, path)
         return self._index
 
+    def _recheck_bad(self, index: dict) -> None:
+        """The samples a stored index holds as bad, checked again: a LiDAR file restored since is
+        read, and a refusal quotes the file as it is now (the tables did not change, the files may)."""
+        for tok in list(index["bad"]):
+            reasons = [check_lidar_bin(self.root / s["path"], 5) for s in index["samples"][tok]["sweeps"]]
+            why = next((r for r in reasons if r), None)
+            if why is None:
+                del index["bad"][tok]
+            else:
+                index["bad"][tok] = why
+
+    def _load_json(self, path: Path):
+        """A table the reader parses itself, refused naming the file when it is not JSON."""
+        try:
+            with open(path) as f:
+                return json.load(f)
+        except ValueError as err:
+            raise ValueError(f"nuScenes table {path} is not valid JSON (truncated or damaged?): {err}") from None
+
+    def _broken_table(self, err: ValueError) -> ValueError:
+        """The devkit refused a table without naming it: find the one that does not parse."""
+        vdir = self.root / self.version
+        for t in TABLES:
+            try:
+                self._load_json(vdir / f"{t}.json")
+            except ValueError as named:
+                return named
+        return err
+
     def devkit(self):
         """The devkit's ``NuScenes`` object (loaded on first use; JSON parsing happens here)."""
         if self._nusc is None:
@@ -241,18 +283,18 @@ class NuScenesReader:
             from nuscenes import NuScenes
 
             vdir = self.root / self.version
-            import json
-
-            with open(vdir / "map.json") as f:
-                for rec in json.load(f):
-                    require_path(self.root / rec["filename"],
-                                 f"nuScenes map mask listed in {vdir / 'map.json'}")
-            if self.verbose:
-                self._nusc = NuScenes(version=self.version, dataroot=str(self.root), verbose=True)
-            else:
-                with redirect_stdout(io.StringIO()):
-                    self._nusc = NuScenes(version=self.version, dataroot=str(self.root),
-                                          verbose=False)
+            for rec in self._load_json(vdir / "map.json"):
+                require_path(self.root / rec["filename"],
+                             f"nuScenes map mask listed in {vdir / 'map.json'}")
+            try:
+                if self.verbose:
+                    self._nusc = NuScenes(version=self.version, dataroot=str(self.root), verbose=True)
+                else:
+                    with redirect_stdout(io.StringIO()):
+                        self._nusc = NuScenes(version=self.version, dataroot=str(self.root),
+                                              verbose=False)
+            except json.JSONDecodeError as err:  # names no file
+                raise self._broken_table(err) from None
         return self._nusc
 
     def _build_index(self) -> dict:

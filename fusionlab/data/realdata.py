@@ -239,6 +239,19 @@ def stat_signature(paths: list[str | os.PathLike]) -> list:
     return sig
 
 
+def files_digest(paths) -> str:
+    """SHA-256 over (path, size, mtime_ns) of every file a reader reads, so a file fixed or
+    restored in place changes its fingerprint; one stat per file, nothing read."""
+    h = hashlib.sha256()
+    for p in paths:
+        try:
+            st = os.stat(p)
+            h.update(f"{p}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+        except FileNotFoundError:
+            h.update(f"{p}\0-\n".encode())
+    return h.hexdigest()[:16]
+
+
 def short_hash(obj) -> str:
     """16 hex digits of the SHA-256 of a JSON-serialisable object."""
     blob = json.dumps(obj, sort_keys=True, default=str).encode()
