@@ -14,6 +14,7 @@ usual one (built once). Per model and mode it prints the whole ``train_s`` of ``
 part that was compiling (``compile_s``), where the fit loop's time went (training steps, waiting
 for batches, validation forward passes, the evaluator, the rest), and the speed-up of the total
 against eager fp32 measured in the same run. Modes run one after the other in one process.
+Each model and mode is one row of benchmarks/results/bench_fit.csv (``--no-record``: print only).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from pathlib import Path
 
 import lightning.pytorch as pl
 from hydra import compose, initialize_config_dir
+from record import record, strip_record_flag
 
 from fusionlab import experiment
 from fusionlab.cli import CONFIG_DIR
@@ -131,7 +133,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None, help="trainer.num_threads")
     ap.add_argument("--repeat", type=int, default=1, help="run the modes in turn this many times")
     ap.add_argument("overrides", nargs="*")
-    args = ap.parse_args()
+    args = ap.parse_args(strip_record_flag())
     modes = list(dict.fromkeys(m.strip() for m in args.modes.split(",") if m.strip()))
     unknown = [m for m in modes if m not in MODES]
     if unknown:
@@ -162,6 +164,12 @@ def main() -> None:
             cpu = f"{base['cpu_s'] / r['cpu_s']:11.2f}x" if base else "           -"
             print(f"{fusion:<12} {mode:<13} {r['train_s']:8.1f} {r['cpu_s']:7.1f} {r['compile_s']:9.1f} {r['step']:7.1f} "
                   f"{r['data']:6.1f} {r['val']:6.1f} {r['evaluator']:9.1f} {r['rest']:6.1f} {speed} {net} {cpu}")
+            record("bench_fit", {
+                "train_samples": args.train, "val_samples": args.val, "epochs": args.epochs,
+                "run": rep + 1, "fusion": fusion, "mode": mode,
+                **{k if k.endswith("_s") else f"{k}_s": r[k] for k in (
+                    "train_s", "cpu_s", "compile_s", "step", "data", "val", "evaluator", "rest")},
+                "vs_eager": base["train_s"] / r["train_s"] if base else ""})
     for rep in range(args.repeat):
         totals = {m: sum(r["train_s"] for r in results[(rep, m)].values()) for m in modes}
         if "eager" in totals:

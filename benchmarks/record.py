@@ -80,7 +80,9 @@ def record(name: str, figures: Mapping[str, object], argv: list[str] | None = No
     from fusionlab.utils import git_commit
 
     command = " ".join(["python", f"benchmarks/{name}.py", *[a for a in argv if a != "--no-record"]])
-    row = {"date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d"), "commit": git_commit()[:12],
+    commit = git_commit()
+    commit = commit[:12] + ("-dirty" if commit.endswith("-dirty") else "")
+    row = {"date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d"), "commit": commit,
            **machine(), "command": command}
     row.update({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in figures.items()})
     path = results / f"{name}.csv"
