@@ -29,10 +29,12 @@ lint: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m fusionlab fusion=ours corruption=rot3
 
+# each script appends its row to benchmarks/results/; docs/benchmarks.md is rendered from them
 bench: $(STAMP)
 	$(PY) benchmarks/bench_data.py
 	$(PY) benchmarks/bench_eval.py
 	$(PY) benchmarks/bench_train.py
+	$(PY) benchmarks/record.py
 
 clean:
 	rm -rf outputs/runs outputs/sweeps
