@@ -18,7 +18,6 @@ import math
 from collections.abc import Mapping, Sequence
 
 import torch
-import torch.nn.functional as F
 
 MIN_POINTS = 3  # keyframe points a box needs for a vote; fewer keep the head's velocity
 PLATEAU = 0.95  # share of the best vote that counts as the same peak
@@ -94,108 +93,174 @@ class PointVelocity:
         return out
 
     # ---------------------------------------------------------------- the vote
-    def vote(self, points, center, size, yaw, limits, chunk: int = 16):
-        """(K, 2) velocities in the keyframe frame and (K,) whether each box had a vote (boxes in
-        chunks, which bounds the vote's memory). The points are split by sweep once here."""
+    def vote(self, points, center, size, yaw, limits, chunk: int = 64):
+        """(K, 2) velocities in the keyframe frame and (K,) whether each box had a vote.
+
+        Every box's points are selected at once per sweep, and the boxes of one speed range vote
+        at once over all sweeps, ``chunk`` at a time (which bounds the vote's memory). The
+        results do not depend on the chunks: each point's draw key comes from one generator per
+        sample, and a box's votes from its own points.
+        """
         vel, ok = torch.zeros(len(center), 2), torch.zeros(len(center), dtype=torch.bool)
         dt = points[:, 4]
         key_dt = dt.min()
         keyframe = points[dt <= key_dt + 1e-4]
-        earlier = [
-            (lag - float(key_dt), points[dt == lag])
-            for lag in torch.unique(dt[dt > key_dt + 1e-4]).tolist()
-        ]
+        lags = _distinct(dt[dt > key_dt + 1e-4])
+        earlier = [(lag - float(key_dt), points[dt == lag]) for lag in lags]
         if not earlier:  # a keyframe alone shows no motion
             return vel, ok
-        for lim in torch.unique(limits, dim=0):  # one grid per speed range: walkers' is small
-            group = torch.nonzero((limits == lim).all(1)).squeeze(1)
-            # neighbours in x share a chunk, so its points fall in a narrow strip (``_select``)
-            group = group[torch.argsort(center[group, 0], stable=True)]
-            for part in group.split(chunk):
-                vel[part], ok[part] = self._vote(
-                    keyframe, earlier, center[part], size[part], yaw[part], lim
-                )
-        return vel, ok
-
-    def _vote(self, keyframe, earlier, center, size, yaw, limit):
-        """``vote`` for boxes sharing one speed range ``limit`` (along, across); ``earlier`` holds
-        (lag in s, points) per earlier sweep."""
+        # the draw keys: the keyframe's, then each earlier sweep's, from one seeded generator
         gen = torch.Generator().manual_seed(0)
+        keys = [torch.rand(len(pts), generator=gen) for pts in (keyframe, *(p for _, p in earlier))]
         half = size[:, :2] / 2 + self.margin
         bottom = center[:, 2] - size[:, 2] / 2 + self.min_height
-        new, new_ok = self._select(keyframe, center, yaw, half, bottom, self.max_points, gen)
-        a, c = (int(math.ceil(float(v) / self.step - 1e-6)) for v in limit)  # bins each side of 0
-        score = torch.zeros(len(center), 2 * a + 1, 2 * c + 1)
-        for lag, pts in earlier:
-            reach = half + limit * lag
-            old, old_ok = self._select(pts, center, yaw, reach, bottom, 4 * self.max_points, gen)
-            score += self._sweep_votes(new, new_ok, old, old_ok, lag, a, c)
-        ia, ic, peak = self._peak(score, min(lag for lag, _ in earlier))
-        along = (ia - a) * self.step
-        across = (ic - c) * self.step
-        cy, sy = torch.cos(yaw), torch.sin(yaw)
-        vel = torch.stack([along * cy - across * sy, along * sy + across * cy], 1)
-        ok = (new_ok.sum(1) >= MIN_POINTS) & (peak > 0)
+        new, new_ok = self._select(keyframe, keys[0], center, yaw, half, bottom, self.max_points)
+        olds = [
+            self._select(pts, key, center, yaw, half + limits * lag, bottom, 4 * self.max_points)
+            for (lag, pts), key in zip(earlier, keys[1:])
+        ]
+        # bins each side of 0, along and across, per box
+        bins = torch.tensor([[int(math.ceil(v / self.step - 1e-6)) for v in row]
+                             for row in limits.tolist()])
+        shortest = min(lag for lag, _ in earlier)
+        # boxes of one speed range together (one grid: walkers' is small), ``chunk`` at a time
+        parts = [p for g in torch.unique(bins, dim=0) for p in
+                 torch.nonzero((bins == g).all(1)).squeeze(1).split(chunk)]
+        for part in parts:
+            a, c = bins[part, 0], bins[part, 1]
+            na, nc = 2 * int(a.max()) + 1, 2 * int(c.max()) + 1
+            # a box's selected points fill its row from the start: the columns past the
+            # fullest row hold none
+            m = max(1, int(new_ok[part].sum(1).max()))
+            hits = []
+            for (lag, _), (old, old_ok) in zip(earlier, olds):
+                w = max(1, int(old_ok[part].sum(1).max()))
+                hits.append(self._hits(new[part, :m], new_ok[part, :m], old[part, :w],
+                                       old_ok[part, :w], lag, a, c))
+            score = self._count_marks(hits, len(part), m, na, nc)
+            score *= (torch.arange(na)[:, None] < (2 * a + 1)[:, None, None]) \
+                & (torch.arange(nc) < (2 * c + 1)[:, None, None])  # the box's own grid only
+            ia, ic, peak = self._peak(score, shortest)
+            along = (ia - a) * self.step
+            across = (ic - c) * self.step
+            cy, sy = torch.cos(yaw[part]), torch.sin(yaw[part])
+            vel[part] = torch.stack([along * cy - across * sy, along * sy + across * cy], 1)
+            ok[part] = (new_ok[part].sum(1) >= MIN_POINTS) & (peak > 0)
         return vel, ok
 
     @staticmethod
-    def _select(pts, center, yaw, half, bottom, count, gen):
+    def _select(pts, keys, center, yaw, half, bottom, count):
         """Up to ``count`` points per box within ``half`` (K, 2) of its centre along/across its
-        heading and above ``bottom``, in the box frame: (K, count, 3) and their validity. Each
-        point's draw key comes from ``gen`` over all of ``pts``, so which points a box keeps does
-        not depend on the other boxes of its chunk."""
+        heading and above ``bottom``, in the box frame: (K, count, 3) and their validity; a box
+        keeps its points of highest ``keys``, first in its row (the invalid ones after them).
+
+        Only the points near a box are tested, as (box, point) pairs: the points sorted once by
+        1 m column in x, then by y, each box reads the runs of its columns that fall within its
+        axis-aligned extent, so the cost follows the points near the boxes, not boxes x points."""
         k = len(center)
-        keys = torch.rand(len(pts), generator=gen)
-        # only the points in the chunk's bounding square can lie in one of its boxes
-        radius = half.norm(dim=1)
-        lo = (center[:, :2] - radius[:, None]).amin(0)
-        hi = (center[:, :2] + radius[:, None]).amax(0)
-        near = ((pts[:, :2] >= lo) & (pts[:, :2] <= hi)).all(1)
-        pts, keys = pts[near], keys[near]
+        local = torch.zeros(k, count, 3)
+        ok = torch.zeros(k, count, dtype=torch.bool)
+        if len(pts) == 0 or k == 0:
+            return local, ok
+        cy, sy = torch.cos(yaw), torch.sin(yaw)
+        # the box's extent in x and y, widened so that rounding never drops a point inside it
+        ex = (half[:, 0] * cy.abs() + half[:, 1] * sy.abs()) * (1 + 1e-5) + 1e-4
+        ey = (half[:, 0] * sy.abs() + half[:, 1] * cy.abs()) * (1 + 1e-5) + 1e-4
+        pts, keys = _near_boxes(pts, keys, center, ex, ey)
         if len(pts) == 0:
-            return torch.zeros(k, count, 3), torch.zeros(k, count, dtype=torch.bool)
-        d = pts[None, :, :2] - center[:, None, :2]
-        cy, sy = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
-        u = d[..., 0] * cy + d[..., 1] * sy
-        w = -d[..., 0] * sy + d[..., 1] * cy
-        mask = (u.abs() < half[:, :1]) & (w.abs() < half[:, 1:]) & (pts[None, :, 2] > bottom[:, None])
-        take = min(count, len(pts))
-        order = torch.where(mask, keys[None], torch.full_like(u, -1.0)).topk(take, dim=1).indices
-        z = pts[:, 2][order]
-        local = torch.stack([u.gather(1, order), w.gather(1, order), z], -1)
-        ok = mask.gather(1, order)
-        if take < count:
-            local = F.pad(local, (0, 0, 0, count - take))
-            ok = F.pad(ok, (0, count - take))
+            return local, ok
+        column = torch.floor(pts[:, 0]).double()
+        stride = 4.0 * (float(pts[:, 1].abs().max()) + float(ey.max()) + 1.0)  # columns apart
+        sorted_key, order = torch.sort(column * stride + pts[:, 1].double())
+        first = torch.floor(center[:, 0] - ex).long()
+        runs = torch.floor(center[:, 0] + ex).long() - first + 1  # columns per box
+        qbox = torch.repeat_interleave(torch.arange(k), runs)
+        qcol = first[qbox] + torch.arange(len(qbox)) - (torch.cumsum(runs, 0) - runs)[qbox]
+        qcol = qcol.double()
+        lo = torch.searchsorted(sorted_key, qcol * stride + (center[qbox, 1] - ey[qbox]).double())
+        hi = torch.searchsorted(sorted_key, qcol * stride + (center[qbox, 1] + ey[qbox]).double(),
+                                right=True)
+        n = hi - lo
+        box = torch.repeat_interleave(qbox, n)
+        at = torch.arange(len(box)) + torch.repeat_interleave(lo - (torch.cumsum(n, 0) - n), n)
+        pid = order.index_select(0, at)
+        # one gather per side (index_select: advanced indexing cost more than the rest)
+        per_box = torch.cat([center, half, bottom[:, None], cy[:, None], sy[:, None]], 1)
+        p, b = pts.index_select(0, pid), per_box.index_select(0, box)
+        d0, d1 = p[:, 0] - b[:, 0], p[:, 1] - b[:, 1]
+        cy, sy = b[:, 6], b[:, 7]
+        u = d0 * cy + d1 * sy
+        w = -d0 * sy + d1 * cy
+        z = p[:, 2]
+        keep = torch.nonzero((u.abs() < b[:, 3]) & (w.abs() < b[:, 4]) & (z > b[:, 5])).squeeze(1)
+        box, pid = box.index_select(0, keep), pid.index_select(0, keep)
+        uwz = torch.stack([u, w, z], 1).index_select(0, keep)
+        # per box, its points in a row (padded with key -1), then the highest keys of each row
+        counts = torch.bincount(box, minlength=k)
+        slot = torch.arange(len(box)) - (torch.cumsum(counts, 0) - counts).index_select(0, box)
+        width = max(int(counts.max()) if len(box) else 0, count)
+        flat = box * width + slot
+        table = torch.full((k * width,), -1.0).index_copy_(0, flat, keys.index_select(0, pid))
+        at = torch.full((k * width,), -1, dtype=torch.long)
+        at.index_copy_(0, flat, torch.arange(len(box)))
+        top = at.view(k, width).gather(1, table.view(k, width).topk(count, dim=1).indices)
+        ok = top >= 0
+        if len(box):
+            local = uwz.index_select(0, top.clamp(min=0).view(-1)).view(k, count, 3)
         return local, ok
 
-    def _sweep_votes(self, new, new_ok, old, old_ok, lag, a, c):
-        """(K, 2a + 1, 2c + 1): per box, how many keyframe points some point of this earlier
-        sweep explains at each velocity bin (each keyframe point counted once per bin)."""
-        na, nc = 2 * a + 1, 2 * c + 1
+    def _hits(self, new, new_ok, old, old_ok, lag, a, c):
+        """Where this earlier sweep explains a keyframe point: (row, along bin, across bin, r)
+        per pair of a keyframe point (row = box * points + point) and an earlier point at about
+        the same height whose displacement over ``lag`` falls in the box's velocity bins (``a``,
+        ``c`` (K,) each side of 0); ``r``: how many bins the tolerance makes at this lag."""
         k, m = new.shape[:2]
-        # pairs (box, keyframe point, earlier point) at about the same height, then their bins
         dz = new[:, :, None, 2] - old[:, None, :, 2]
         pair = torch.nonzero(new_ok[:, :, None] & old_ok[:, None, :] & (dz.abs() < self.tolerance))
         box, kp, op = pair.unbind(1)
-        d = new[box, kp, :2] - old[box, op, :2]  # keyframe - earlier
+        rows = box * m + kp
+        # keyframe - earlier (index_select: advanced indexing cost more than the rest of the vote)
+        d = new.view(-1, 3).index_select(0, rows)[:, :2] \
+            - old.view(-1, 3).index_select(0, box * old.shape[1] + op)[:, :2]
+        a, c = a.index_select(0, box), c.index_select(0, box)
         ia = torch.round(d[:, 0] / lag / self.step).long() + a
         ic = torch.round(d[:, 1] / lag / self.step).long() + c
-        inside = (ia >= 0) & (ia < na) & (ic >= 0) & (ic < nc)
-        rows, ia, ic = (box * m + kp)[inside], ia[inside], ic[inside]
-        used, row = torch.unique(rows, return_inverse=True)  # only keyframe points with a hit
-        # a point within the tolerance of the predicted position counts: each hit marks every
-        # bin within r of it (marking twice is marking once, so a keyframe point counts once),
-        # on a grid padded by r so that no mark needs a bounds check
+        inside = torch.nonzero((ia >= 0) & (ia <= 2 * a) & (ic >= 0) & (ic <= 2 * c)).squeeze(1)
         r = max(1, int(round(self.tolerance / lag / self.step)))
-        pa, pc = na + 2 * r, nc + 2 * r
-        off = torch.arange(2 * r + 1)
-        cell = (row * pa + ia)[:, None, None] + off[:, None]  # (hits, 2r + 1, 1): padded rows
-        cell = cell * pc + (ic[:, None, None] + off)  # (hits, 2r + 1, 2r + 1): padded bins
-        hit = torch.zeros(len(used), pa, pc)
-        hit.view(-1)[cell.view(-1)] = 1.0
-        votes = torch.zeros(k, pa, pc).index_add_(0, used // m, hit)
-        return votes[:, r:r + na, r:r + nc]
+        return rows.index_select(0, inside), ia.index_select(0, inside), ic.index_select(0, inside), r
+
+    @staticmethod
+    def _count_marks(hits, k, m, na, nc):
+        """(K, na, nc): per box and bin, summed over the sweeps' ``hits`` (``_hits``), how many of
+        its keyframe points have a hit within r bins (along and across) of it: a point within
+        the tolerance of its predicted position counts, and a keyframe point counts once per bin
+        and sweep however many hits mark it.
+
+        The keyframe points are bits: per box, sweep and bin, int64 words whose bit i says
+        whether point i marks it (64 points a word). Widening the marks by r is then 2r + 1
+        shifted ORs along and across, and the count per bin a popcount (integers: exact)."""
+        words, sweeps = -(-m // 64), len(hits)
+        big = max(r for *_, r in hits)
+        pa, pc = na + 2 * big, nc + 2 * big
+        key = torch.cat([((s * k * m + rows) * na + ia) * nc + ic
+                         for s, (rows, ia, ic, _) in enumerate(hits)])
+        key = torch.unique(key)  # each (sweep, point, along, across) once
+        cell, row = key % (na * nc), key // (na * nc)
+        sweep, box, kp = row // (k * m), row % (k * m) // m, row % m
+        at = (((sweep * k + box) * words + kp // 64) * pa + cell // nc + big) * pc + cell % nc + big
+        marks = torch.zeros(sweeps * k * words * pa * pc, dtype=torch.long).index_add_(
+            0, at, torch.ones_like(at) << (kp % 64))  # distinct bits: their sum is their OR
+        marks = marks.view(sweeps, k * words, pa, pc)
+        score = torch.zeros(k, na, nc)
+        for s, (*_, r) in enumerate(hits):
+            across = torch.zeros(k * words, pa, nc, dtype=torch.long)
+            for o in range(big - r, big + r + 1):
+                across |= marks[s, :, :, o:o + nc]
+            wide = torch.zeros(k * words, na, nc, dtype=torch.long)
+            for o in range(big - r, big + r + 1):
+                wide |= across[:, o:o + na]
+            score += _popcount(wide).view(k, words, na, nc).sum(1)
+        return score
 
     def _peak(self, score, shortest_lag):
         """(K,) bins along and across of each box's best velocity, and its vote: the centre of the
@@ -213,3 +278,48 @@ class PointVelocity:
         tied = (near & (score >= PLATEAU * peak[:, None, None])).float()
         n = tied.sum((1, 2)).clamp(min=1)
         return (tied * ga).sum((1, 2)) / n, (tied * gc).sum((1, 2)) / n, peak
+
+
+def _popcount(x: torch.Tensor) -> torch.Tensor:
+    """Set bits per int64 (SWAR; the masks clear what an arithmetic shift fills in)."""
+    x = x - ((x >> 1) & 0x5555555555555555)
+    x = (x & 0x3333333333333333) + ((x >> 2) & 0x3333333333333333)
+    x = (x + (x >> 4)) & 0x0F0F0F0F0F0F0F0F
+    x = x + (x >> 8)
+    x = x + (x >> 16)
+    x = x + (x >> 32)
+    return x & 0x7F
+
+
+def _distinct(values: torch.Tensor, most: int = 64) -> list[float]:
+    """``torch.unique(values).tolist()``: a sweep's points share one dt, so a few passes for the
+    smallest left find them without sorting every point; past ``most`` values, the sort."""
+    out = []
+    while len(values) and len(out) < most:
+        low = values.min()
+        out.append(float(low))
+        values = values[values != low]
+    return out + (torch.unique(values).tolist() if len(values) else [])
+
+
+def _near_boxes(pts, keys, center, ex, ey):
+    """The points (and their keys) in the 1 m cells that some box's extent (``ex``, ``ey`` each
+    side of its centre) reaches: every point within a box's extent is among them."""
+    first = torch.stack([torch.floor(center[:, 0] - ex), torch.floor(center[:, 1] - ey)], 1).long()
+    last = torch.stack([torch.floor(center[:, 0] + ex), torch.floor(center[:, 1] + ey)], 1).long()
+    lo, hi = first.amin(0), last.amax(0)
+    nx, ny = (hi - lo + 1).tolist()
+    # each box's cells by a 2-D difference array (+1 and -1 at its corners, then two cumsums)
+    edges = torch.zeros(nx + 1, ny + 1, dtype=torch.long)
+    i0, j0 = (first - lo).unbind(1)
+    i1, j1 = (last - lo + 1).unbind(1)
+    one = torch.ones_like(i0)
+    for i, j, sign in ((i0, j0, 1), (i1, j0, -1), (i0, j1, -1), (i1, j1, 1)):
+        edges.index_put_((i, j), sign * one, accumulate=True)
+    covered = edges.cumsum(0).cumsum(1)[:nx, :ny] > 0
+    i = torch.floor(pts[:, 0]).long() - lo[0]
+    j = torch.floor(pts[:, 1]).long() - lo[1]
+    inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
+    inside &= covered.view(-1).index_select(0, (i.clamp(0, nx - 1) * ny + j.clamp(0, ny - 1)))
+    keep = torch.nonzero(inside).squeeze(1)
+    return pts.index_select(0, keep), keys.index_select(0, keep)
