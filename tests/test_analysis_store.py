@@ -15,7 +15,7 @@ from fusionlab.analysis import store as store_mod
 from fusionlab.analysis.cli import main as analysis_main
 from fusionlab.analysis.document import write_results
 from fusionlab.analysis.store import DRAWS, JOBS, SWEEPS, Store, StoreError
-from fusionlab.analysis.study import Study, glance
+from fusionlab.analysis.study import Study
 from fusionlab.analysis.sweep import FolderSweep, load_sweep
 
 REPO = Path(__file__).resolve().parents[1]
@@ -182,18 +182,17 @@ def test_study_manifest_errors_name_the_file_and_key(sweeps, tmp_path):
         Study.read(path)
 
 
-def test_glance_is_the_grid_at_clean_rot3_and_trans100(sweeps, tmp_path):
+def test_glance_is_the_grid_at_clean_rot3_and_trans100(sweeps, tmp_path, capsys):
     store = Store(tmp_path / "results")
     for f in FOLDERS:
         store.add(sweeps / f, save=False)
     store.save()
-    text = glance(Study.read(_manifest(store.root)))
-    lines = text.splitlines()
-    assert lines[0] == "| Method | clean | rot3 (3°) | trans100 (100 cm) | Seeds |"
+    assert analysis_main(["glance", "--study", str(_manifest(store.root))]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "| method | seeds | clean mAP | rot3 mAP | rot3 ΔmAP | trans100 mAP | trans100 ΔmAP |"
     clean = [json.loads(p.read_text())["metrics"]["mAP"] for f in FOLDERS
              for p in (sweeps / f).glob("0_*/metrics.json")]
-    assert lines[2].startswith(f"| conv_se | {50 * sum(clean):.2f} ± ") and lines[2].endswith("| 2 |")
-    assert len(lines) == 5 and "[results.md](docs/results.md)" in lines[-1]
+    assert len(lines) == 3 and lines[2].startswith(f"| conv_se | 2 | {50 * sum(clean):.2f} ± ")
 
 
 def test_draws_outside_the_cache_rounding_are_refused():

@@ -71,12 +71,10 @@ def _results_args(sub) -> None:
 
 def _glance_args(sub) -> None:
     p = sub.add_parser("glance", help="the 9 methods at clean, rot3 and trans100, one Markdown table",
-                       description="Prints the misalignment grid's methods (augmentation aside) at "
-                                   "clean, rot3 and trans100: mAP mean ± std over seeds, from the "
-                                   "study's record store.")
+                       description="Prints the README's results at a glance: the study's misalignment "
+                                   "grid (augmentation aside) at clean, rot3 and trans100, mAP mean ± std "
+                                   "over seeds and the relative drop, from the record store.")
     p.add_argument("--study", type=Path, required=True, metavar="MANIFEST")
-    p.add_argument("--link", default="docs/results.md",
-                   help="where the table's footnote points for the whole grid (default: %(default)s)")
 
 
 def _store_args(sub) -> None:
@@ -248,7 +246,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "store":
             _store(args)
         elif args.command == "glance":
-            print(glance(Study.read(args.study), args.link), end="")
+            print(glance(Study.read(args.study)), end="")
         else:
             print(f"wrote {_write_results(args)}")
     except (FileNotFoundError, ValueError) as exc:

@@ -9,6 +9,7 @@ works from any working directory.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,7 +55,7 @@ class Study:
         if unknown:
             raise ValueError(f"study manifest {path}: unknown key {unknown[0]!r} (known: {', '.join(KEYS)})")
         here = path.parent
-        store = Store(here / _text(doc, "store", path, "."))
+        store = Store(_near(here, _text(doc, "store", path, ".")))
         roles = {role: _names(doc.get(role), f"{role}", path) for role in ROLES}
         ablations_doc = doc.get("ablations") or {}
         if not isinstance(ablations_doc, Mapping):
@@ -63,8 +64,8 @@ class Study:
         bootstrap = doc.get("bootstrap", RESAMPLES)
         if isinstance(bootstrap, bool) or not isinstance(bootstrap, int) or bootstrap < 0:
             raise ValueError(f"study manifest {path}: 'bootstrap' must be a count of resamples, got {bootstrap!r}")
-        study = cls(path, store, roles, ablations, here / _text(doc, "out", path, "../docs/results.md"),
-                    here / doc["img_dir"] if doc.get("img_dir") else None,
+        study = cls(path, store, roles, ablations, _near(here, _text(doc, "out", path, "../docs/results.md")),
+                    _near(here, doc["img_dir"]) if doc.get("img_dir") else None,
                     _text(doc, "baseline", path, DEFAULT_BASELINE), bootstrap)
         known = set(store.names())
         for key, names in study.named():
@@ -89,6 +90,11 @@ class Study:
         return list(dict.fromkeys(n for _, names in self.named() for n in names))
 
 
+def _near(here: Path, relative: str) -> Path:
+    """A manifest's path, relative to its folder, without the ``..`` (for the messages)."""
+    return Path(os.path.normpath(here / relative))
+
+
 def _text(doc: Mapping, key: str, path: Path, default: str) -> str:
     value = doc.get(key, default)
     if not isinstance(value, str) or not value:
@@ -104,33 +110,14 @@ def _names(value: Any, key: str, path: Path) -> list[str]:
     return list(value)
 
 
-GLANCE = ("none", "rot3", "trans100")
-"""The README's columns: clean, and the severest rotation and translation of the misalignment grid."""
 
-
-def glance(study: Study, link: str = "docs/results.md") -> str:
-    """The results at a glance: each method of the study's misalignment grid (augmentation aside)
-    at clean, rot3 and trans100, mAP mean ± std over seeds, Markdown."""
+def glance(study: Study) -> str:
+    """The README's results at a glance (``table.glance_markdown``) from the study's misalignment
+    grid: the nine methods at clean, rot3 and trans100."""
     from .claims import load_grid
-    from .render import cell_text
+    from .table import glance_markdown
 
     grid = load_grid("misalignment", study.refs("misalignment"))
     if grid is None or grid.table is None:
         raise ValueError(f"study manifest {study.path}: its misalignment grid holds no job")
-    table = grid.table
-    columns = [c for c in GLANCE if c in table.corruptions]
-    head = ["Method"] + [f"{c} ({lab})" if (lab := table.corruption(c)["label"]) and c != "none"
-                         else ("clean" if c == "none" else c) for c in columns] + ["Seeds"]
-    lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(columns) + 1)]
-    for method in table.methods:
-        if method.augment != "none":
-            continue
-        seeds = len(table.cell(method, "none").seeds)
-        lines.append("| " + " | ".join([table.label(method)]
-                                       + [cell_text(table, method, c, "mAP") for c in columns]
-                                       + [str(seeds)]) + " |")
-    samples = sorted({r.get("num_val_samples") for r in grid.rows if r.get("num_val_samples")})
-    on = f" on {', '.join(map(str, samples))} val samples" if samples else ""
-    lines += ["", f"mAP in %, mean ± sample std over seeds{on}; every grid, its noise and the "
-                  f"paper's claims: [{link.rsplit('/', 1)[-1]}]({link})."]
-    return "\n".join(lines) + "\n"
+    return glance_markdown(grid.table)
