@@ -1,5 +1,0 @@
-- method=ours_aug
-- augment.epochs=3
-- corruption=rot3
-- seed=3
-- trainer.num_threads=1

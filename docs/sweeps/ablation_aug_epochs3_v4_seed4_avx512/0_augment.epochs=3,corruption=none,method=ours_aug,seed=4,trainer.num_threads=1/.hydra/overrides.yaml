@@ -1,5 +1,0 @@
-- method=ours_aug
-- augment.epochs=3
-- corruption=none
-- seed=4
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=ours_aug
-- augment.epochs=6
-- corruption=rot3
-- seed=0
-- trainer.num_threads=1

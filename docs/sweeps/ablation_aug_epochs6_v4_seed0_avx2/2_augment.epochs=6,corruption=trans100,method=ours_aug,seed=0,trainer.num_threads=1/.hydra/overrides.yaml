@@ -1,5 +1,0 @@
-- method=ours_aug
-- augment.epochs=6
-- corruption=trans100
-- seed=0
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=ours_aug
-- augment.lr=0.0001
-- corruption=none
-- seed=0
-- trainer.num_threads=1

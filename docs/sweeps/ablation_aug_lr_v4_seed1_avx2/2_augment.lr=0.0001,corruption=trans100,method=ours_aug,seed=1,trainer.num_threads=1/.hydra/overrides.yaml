@@ -1,5 +1,0 @@
-- method=ours_aug
-- corruption=trans100
-- seed=1
-- augment.lr=0.0001
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=ours_aug
-- corruption=rot3
-- augment.lr=0.0001
-- seed=3
-- trainer.num_threads=1

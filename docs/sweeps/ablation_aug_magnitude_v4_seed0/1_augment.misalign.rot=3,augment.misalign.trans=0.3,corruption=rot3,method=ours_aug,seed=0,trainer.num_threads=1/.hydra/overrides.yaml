@@ -1,6 +1,0 @@
-- method=ours_aug
-- augment.misalign.trans=0.3
-- augment.misalign.rot=3
-- corruption=rot3
-- seed=0
-- trainer.num_threads=1

@@ -1,6 +1,0 @@
-- method=ours_aug
-- corruption=none
-- seed=1
-- augment.misalign.trans=0.3
-- augment.misalign.rot=3
-- trainer.num_threads=1

@@ -1,6 +1,0 @@
-- method=ours_aug
-- corruption=none
-- augment.misalign.trans=0.3
-- augment.misalign.rot=3
-- seed=3
-- trainer.num_threads=1

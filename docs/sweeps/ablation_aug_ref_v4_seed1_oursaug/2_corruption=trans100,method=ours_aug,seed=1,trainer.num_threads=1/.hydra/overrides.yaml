@@ -1,4 +1,0 @@
-- method=ours_aug
-- corruption=trans100
-- seed=1
-- trainer.num_threads=1

@@ -1,4 +1,0 @@
-- method=ours
-- corruption=trans100
-- seed=2
-- trainer.num_threads=1

@@ -1,4 +1,0 @@
-- method=ours_aug
-- corruption=none
-- seed=2
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=conv_se
-- schedule.freeze_camera=False
-- corruption=none
-- seed=0
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=conv_se
-- schedule.freeze_camera=False
-- corruption=rot3
-- seed=1
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=conv_se
-- schedule.freeze_camera=False
-- corruption=trans100
-- seed=2
-- trainer.num_threads=1

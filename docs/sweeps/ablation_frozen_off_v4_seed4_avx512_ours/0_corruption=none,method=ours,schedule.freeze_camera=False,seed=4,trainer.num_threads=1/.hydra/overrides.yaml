@@ -1,5 +1,0 @@
-- method=ours
-- schedule.freeze_camera=False
-- corruption=none
-- seed=4
-- trainer.num_threads=1

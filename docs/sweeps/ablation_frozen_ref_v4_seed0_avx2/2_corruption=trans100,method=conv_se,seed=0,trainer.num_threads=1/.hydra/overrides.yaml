@@ -1,4 +1,0 @@
-- method=conv_se
-- corruption=trans100
-- seed=0
-- trainer.num_threads=1

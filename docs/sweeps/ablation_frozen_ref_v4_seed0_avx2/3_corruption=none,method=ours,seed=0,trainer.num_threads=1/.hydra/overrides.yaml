@@ -1,4 +1,0 @@
-- method=ours
-- corruption=none
-- seed=0
-- trainer.num_threads=1

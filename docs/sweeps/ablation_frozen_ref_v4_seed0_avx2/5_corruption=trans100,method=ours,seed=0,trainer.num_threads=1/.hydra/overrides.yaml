@@ -1,4 +1,0 @@
-- method=ours
-- corruption=trans100
-- seed=0
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=add
-- corruption=none
-- experiment=misalignment_grid
-- seed=0
-- data.splits.val=100

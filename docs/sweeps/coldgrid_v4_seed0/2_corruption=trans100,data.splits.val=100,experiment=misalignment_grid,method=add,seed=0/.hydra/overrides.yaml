@@ -1,5 +1,0 @@
-- method=add
-- corruption=trans100
-- experiment=misalignment_grid
-- seed=0
-- data.splits.val=100

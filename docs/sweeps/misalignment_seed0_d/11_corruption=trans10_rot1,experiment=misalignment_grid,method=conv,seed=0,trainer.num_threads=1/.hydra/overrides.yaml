@@ -1,5 +1,0 @@
-- method=conv
-- corruption=trans10_rot1
-- experiment=misalignment_grid
-- seed=0
-- trainer.num_threads=1

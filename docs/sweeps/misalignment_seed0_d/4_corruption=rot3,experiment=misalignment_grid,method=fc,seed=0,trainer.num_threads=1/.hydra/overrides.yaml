@@ -1,5 +1,0 @@
-- method=fc
-- corruption=rot3
-- experiment=misalignment_grid
-- seed=0
-- trainer.num_threads=1

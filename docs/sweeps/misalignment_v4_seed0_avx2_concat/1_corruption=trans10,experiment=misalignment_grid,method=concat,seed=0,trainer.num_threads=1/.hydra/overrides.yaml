@@ -1,5 +1,0 @@
-- method=concat
-- corruption=trans10
-- experiment=misalignment_grid
-- seed=0
-- trainer.num_threads=1

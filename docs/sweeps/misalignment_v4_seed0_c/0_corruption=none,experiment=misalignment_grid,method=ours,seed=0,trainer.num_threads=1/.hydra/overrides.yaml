@@ -1,5 +1,0 @@
-- method=ours
-- corruption=none
-- experiment=misalignment_grid
-- seed=0
-- trainer.num_threads=1

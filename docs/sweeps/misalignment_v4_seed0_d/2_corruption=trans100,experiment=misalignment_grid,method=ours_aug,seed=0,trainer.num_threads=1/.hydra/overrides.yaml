@@ -1,5 +1,0 @@
-- method=ours_aug
-- corruption=trans100
-- experiment=misalignment_grid
-- seed=0
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=ours_aug
-- corruption=rot3
-- experiment=misalignment_grid
-- seed=0
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=add
-- corruption=rot1
-- experiment=misalignment_grid
-- seed=1
-- trainer.num_threads=1

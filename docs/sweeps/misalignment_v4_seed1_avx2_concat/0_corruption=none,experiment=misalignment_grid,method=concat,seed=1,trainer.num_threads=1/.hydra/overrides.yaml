@@ -1,5 +1,0 @@
-- method=concat
-- corruption=none
-- experiment=misalignment_grid
-- seed=1
-- trainer.num_threads=1

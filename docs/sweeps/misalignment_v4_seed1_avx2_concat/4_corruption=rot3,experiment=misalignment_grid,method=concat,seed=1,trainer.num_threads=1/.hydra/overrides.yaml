@@ -1,5 +1,0 @@
-- method=concat
-- corruption=rot3
-- experiment=misalignment_grid
-- seed=1
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=conv
-- corruption=trans10
-- experiment=misalignment_grid
-- seed=1
-- trainer.num_threads=2

@@ -1,5 +1,0 @@
-- method=ours
-- corruption=trans10
-- experiment=misalignment_grid
-- seed=1
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=ours
-- corruption=trans100
-- experiment=misalignment_grid
-- seed=1
-- trainer.num_threads=1

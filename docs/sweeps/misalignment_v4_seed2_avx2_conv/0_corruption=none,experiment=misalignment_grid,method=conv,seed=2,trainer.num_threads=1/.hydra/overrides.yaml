@@ -1,5 +1,0 @@
-- method=conv
-- corruption=none
-- experiment=misalignment_grid
-- seed=2
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=conv_se
-- corruption=trans10
-- experiment=misalignment_grid
-- seed=2
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=camera_only
-- corruption=rot1
-- experiment=misalignment_grid
-- seed=3
-- trainer.num_threads=1

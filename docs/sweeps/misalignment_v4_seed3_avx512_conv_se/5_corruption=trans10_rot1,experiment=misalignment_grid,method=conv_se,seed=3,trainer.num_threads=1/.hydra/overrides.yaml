@@ -1,5 +1,0 @@
-- method=conv_se
-- corruption=trans10_rot1
-- experiment=misalignment_grid
-- seed=3
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=camera_only
-- corruption=rot3
-- experiment=misalignment_grid
-- seed=4
-- trainer.num_threads=1

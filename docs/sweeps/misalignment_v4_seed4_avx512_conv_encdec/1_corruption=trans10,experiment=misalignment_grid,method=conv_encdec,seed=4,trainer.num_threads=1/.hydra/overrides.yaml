@@ -1,5 +1,0 @@
-- method=conv_encdec
-- corruption=trans10
-- experiment=misalignment_grid
-- seed=4
-- trainer.num_threads=1

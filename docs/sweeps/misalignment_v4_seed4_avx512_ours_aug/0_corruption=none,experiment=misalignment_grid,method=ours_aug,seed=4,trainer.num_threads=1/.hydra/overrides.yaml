@@ -1,5 +1,0 @@
-- method=ours_aug
-- corruption=none
-- experiment=misalignment_grid
-- seed=4
-- trainer.num_threads=1

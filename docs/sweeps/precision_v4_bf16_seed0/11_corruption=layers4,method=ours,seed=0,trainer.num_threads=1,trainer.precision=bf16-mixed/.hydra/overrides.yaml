@@ -1,5 +1,0 @@
-- method=ours
-- corruption=layers4
-- seed=0
-- trainer.precision=bf16-mixed
-- trainer.num_threads=1

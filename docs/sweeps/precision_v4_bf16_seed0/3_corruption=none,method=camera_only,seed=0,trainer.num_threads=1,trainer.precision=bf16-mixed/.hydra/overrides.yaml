@@ -1,5 +1,0 @@
-- method=camera_only
-- corruption=none
-- seed=0
-- trainer.precision=bf16-mixed
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=lidar_only
-- corruption=none
-- seed=1
-- trainer.precision=bf16-mixed
-- trainer.num_threads=1

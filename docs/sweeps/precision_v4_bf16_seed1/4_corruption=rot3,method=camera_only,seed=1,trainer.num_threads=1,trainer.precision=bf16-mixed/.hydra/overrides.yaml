@@ -1,5 +1,0 @@
-- method=camera_only
-- corruption=rot3
-- seed=1
-- trainer.precision=bf16-mixed
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=ours
-- corruption=rot3
-- seed=2
-- trainer.precision=bf16-mixed
-- trainer.num_threads=1

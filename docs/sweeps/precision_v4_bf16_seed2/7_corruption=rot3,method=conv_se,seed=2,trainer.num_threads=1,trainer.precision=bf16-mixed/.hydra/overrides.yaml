@@ -1,5 +1,0 @@
-- method=conv_se
-- corruption=rot3
-- seed=2
-- trainer.precision=bf16-mixed
-- trainer.num_threads=1

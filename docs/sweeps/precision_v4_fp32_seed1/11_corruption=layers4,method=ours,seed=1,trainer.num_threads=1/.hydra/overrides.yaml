@@ -1,4 +1,0 @@
-- method=ours
-- corruption=layers4
-- seed=1
-- trainer.num_threads=1

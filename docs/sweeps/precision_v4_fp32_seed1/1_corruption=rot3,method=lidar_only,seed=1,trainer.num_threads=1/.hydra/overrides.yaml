@@ -1,4 +1,0 @@
-- method=lidar_only
-- corruption=rot3
-- seed=1
-- trainer.num_threads=1

@@ -1,4 +1,0 @@
-- method=camera_only
-- corruption=none
-- seed=1
-- trainer.num_threads=1

@@ -1,4 +1,0 @@
-- method=camera_only
-- corruption=layers4
-- seed=1
-- trainer.num_threads=1

@@ -1,4 +1,0 @@
-- method=conv_se
-- corruption=none
-- seed=1
-- trainer.num_threads=1

@@ -1,4 +1,0 @@
-- method=ours
-- corruption=rot3
-- seed=2
-- trainer.num_threads=1

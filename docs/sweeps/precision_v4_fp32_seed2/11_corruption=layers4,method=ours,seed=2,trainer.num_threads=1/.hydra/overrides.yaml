@@ -1,4 +1,0 @@
-- method=ours
-- corruption=layers4
-- seed=2
-- trainer.num_threads=1

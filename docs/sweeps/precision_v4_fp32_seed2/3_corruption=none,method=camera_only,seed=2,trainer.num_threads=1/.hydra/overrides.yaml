@@ -1,4 +1,0 @@
-- method=camera_only
-- corruption=none
-- seed=2
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=ours
-- corruption=layers1
-- experiment=robustness_grid
-- seed=0
-- trainer.num_threads=1

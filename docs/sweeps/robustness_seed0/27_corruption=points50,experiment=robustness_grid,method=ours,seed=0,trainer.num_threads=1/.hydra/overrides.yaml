@@ -1,5 +1,0 @@
-- method=ours
-- corruption=points50
-- experiment=robustness_grid
-- seed=0
-- trainer.num_threads=1

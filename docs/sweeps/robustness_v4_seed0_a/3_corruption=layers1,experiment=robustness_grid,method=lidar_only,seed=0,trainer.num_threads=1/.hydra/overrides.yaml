@@ -1,5 +1,0 @@
-- method=lidar_only
-- corruption=layers1
-- experiment=robustness_grid
-- seed=0
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=ours_aug
-- corruption=layers4
-- experiment=robustness_grid
-- seed=0
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=camera_only
-- corruption=none
-- experiment=robustness_grid
-- seed=1
-- trainer.num_threads=1

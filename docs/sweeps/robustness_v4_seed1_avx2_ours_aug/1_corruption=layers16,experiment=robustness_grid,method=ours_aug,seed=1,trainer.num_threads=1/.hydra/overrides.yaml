@@ -1,5 +1,0 @@
-- method=ours_aug
-- corruption=layers16
-- experiment=robustness_grid
-- seed=1
-- trainer.num_threads=1

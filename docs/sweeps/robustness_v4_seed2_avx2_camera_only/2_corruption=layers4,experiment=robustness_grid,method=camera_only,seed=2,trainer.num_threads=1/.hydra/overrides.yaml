@@ -1,5 +1,0 @@
-- method=camera_only
-- corruption=layers4
-- experiment=robustness_grid
-- seed=2
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=conv_se
-- corruption=none
-- experiment=robustness_grid
-- seed=2
-- trainer.num_threads=1

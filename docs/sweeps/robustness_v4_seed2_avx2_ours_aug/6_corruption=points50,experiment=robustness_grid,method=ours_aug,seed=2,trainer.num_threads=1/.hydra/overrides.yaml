@@ -1,5 +1,0 @@
-- method=ours_aug
-- corruption=points50
-- experiment=robustness_grid
-- seed=2
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=conv_se
-- corruption=points90
-- experiment=robustness_grid
-- seed=3
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=lidar_only
-- corruption=points90
-- experiment=robustness_grid
-- seed=3
-- trainer.num_threads=1

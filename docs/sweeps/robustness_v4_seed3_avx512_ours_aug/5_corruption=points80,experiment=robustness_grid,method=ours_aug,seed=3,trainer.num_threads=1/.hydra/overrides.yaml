@@ -1,5 +1,0 @@
-- method=ours_aug
-- corruption=points80
-- experiment=robustness_grid
-- seed=3
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=conv_se
-- corruption=layers16
-- experiment=robustness_grid
-- seed=4
-- trainer.num_threads=1

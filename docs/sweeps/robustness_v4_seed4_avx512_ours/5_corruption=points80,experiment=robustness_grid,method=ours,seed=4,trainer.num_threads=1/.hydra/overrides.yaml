@@ -1,5 +1,0 @@
-- method=ours
-- corruption=points80
-- experiment=robustness_grid
-- seed=4
-- trainer.num_threads=1

@@ -1,5 +1,0 @@
-- method=ours_aug
-- corruption=layers1
-- experiment=robustness_grid
-- seed=4
-- trainer.num_threads=1

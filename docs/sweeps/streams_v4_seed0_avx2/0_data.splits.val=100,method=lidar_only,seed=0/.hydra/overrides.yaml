@@ -1,3 +1,0 @@
-- method=lidar_only
-- seed=0
-- data.splits.val=100

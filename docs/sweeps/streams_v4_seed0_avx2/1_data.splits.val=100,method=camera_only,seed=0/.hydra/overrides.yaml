@@ -1,3 +1,0 @@
-- method=camera_only
-- seed=0
-- data.splits.val=100

@@ -1,5 +1,0 @@
-- method=lidar_only
-- corruption=none
-- seed=1
-- data.splits.val=100
-- trainer.num_threads=2

@@ -1,5 +1,0 @@
-- method=camera_only
-- corruption=none
-- seed=3
-- data.splits.val=100
-- trainer.num_threads=2

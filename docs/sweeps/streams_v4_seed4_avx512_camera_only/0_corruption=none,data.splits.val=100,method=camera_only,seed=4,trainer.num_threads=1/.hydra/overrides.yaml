@@ -1,5 +1,0 @@
-- method=camera_only
-- corruption=none
-- data.splits.val=100
-- seed=4
-- trainer.num_threads=1

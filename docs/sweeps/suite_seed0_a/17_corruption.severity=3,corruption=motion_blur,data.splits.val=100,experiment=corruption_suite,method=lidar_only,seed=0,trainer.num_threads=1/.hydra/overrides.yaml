@@ -1,7 +1,0 @@
-- method=lidar_only
-- corruption=motion_blur
-- corruption.severity=3
-- experiment=corruption_suite
-- seed=0
-- data.splits.val=100
-- trainer.num_threads=1

@@ -1,7 +1,0 @@
-- method=camera_only
-- corruption=none
-- corruption.severity=1
-- experiment=corruption_suite
-- seed=0
-- data.splits.val=100
-- trainer.num_threads=1

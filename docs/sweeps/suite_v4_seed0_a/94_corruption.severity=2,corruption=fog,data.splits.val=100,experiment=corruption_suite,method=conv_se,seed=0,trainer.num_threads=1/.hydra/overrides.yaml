@@ -1,7 +1,0 @@
-- method=conv_se
-- corruption=fog
-- corruption.severity=2
-- experiment=corruption_suite
-- seed=0
-- data.splits.val=100
-- trainer.num_threads=1

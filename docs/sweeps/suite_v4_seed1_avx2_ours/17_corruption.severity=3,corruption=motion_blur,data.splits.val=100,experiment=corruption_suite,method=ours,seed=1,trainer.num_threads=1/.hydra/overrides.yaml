@@ -1,7 +1,0 @@
-- method=ours
-- corruption=motion_blur
-- corruption.severity=3
-- experiment=corruption_suite
-- seed=1
-- data.splits.val=100
-- trainer.num_threads=1

@@ -1,7 +1,0 @@
-- method=ours
-- corruption=brightness
-- corruption.severity=3
-- experiment=corruption_suite
-- seed=1
-- data.splits.val=100
-- trainer.num_threads=1

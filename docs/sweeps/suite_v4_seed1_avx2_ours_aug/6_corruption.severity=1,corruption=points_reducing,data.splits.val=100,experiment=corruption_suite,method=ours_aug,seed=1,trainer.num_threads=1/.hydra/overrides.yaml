@@ -1,7 +1,0 @@
-- method=ours_aug
-- corruption=points_reducing
-- corruption.severity=1
-- experiment=corruption_suite
-- seed=1
-- data.splits.val=100
-- trainer.num_threads=1

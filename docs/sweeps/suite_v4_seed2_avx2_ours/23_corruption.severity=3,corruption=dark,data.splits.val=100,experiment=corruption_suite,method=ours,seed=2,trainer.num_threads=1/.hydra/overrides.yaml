@@ -1,7 +1,0 @@
-- method=ours
-- corruption=dark
-- corruption.severity=3
-- experiment=corruption_suite
-- seed=2
-- data.splits.val=100
-- trainer.num_threads=1

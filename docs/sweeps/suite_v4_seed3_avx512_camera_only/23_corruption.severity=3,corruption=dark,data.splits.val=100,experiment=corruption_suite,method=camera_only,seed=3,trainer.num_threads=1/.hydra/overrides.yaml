@@ -1,7 +1,0 @@
-- method=camera_only
-- corruption=dark
-- corruption.severity=3
-- experiment=corruption_suite
-- seed=3
-- data.splits.val=100
-- trainer.num_threads=1

@@ -1,7 +1,0 @@
-- method=ours
-- corruption=points_reducing
-- corruption.severity=1
-- experiment=corruption_suite
-- seed=4
-- data.splits.val=100
-- trainer.num_threads=1

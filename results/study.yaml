@@ -1,0 +1,151 @@
+# The study behind docs/results.md: which sweeps of the record store (this folder) play
+# which role, in the order they are pooled (a seed's first finished job counts).
+# Regenerate the document: python -m fusionlab.analysis results --study results/study.yaml
+store: .
+out: ../docs/results.md
+
+misalignment:
+  - misalignment_v4_seed0_a
+  - misalignment_v4_seed0_b
+  - misalignment_v4_seed0_c
+  - misalignment_v4_seed0_d
+  - misalignment_v4_seed0_e
+  - misalignment_v4_seed0_f
+  - misalignment_v4_seed1_conv_se
+  - misalignment_v4_seed2_conv_se
+  - misalignment_v4_seed1_ours
+  - misalignment_v4_seed2_ours
+  - misalignment_v4_seed1_ours_aug
+  - misalignment_v4_seed2_ours_aug
+  - misalignment_v4_seed1_add
+  - misalignment_v4_seed2_add
+  - misalignment_v4_seed1_camera_only
+  - misalignment_v4_seed2_camera_only
+  - misalignment_v4_seed0_camera_only
+  - misalignment_v4_seed1_lidar_only
+  - misalignment_v4_seed2_lidar_only
+  - misalignment_v4_seed1_conv
+  - misalignment_v4_seed2_conv
+  - misalignment_v4_seed0_concat
+  - misalignment_v4_seed1_concat
+  - misalignment_v4_seed2_concat
+  - misalignment_v4_seed0_fc
+  - misalignment_v4_seed1_fc
+  - misalignment_v4_seed2_fc
+  - misalignment_v4_seed0_conv_encdec
+  - misalignment_v4_seed3_camera_only
+  - misalignment_v4_seed3_lidar_only
+  - misalignment_v4_seed3_conv_se
+  - misalignment_v4_seed3_ours
+  - misalignment_v4_seed3_ours_aug
+  - misalignment_v4_seed3_conv_encdec
+  - misalignment_v4_seed4_camera_only
+  - misalignment_v4_seed4_lidar_only
+  - misalignment_v4_seed4_conv_se
+  - misalignment_v4_seed4_ours
+  - misalignment_v4_seed4_ours_aug
+  - misalignment_v4_seed4_conv_encdec
+
+robustness:
+  - robustness_v4_seed0_a
+  - robustness_v4_seed0_b
+  - robustness_v4_seed0_c
+  - robustness_v4_seed0_d
+  - robustness_v4_seed0_e
+  - robustness_v3_seed0_a
+  - robustness_v4_seed1_lidar_only
+  - robustness_v4_seed2_lidar_only
+  - robustness_v4_seed1_camera_only
+  - robustness_v4_seed2_camera_only
+  - robustness_v4_seed1_conv_se
+  - robustness_v4_seed2_conv_se
+  - robustness_v4_seed1_ours
+  - robustness_v4_seed2_ours
+  - robustness_v4_seed1_ours_aug
+  - robustness_v4_seed2_ours_aug
+  - robustness_v4_seed3_camera_only
+  - robustness_v4_seed3_lidar_only
+  - robustness_v4_seed3_conv_se
+  - robustness_v4_seed3_ours_a
+  - robustness_v4_seed3_ours_b
+  - robustness_v4_seed3_ours_aug
+  - robustness_v4_seed4_camera_only
+  - robustness_v4_seed4_lidar_only
+  - robustness_v4_seed4_conv_se
+  - robustness_v4_seed4_ours
+  - robustness_v4_seed4_ours_aug
+
+suite:
+  - suite_v4_seed0_a
+  - suite_v4_seed0_b
+  - suite_v4_seed0_c
+  - suite_v4_seed0_d
+  - suite_v4_seed0_e
+  - suite_v4_seed0_f
+  - suite_v4_seed1_lidar_only
+  - suite_v4_seed1_camera_only
+  - suite_v4_seed1_conv_se
+  - suite_v4_seed1_ours
+  - suite_v4_seed1_ours_aug
+  - suite_v4_seed2_lidar_only
+  - suite_v4_seed2_camera_only
+  - suite_v4_seed2_conv_se
+  - suite_v4_seed2_ours
+  - suite_v4_seed2_ours_aug
+  - suite_v4_seed3_lidar_only
+  - suite_v4_seed3_camera_only
+  - suite_v4_seed3_conv_se
+  - suite_v4_seed3_ours
+  - suite_v4_seed3_ours_aug
+  - suite_v4_seed4_lidar_only
+  - suite_v4_seed4_camera_only
+  - suite_v4_seed4_conv_se
+  - suite_v4_seed4_ours
+  - suite_v4_seed4_ours_aug
+
+ablations:
+  precision:
+    - precision_v4_bf16_seed0
+    - precision_v4_bf16_seed1
+    - precision_v4_bf16_seed2
+    - precision_v4_fp32_seed1
+    - precision_v4_fp32_seed2
+  frozen_camera:
+    - ablation_frozen_ref_v4_seed0
+    - ablation_frozen_off_v4_seed0
+    - ablation_frozen_off_v4_seed1_conv_se
+    - ablation_frozen_off_v4_seed2_conv_se
+    - ablation_frozen_off_v4_seed1_ours
+    - ablation_frozen_off_v4_seed2_ours
+    - ablation_frozen_off_v4_seed3_ours
+    - ablation_frozen_off_v4_seed4_ours
+    - ablation_frozen_off_v4_seed3_conv_se
+    - ablation_frozen_off_v4_seed4_conv_se
+  augmentation:
+    - ablation_frozen_ref_v4_seed0
+    - ablation_aug_epochs3_v4_seed0
+    - ablation_aug_epochs6_v4_seed0
+    - ablation_aug_ref_v4_seed0
+    - ablation_aug_lr_v4_seed0_b
+    - ablation_aug_lr_v4_seed0_a
+    - ablation_aug_magnitude_v4_seed0
+    - ablation_aug_ref_v4_seed1_ours
+    - ablation_aug_ref_v4_seed1_oursaug
+    - ablation_aug_ref_v4_seed2_ours
+    - ablation_aug_ref_v4_seed2_oursaug
+    - precision_v4_fp32_seed1
+    - precision_v4_fp32_seed2
+    - misalignment_v4_seed1_ours
+    - misalignment_v4_seed2_ours
+    - misalignment_v4_seed1_ours_aug
+    - misalignment_v4_seed2_ours_aug
+    - ablation_aug_lr_v4_seed1
+    - ablation_aug_lr_v4_seed2
+    - ablation_aug_magnitude_v4_seed1
+    - ablation_aug_magnitude_v4_seed2
+    - ablation_aug_epochs3_v4_seed3
+    - ablation_aug_lr_v4_seed3
+    - ablation_aug_magnitude_v4_seed3
+    - ablation_aug_epochs6_v4_seed3
+    - ablation_aug_epochs3_v4_seed4
+    - ablation_aug_epochs6_v4_seed4
