@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import REPO
+from conftest import REPO, run_cli
 from hydra import compose, initialize_config_dir
 
 from fusionlab import experiment
@@ -500,3 +500,37 @@ def test_a_truncated_nuscenes_table_is_named(exported, tmp_path):
     table.write_text(text[: len(text) // 2])
     with pytest.raises(ValueError, match=r"sample_annotation\.json is not valid JSON"):
         _nus(root, cameras=exported["cameras"]).keys("train")
+
+
+# ---------------------------------------------------------------------------------------------
+# one sweep per sweep root
+
+
+def test_a_second_sweep_into_a_running_sweeps_folder_is_refused_in_one_line(tmp_path):
+    from filelock import FileLock
+
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    with FileLock(str(sweep / ".sweep.lock")):  # the first sweep, still running
+        proc = run_cli(["-m", *SMOKE, "corruption=none,points50", f"hydra.sweep.dir={sweep}"], tmp_path,
+                       check=False, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"another sweep is running in {sweep}" in lines[0], proc.stderr
+    assert not (sweep / "multirun.yaml").exists() and not [p for p in sweep.iterdir() if p.is_dir()]
+
+
+def test_the_sweep_lock_is_held_from_start_to_report(tmp_path):
+    from omegaconf import OmegaConf
+
+    from fusionlab.analysis.callback import ReportCallback
+
+    cfg = OmegaConf.create({"hydra": {"sweep": {"dir": str(tmp_path / "sweep")}},
+                            "sweep": {"allow_failures": True}})
+    first, second = ReportCallback(plot=False), ReportCallback(plot=False)
+    first.on_multirun_start(cfg)
+    with pytest.raises(SystemExit, match="another sweep is running"):
+        second.on_multirun_start(cfg)
+    first.on_multirun_end(cfg)  # released, whatever the report made of an empty sweep
+    second.on_multirun_start(cfg)
+    second.on_multirun_end(cfg)

@@ -1,6 +1,7 @@
 """Hydra callback: write the sweep's grid files when a multirun ends.
 
-Wired in ``conf/config.yaml`` (``hydra.callbacks.report``). A report problem must never turn a
+Wired in ``conf/config.yaml`` (``hydra.callbacks.report``). It holds a lock on the sweep root
+from the first job to the report, so a second sweep into the same folder is refused. A report problem must never turn a
 finished sweep into a failed command, so every report error is logged, not raised;
 ``python -m fusionlab.analysis report SWEEP_DIR`` redoes it. A job that did not finish does:
 after the grid files are written the command exits 1 naming those cells, unless
@@ -14,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from filelock import FileLock, Timeout
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
@@ -38,7 +40,21 @@ class ReportCallback(Callback):
         self.metrics = tuple(str(m) for m in metrics)
         self.plot = bool(plot)
 
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        """Hold the sweep root's lock for the whole sweep: a second sweep into the same
+        ``hydra.sweep.dir`` would overwrite multirun.yaml and mix its grid with this one's."""
+        self._lock = hold_sweep_lock(Path(str(config.hydra.sweep.dir)))
+
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        try:
+            self._end(config)
+        finally:
+            lock = getattr(self, "_lock", None)
+            if lock is not None:
+                lock.release()
+                self._lock = None
+
+    def _end(self, config: DictConfig) -> None:
         try:
             sweep_dir = Path(str(config.hydra.sweep.dir))
             paths = write_report(
@@ -57,6 +73,25 @@ class ReportCallback(Callback):
             )
         if not OmegaConf.select(config, "sweep.allow_failures", default=False):
             exit_unless_all_ok(OmegaConf.select(config, "hydra.sweep.dir", default=None))
+
+
+LOCK = ".sweep.lock"
+
+
+def hold_sweep_lock(sweep_dir: Path) -> FileLock:
+    """The lock of a sweep root, held; SystemExit in one line when another sweep holds it or the
+    folder cannot be written."""
+    lock = FileLock(str(sweep_dir / LOCK), timeout=0)
+    try:
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+        lock.acquire()
+    except Timeout:
+        raise SystemExit(f"fusionlab: another sweep is running in {sweep_dir} (it holds {sweep_dir / LOCK}); "
+                         f"give this one its own hydra.sweep.dir, or rerun it once that one ends") from None
+    except OSError as err:
+        raise SystemExit(f"fusionlab: cannot write to the sweep folder {sweep_dir}: "
+                         f"{err.strerror or err}") from None
+    return lock
 
 
 def exit_unless_all_ok(sweep_dir) -> None:
