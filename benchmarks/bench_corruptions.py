@@ -3,7 +3,8 @@
 
     python benchmarks/bench_corruptions.py [--repeat 2]
 
-Prints figures for this machine; nothing is asserted (tests never time anything).
+Prints figures for this machine and appends them to benchmarks/results/ (``--no-record``: print
+only); nothing is asserted (tests never time anything).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
+from record import record, strip_record_flag  # noqa: E402
 
 from fusionlab.corrupt import build_corruption  # noqa: E402
 from fusionlab.data.sample import Boxes, Sample, Sweep  # noqa: E402
@@ -54,7 +56,7 @@ class Previous:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2, help="timed calls per family")
-    args = ap.parse_args()
+    args = ap.parse_args(strip_record_flag())
     sample = nuscenes_sized()
     print(f"{platform.processor() or platform.machine()}, OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}")
     for path in sorted(CONF.glob("*.yaml")):
@@ -66,7 +68,10 @@ def main() -> None:
         t0 = time.perf_counter()
         for _ in range(args.repeat):
             c(sample)
-        print(f"{path.stem:24s} {(time.perf_counter() - t0) / args.repeat:7.2f} s / sample")
+        seconds = (time.perf_counter() - t0) / args.repeat
+        print(f"{path.stem:24s} {seconds:7.2f} s / sample")
+        record("bench_corruptions", {"family": path.stem, "severity": 3, "repeat": args.repeat,
+                                     "s_per_sample": seconds})
 
 
 if __name__ == "__main__":

@@ -14,7 +14,8 @@ TensorBoard scalars and images. Finally the whole ``experiment.evaluate`` as a j
 again after a clean cell of the same model in the same process, as a sweep runs it (the model
 and its streams' clean outputs shared, ``sweep.share_eval_mb``).
 
-Prints figures for this machine; nothing is asserted (tests never time anything).
+Prints figures for this machine and appends them to benchmarks/results/ (``--no-record``: print
+only); nothing is asserted (tests never time anything).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import re
 import subprocess
 import sys
 import tempfile
@@ -33,6 +35,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
+from record import record, strip_record_flag  # noqa: E402
 
 from fusionlab import experiment  # noqa: E402
 from fusionlab.cli import register_plain_methods  # noqa: E402
@@ -139,7 +142,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=1, help="breakdown repeats (figures are per job)")
     ap.add_argument("overrides", nargs="*")
-    args = ap.parse_args()
+    args = ap.parse_args(strip_record_flag())
     startup = {
         "python start": subprocess_seconds("pass"),
         "imports (fusionlab.experiment, torch, lightning)": subprocess_seconds("import fusionlab.experiment"),
@@ -171,6 +174,10 @@ def main() -> None:
         print(f"experiment.evaluate of this cell: unshared {plain:.2f} s; after a clean cell of the same "
               f"model in the same process {shared:.2f} s (the clean cell itself: {first:.2f} s; "
               f"stream outputs kept {store.bytes / 2**20:.0f} MB, {store.hits} reused, {store.misses} run)")
+        record("bench_suite_eval", {
+            "overrides": " ".join(args.overrides),
+            **{re.sub(r"\W+", "_", name.split(" (")[0]).strip("_") + "_s": sec for name, sec in rows.items()},
+            "sum_s": total, "eval_unshared_s": plain, "eval_shared_s": shared, "eval_clean_s": first})
 
 if __name__ == "__main__":
     main()

@@ -6,13 +6,16 @@ first N samples of a large val split are the val split of size N).
     .venv/bin/python benchmarks/bench_val_size.py JOB [--sizes 100 400 1000 1200] [--resamples 1000]
 
 Prints, per N, the mAP, its 95 % percentile bootstrap interval and half-width, and the seconds
-the resamples took (``fusionlab.analysis.stats.bootstrap`` with the job's own metric config).
+the resamples took (``fusionlab.analysis.stats.bootstrap`` with the job's own metric config);
+one row per N in benchmarks/results/bench_val_size.csv (``--no-record``: print only).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+
+from record import record, strip_record_flag
 
 from fusionlab.analysis.rescore import load_job, mAP_draws
 from fusionlab.analysis.stats import bootstrap
@@ -24,7 +27,7 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[100, 400, 1000, 1200])
     ap.add_argument("--resamples", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args()
+    args = ap.parse_args(strip_record_flag())
     job = load_job(args.job_dir)
     keys = sorted(job.gt)
     score = mAP_draws(job.config)
@@ -40,8 +43,13 @@ def main() -> None:
         t0 = time.perf_counter()
         b = bootstrap([(gt, pred)], score, args.resamples, args.seed)
         interval = f"[{100 * b.interval.low:.2f}, {100 * b.interval.high:.2f}]"
+        seconds = time.perf_counter() - t0
         print(f"{n:>6} {100 * b.value:7.2f} {interval:>17} "
-              f"{100 * b.half_width:10.2f} {time.perf_counter() - t0:8.1f}")
+              f"{100 * b.half_width:10.2f} {seconds:8.1f}")
+        record("bench_val_size", {"fusion": job.record.choices.get("fusion"), "val_samples": n,
+                                  "resamples": args.resamples, "mAP": 100 * b.value,
+                                  "low": 100 * b.interval.low, "high": 100 * b.interval.high,
+                                  "half_width": 100 * b.half_width, "bootstrap_s": seconds})
 
 
 if __name__ == "__main__":
