@@ -555,7 +555,11 @@ def _hydra_main():
 
     @hydra.main(version_base="1.3", config_path=conf, config_name="export")
     def main(cfg) -> None:
-        run(cfg)
+        from .errors import refused_in_one_line, require_values
+
+        with refused_in_one_line("fusionlab.export"):
+            require_values(cfg)
+            run(cfg)
 
     main()
 

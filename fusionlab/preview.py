@@ -18,6 +18,7 @@ from omegaconf import DictConfig
 from PIL import Image, ImageDraw
 
 from .data.realdata import register_resolver
+from .errors import refused_in_one_line, require_values
 from .utils import CONFIG_DIR, split_keys
 from .viz import draw_bev, draw_camera
 
@@ -161,7 +162,10 @@ def write_previews(cfg: DictConfig, out_dir: str | Path) -> list[Path]:
 def main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
-    for path in write_previews(cfg, HydraConfig.get().runtime.output_dir):
+    with refused_in_one_line("fusionlab.preview"):
+        require_values(cfg)
+        paths = write_previews(cfg, HydraConfig.get().runtime.output_dir)
+    for path in paths:
         print(path)
 
 

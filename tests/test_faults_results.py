@@ -534,3 +534,23 @@ def test_the_sweep_lock_is_held_from_start_to_report(tmp_path):
     first.on_multirun_end(cfg)  # released, whatever the report made of an empty sweep
     second.on_multirun_start(cfg)
     second.on_multirun_end(cfg)
+
+
+# ---------------------------------------------------------------------------------------------
+# preview and export refuse in one line, as the main command does
+
+
+@pytest.mark.parametrize("module,args,words", [
+    ("fusionlab.preview", ["data=nuscenes"], "data.root is required"),
+    ("fusionlab.preview", ["corruption.points.keep=5"], "corruption.points.keep"),
+    ("fusionlab.export", ["format=foo", "out=OUT"], "format must be nuscenes or kitti"),
+    ("fusionlab.export", ["format=kitti", "data=nuscenes", "data.root=ROOT", "out=OUT"],
+     "missing nuScenes version folder"),
+])
+def test_preview_and_export_refuse_in_one_line(tmp_path, module, args, words):
+    args = [a.replace("OUT", str(tmp_path / "out")).replace("ROOT", str(tmp_path)) for a in args]
+    proc = run_cli([*args, f"hydra.run.dir={tmp_path / 'run'}"], tmp_path, module=module, check=False,
+                   timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"{module}: ") and words in lines[0], proc.stderr
