@@ -21,7 +21,8 @@ from test_analysis_report import make_job
 
 from fusionlab.analysis.labels import Method, method_label
 from fusionlab.analysis.render import format_markdown
-from fusionlab.analysis.sweep import collect, load_sweeps
+from fusionlab.analysis.study import Study, glance
+from fusionlab.analysis.sweep import collect
 from fusionlab.analysis.table import build_table, glance_markdown
 from fusionlab.cli import CONFIG_DIR
 from fusionlab.corrupt.config import LABEL_KEYS
@@ -117,11 +118,12 @@ def test_recipe_names_every_departure_section_the_code_cites():
 # results at a glance
 
 
-def test_results_at_a_glance_is_what_the_committed_records_give():
+def test_results_at_a_glance_is_what_the_record_store_gives():
+    """The README's table is what ``python -m fusionlab.analysis glance --study results/study.yaml``
+    prints (the command it names)."""
     block = README.split("<!-- glance:start -->\n", 1)[1].split("<!-- glance:end -->", 1)[0]
-    sweeps = load_sweeps(sorted((REPO / "docs" / "sweeps").glob("misalignment_v4_*")))
-    table = build_table([row for sw in sweeps for row in sw.rows])
-    assert block == glance_markdown(table)
+    assert "python -m fusionlab.analysis glance --study results/study.yaml" in section("Results at a glance")
+    assert block == glance(Study.read(REPO / "results" / "study.yaml"))
     assert block.count("\n| ") == 9  # the nine methods, the augmented row aside
 
 
@@ -316,4 +318,6 @@ def test_every_command_runs_smoke_sized(session_outputs, tmp_path):
             for name, value in places.items():
                 arg = arg.replace(name, value)
             filled.append(arg)
+        if filled[0] == "results" and "--out" not in filled:  # the document goes to tmp, not docs/
+            filled += ["--out", str(tmp_path / "results.md"), "--bootstrap", "0"]
         run_cli(filled, session_outputs, module=module)
