@@ -1,4 +1,4 @@
-"""The issue-18 ablation sections on hand-made sweeps: variants told apart by their records'
+"""The ablation sections on hand-made sweeps: variants told apart by their records'
 config, each against its reference row by seed, and the range check of the misalignment grid."""
 
 from __future__ import annotations
