@@ -66,9 +66,8 @@ from .train.cache import (
 from .train.callbacks import AugmentationEpoch, KeepLastEpoch, LastEpochNoise, SaveBeforeFinalEpoch
 from .train.compiling import compile_seconds, use_compile_cache
 from .train.module import DetectorModule
-from .train.shared_eval import CLEAN as CLEAN_EVALS
-from .train.shared_eval import EVAL_INDEX, derive, model_reads, reached, share_budget
 from .train.shared_eval import SHARED as SHARED_EVAL
+from .train.shared_eval import share_budget
 from .utils import (
     CONFIG_DIR,
     git_commit,
@@ -170,12 +169,11 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
             if cfg.mode == "train":
                 ckpt = obtain_model(ctx, str(cfg.fusion.name), cfg.augment) / MODEL
             t_eval = time.perf_counter()
-            lineage = ctx.models.lineage(cfg, str(cfg.fusion.name), ckpt)
-            metrics, applied, n_val, saved, derived = evaluate_or_derive(ctx, ckpt, record, lineage)
+            metrics, applied, n_val, saved = evaluate(ctx, ckpt)
             record = dataclasses.replace(
                 record, status="ok", metrics=metrics, applied=applied, num_val_samples=n_val,
-                checkpoint=str(ckpt), trained=ctx.trained, predictions=saved, derived_from=derived,
-                lineage=lineage,
+                checkpoint=str(ckpt), trained=ctx.trained, predictions=saved,
+                lineage=ctx.models.lineage(cfg, str(cfg.fusion.name), ckpt),
                 timing=timing(train_s=ctx.train_s, eval_s=time.perf_counter() - t_eval),
             )
         except Interrupted as err:
@@ -192,7 +190,6 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
                 raise
             return record.to_json()
     _write_record(record, out_dir)
-    _remember_clean(cfg, record, out_dir)
     m = record.metrics
     log.info("mAP %.4f  NDS %.4f  (%s, corruption=%s)", m["mAP"], m["NDS"], record.choices["fusion"],
              record.choices["corruption"])
@@ -656,34 +653,6 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str, extra_c
 # evaluation
 
 
-def _derives(cfg: DictConfig) -> bool:
-    """Whether cells may be derived from their clean cell: with sharing on (``sweep.share_eval_mb``
-    > 0) and one process evaluating (every rank must take the same path)."""
-    return (share_budget(OmegaConf.select(cfg, "sweep.share_eval_mb", default=0)) > 0
-            and str(cfg.trainer.get("devices", 1)) == "1" and int(cfg.trainer.get("num_nodes", 1)) == 1)
-
-
-def evaluate_or_derive(ctx: Context, ckpt_path: Path, record: JobRecord, lineage: dict):
-    """``evaluate``, or the clean cell's result where the corruption reaches no sensor the model
-    reads (``train.shared_eval.derive``); returns ``evaluate``'s four and ``derived_from``."""
-    cfg = ctx.cfg
-    if _derives(cfg):
-        corruption = build_corruption(cfg.corruption).with_frames(ctx.samples)
-        derived = derive(ctx.out_dir, record.config, lineage["model"], record.git_commit, corruption,
-                         model_reads(new_detector(ctx, str(cfg.fusion.name))), ctx.samples,
-                         ctx.val_keys, Path(str(cfg.paths.cache_dir)) / EVAL_INDEX)
-        if derived is not None:
-            return derived
-    return (*evaluate(ctx, ckpt_path), None)
-
-
-@rank_zero_only
-def _remember_clean(cfg: DictConfig, record: JobRecord, out_dir: Path) -> None:
-    """A clean evaluation's record, for the cells that can be derived from it."""
-    if _derives(cfg):
-        CLEAN_EVALS.remember(record, out_dir, Path(str(cfg.paths.cache_dir)) / EVAL_INDEX)
-
-
 def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int, dict | None]:
     """Evaluate a checkpoint on the val split under ``cfg.corruption``; logs to the job's tb/ and
     saves the val boxes beside metrics.json (the record's ``predictions``; None on other ranks)."""
@@ -713,7 +682,9 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int, dict | Non
     module = _module(ctx, detector, fusion, 1, str(hp.get("cache_key", "")), ctx.cfg.augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir), name="tb", version="", default_hp_metric=False)
     trainer = build_trainer(ctx, 1, logger, [], validate_each_epoch=True)
-    with SHARED_EVAL.memoized(detector, admit=corruption.is_identity, changed=reached(corruption)):
+    changed = (("lidar",) if corruption.touches_lidar else ()) \
+        + (("camera",) if corruption.touches_camera or corruption.touches_calibration else ())
+    with SHARED_EVAL.memoized(detector, admit=corruption.is_identity, changed=changed):
         trainer.validate(module, datamodule=dm, verbose=False)
     metrics = module.val_metrics
     applied = summarize_applied(module.applied)
