@@ -10,6 +10,7 @@ import inspect
 import json
 import logging
 import math
+import os
 import pickle
 import signal
 import threading
@@ -163,6 +164,9 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
             if previous is not None:
                 log.info("job already finished in %s: skipping", out_dir)
                 return previous.to_json()
+            if not os.access(out_dir, os.W_OK):  # before any work, which could not be recorded
+                raise ValueError(f"the output folder {out_dir} cannot be written (read-only) and holds "
+                                 f"no finished record of this job; choose another output folder")
             _reset_process_state(cfg)
             record = dataclasses.replace(record, machine=this_machine())  # the threads the job runs with
             ctx = make_context(cfg, out_dir)

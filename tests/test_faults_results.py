@@ -554,3 +554,87 @@ def test_preview_and_export_refuse_in_one_line(tmp_path, module, args, words):
     assert proc.returncode == 1, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"{module}: ") and words in lines[0], proc.stderr
+
+
+# ---------------------------------------------------------------------------------------------
+# a read-only or invalid output folder
+
+
+def _read_only(folder: Path, argv: list[str]):
+    """``argv`` with ``folder`` read-only, and how to undo it: as root (which ignores permission
+    bits) a read-only bind mount in a private mount namespace of that process alone, else the
+    folder's write bits cleared. Skips where neither can be had."""
+    if os.geteuid() != 0:
+        modes = {p: p.stat().st_mode for p in [folder, *folder.rglob("*")]}
+        for p in modes:
+            p.chmod(modes[p] & ~0o222)
+        return argv, lambda: [p.chmod(m) for p, m in modes.items()]
+    if shutil.which("unshare") is None or subprocess.run(["unshare", "-m", "true"], capture_output=True).returncode:
+        pytest.skip("no private mount namespace for a read-only folder")
+    script = 'mount --bind "$0" "$0" && mount -o remount,bind,ro "$0" "$0" && exec "$@"'
+    return ["unshare", "-m", "sh", "-c", script, str(folder), *argv], lambda: None
+
+
+def _run(argv: list[str], outputs: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "FUSIONLAB_OUTPUT": str(outputs), "OMP_NUM_THREADS": "1"}
+    return subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+
+
+def test_a_finished_job_on_a_read_only_disk_is_checked_and_skipped(trained, tmp_path):
+    out, _, _ = trained
+    run_dir = tmp_path / "run"
+    job = [sys.executable, "-m", "fusionlab", *SMOKE, f"paths.output_dir={out}", f"hydra.run.dir={run_dir}"]
+    first = _run(job, tmp_path)
+    assert first.returncode == 0, first.stderr
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    argv, undo = _read_only(run_dir, job)
+    try:
+        again = _run(argv, tmp_path)
+    finally:
+        undo()
+    assert again.returncode == 0, again.stderr
+    assert "job already finished" in again.stdout + again.stderr and "Traceback" not in again.stderr
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+    other = [*job, "corruption=points50"]  # not finished there: refused in one line, before any work
+    argv, undo = _read_only(run_dir, other)
+    try:
+        refused = _run(argv, tmp_path)
+    finally:
+        undo()
+    assert refused.returncode == 1, refused.stderr
+    last = refused.stderr.strip().splitlines()[-1]
+    assert "Traceback" not in refused.stderr and "cannot be written" in last and str(run_dir) in last
+
+
+def test_an_empty_read_only_or_invalid_output_folder_is_one_line(tmp_path):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    job = [sys.executable, "-m", "fusionlab", *SMOKE]
+    argv, undo = _read_only(run_dir, [*job, f"hydra.run.dir={run_dir}"])
+    try:
+        proc = _run(argv, tmp_path)
+    finally:
+        undo()
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1 and len(lines) == 1 and "is read-only" in lines[0], proc.stderr
+    proc = _run([*job, "hydra.run.dir=/dev/null/run"], tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1 and len(lines) == 1, proc.stderr
+    assert "cannot create the output folder /dev/null/run" in lines[0]
+
+
+def test_report_on_a_read_only_sweep_says_it_cannot_write_the_grid(tmp_path):
+    from test_analysis_report import make_job
+
+    sweep = tmp_path / "sweep"
+    for i, corruption in enumerate(("none", "rot3")):
+        make_job(sweep, i, "ours", corruption)
+    argv, undo = _read_only(sweep, [sys.executable, "-m", "fusionlab.analysis", "report", str(sweep),
+                                    "--no-plot", "--quiet"])
+    try:
+        proc = _run(argv, tmp_path)
+    finally:
+        undo()
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert f"cannot write the grid files in {sweep}" in lines[0] and not list(sweep.glob("grid.*"))

@@ -11,13 +11,14 @@ after the grid files are written the command exits 1 naming those cells, unless
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from filelock import FileLock, Timeout
 from hydra.experimental.callback import Callback
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from .report import write_report
 from .suite import DEFAULT_BASELINE
@@ -39,6 +40,31 @@ class ReportCallback(Callback):
         self.delta = bool(delta)
         self.metrics = tuple(str(m) for m in metrics)
         self.plot = bool(plot)
+
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        """A single job's output folder, checked before Hydra writes into it (``.hydra/``, the log
+        file): one that cannot be created, or is read-only without a record, ends the command in
+        one line; a read-only one holding a record is left unwritten, so a finished job can still
+        be checked and skipped."""
+        run_dir = Path(str(config.hydra.run.dir))
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise SystemExit(f"fusionlab: cannot create the output folder {run_dir}: {err.strerror or err}; "
+                             f"set hydra.run.dir to a folder that can be written") from None
+        if os.access(run_dir, os.W_OK):
+            return
+        if not (run_dir / "metrics.json").is_file():
+            raise SystemExit(f"fusionlab: the output folder {run_dir} is read-only and holds no job record "
+                             f"to check; set hydra.run.dir to a folder that can be written")
+        with read_write(config.hydra), open_dict(config.hydra):
+            config.hydra.output_subdir = None  # no .hydra/
+            logging_cfg = config.hydra.job_logging
+            for node in (logging_cfg.get("root") or {}, *(logging_cfg.get("loggers") or {}).values()):
+                if "handlers" in node:
+                    node.handlers = [h for h in node.handlers if h != "file"]
+            if "file" in (logging_cfg.get("handlers") or {}):
+                del logging_cfg.handlers["file"]  # a FileHandler opens its file when configured
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         """Hold the sweep root's lock for the whole sweep: a second sweep into the same

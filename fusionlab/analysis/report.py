@@ -77,18 +77,21 @@ def write_report(
                          f"{len(now)} (e.g. no finished job for {', '.join(f'{m} / {c}' for m, c in lost)}); "
                          f"not replacing the grid files (--force replaces them)")
     table = build_table(rows, metrics, expected=expected_cells(root, rows))
-    paths = {"csv": write_csv(rows, root / "grid.csv")}
     md = format_markdown(table, delta=delta)
     if bootstrap > 0:
         md += "\n### Evaluation noise\n\n" + format_noise(table, grid_noise(rows, bootstrap))
-    paths["md"] = root / "grid.md"
-    paths["md"].write_text(md)
-    paths["tex"] = root / "grid.tex"
-    paths["tex"].write_text(format_latex(table, delta=delta))
-    if plot:
-        names = {str(r.get("data")) for r in rows}
-        paths["png"] = plot_grid(table, root / "grid.png", names.pop() if len(names) == 1 else None)
-    paths.update(write_suite(rows, root, baseline, plot))
+    try:  # a read-only or full sweep folder: one line naming it, not a traceback
+        paths = {"csv": write_csv(rows, root / "grid.csv")}
+        paths["md"] = root / "grid.md"
+        paths["md"].write_text(md)
+        paths["tex"] = root / "grid.tex"
+        paths["tex"].write_text(format_latex(table, delta=delta))
+        if plot:
+            names = {str(r.get("data")) for r in rows}
+            paths["png"] = plot_grid(table, root / "grid.png", names.pop() if len(names) == 1 else None)
+        paths.update(write_suite(rows, root, baseline, plot))
+    except OSError as err:
+        raise ValueError(f"cannot write the grid files in {root}: {err.strerror or err}") from None
     if echo:
         print(md, end="")
         print(f"\nwrote {', '.join(str(p) for p in paths.values())}")
