@@ -21,7 +21,9 @@ fail_fast: false   # true: a failing job raises (stops a sweep) instead of recor
 sweep:
   allow_failures: false   # true: a sweep whose jobs failed still exits 0 (the grid marks them)
   share_eval_mb: 1024     # MB a sweep's evaluations keep in one process for the next (the model and
-                          # its streams' clean outputs; bit-identical results); 0 = off
+                          # its streams' clean outputs; bit-identical results); a cell whose corruption
+                          # reaches no sensor its model reads takes its clean cell's record
+                          # (derived_from); 0 = off: every cell evaluated in full
 
 hydra:
   callbacks:

@@ -64,11 +64,18 @@ from .train.cache import (
     training_payload,
     verify_checkpoint,
 )
-from .train.callbacks import AugmentationEpoch, KeepLastEpoch, LastEpochNoise, SaveBeforeFinalEpoch
+from .train.callbacks import (
+    AugmentationEpoch,
+    EpochLog,
+    KeepLastEpoch,
+    LastEpochNoise,
+    SaveBeforeFinalEpoch,
+)
 from .train.compiling import compile_seconds, use_compile_cache
 from .train.module import DetectorModule
+from .train.shared_eval import CLEAN as CLEAN_EVALS
+from .train.shared_eval import EVAL_INDEX, derive, model_reads, reached, share_budget
 from .train.shared_eval import SHARED as SHARED_EVAL
-from .train.shared_eval import share_budget
 from .utils import (
     CONFIG_DIR,
     git_commit,
@@ -171,13 +178,15 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
             record = dataclasses.replace(record, machine=this_machine())  # the threads the job runs with
             ctx = make_context(cfg, out_dir)
             if cfg.mode == "train":
+                say_plan(ctx, str(cfg.fusion.name), cfg.augment)
                 ckpt = obtain_model(ctx, str(cfg.fusion.name), cfg.augment) / MODEL
             t_eval = time.perf_counter()
-            metrics, applied, n_val, saved = evaluate(ctx, ckpt)
+            lineage = ctx.models.lineage(cfg, str(cfg.fusion.name), ckpt)
+            metrics, applied, n_val, saved, derived = evaluate_or_derive(ctx, ckpt, record, lineage)
             record = dataclasses.replace(
                 record, status="ok", metrics=metrics, applied=applied, num_val_samples=n_val,
-                checkpoint=str(ckpt), trained=ctx.trained, predictions=saved,
-                lineage=ctx.models.lineage(cfg, str(cfg.fusion.name), ckpt),
+                checkpoint=str(ckpt), trained=ctx.trained, predictions=saved, derived_from=derived,
+                lineage=lineage,
                 timing=timing(train_s=ctx.train_s, eval_s=time.perf_counter() - t_eval),
             )
         except Interrupted as err:
@@ -194,6 +203,7 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
                 raise
             return record.to_json()
     _write_record(record, out_dir)
+    _remember_clean(cfg, record, out_dir)
     m = record.metrics
     log.info("mAP %.4f  NDS %.4f  (%s, corruption=%s)", m["mAP"], m["NDS"], record.choices["fusion"],
              record.choices["corruption"])
@@ -522,6 +532,38 @@ def obtain_model(ctx: Context, fusion: str, augment) -> Path:
     return ctx.models.get_or_train(key, lambda tmp: train_model(ctx, fusion, augment, tmp, key), scratch)
 
 
+def training_plan(ctx: Context, fusion: str, augment) -> list[tuple[str, int]]:
+    """(cache key, epochs it will run) of each model this job trains, in order: none for a model
+    the cache holds; a pretrained fusion model's missing streams first; an augmented model that
+    resumes its clean model's checkpoint runs its last epoch only."""
+    key = model_key(ctx.cfg, fusion, augment)
+    if ctx.models.has(key):
+        return []
+    s = ctx.cfg.schedule
+    plan = []
+    if fusion not in STREAMS and s.pretrain:
+        for name in STREAMS:
+            plan += [step for step in training_plan(ctx, name, _no_augment()) if step not in plan]
+    epochs = model_epochs(s, fusion)
+    noise = build_augment(augment)
+    if not noise.is_identity and noise.epochs == 1:
+        clean = model_key(ctx.cfg, fusion, _no_augment())
+        if (ctx.models.entry(clean) / BEFORE_FINAL).is_file() and ctx.models.has(clean):
+            epochs = 1
+    return [*plan, (key, epochs)]
+
+
+def say_plan(ctx: Context, fusion: str, augment) -> None:
+    """Say up front what the job will train (the longest part of a first run)."""
+    plan = training_plan(ctx, fusion, augment)
+    if not plan:
+        log.info("the model is cached (%s): no training, evaluation only", model_key(ctx.cfg, fusion, augment))
+        return
+    log.info("this job trains %d model%s before it evaluates: %s (%d epochs in all)", len(plan),
+             "s" if len(plan) > 1 else "", ", ".join(f"{k} for {e} epoch{'s' if e > 1 else ''}" for k, e in plan),
+             sum(e for _, e in plan))
+
+
 def _no_augment() -> dict:
     return {"name": "none"}
 
@@ -625,6 +667,8 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str, extra_c
         if KeepLastEpoch.GENERATOR in interrupted:
             dm.resume_shuffling(interrupted[KeepLastEpoch.GENERATOR])
     callbacks.append(KeepLastEpoch(out / LAST, dm))
+    if not show_progress(ctx.cfg):  # no bar: one line per epoch instead of silence
+        callbacks.append(EpochLog(key))
     if augmentation.enabled:
         callbacks.append(AugmentationEpoch(dm, start))
     if not noise.is_identity:
@@ -657,6 +701,38 @@ def train_model(ctx: Context, fusion: str, augment, out: Path, key: str, extra_c
 # evaluation
 
 
+def _derives(cfg: DictConfig) -> bool:
+    """Whether cells may be derived from their clean cell: with sharing on (``sweep.share_eval_mb``
+    > 0) and one process evaluating (every rank must take the same path)."""
+    return (share_budget(OmegaConf.select(cfg, "sweep.share_eval_mb", default=0)) > 0
+            and str(cfg.trainer.get("devices", 1)) == "1" and int(cfg.trainer.get("num_nodes", 1)) == 1)
+
+
+def evaluate_or_derive(ctx: Context, ckpt_path: Path, record: JobRecord, lineage: dict):
+    """``evaluate``, or the clean cell's result where the corruption reaches no sensor the model
+    reads (``train.shared_eval.derive``); returns ``evaluate``'s four and ``derived_from``."""
+    cfg = ctx.cfg
+    if _derives(cfg):
+        corruption = build_corruption(cfg.corruption).with_frames(ctx.samples)
+        try:
+            derived = derive(ctx.out_dir, record.config, lineage["model"], record.git_commit,
+                             corruption, model_reads(fusion_node(cfg, str(cfg.fusion.name))),
+                             ctx.samples, ctx.val_keys, Path(str(cfg.paths.cache_dir)) / EVAL_INDEX)
+        except OSError as err:  # the source went while it was read: evaluate instead
+            log.warning("could not derive the cell from its clean cell (%s): evaluating it", err)
+            derived = None
+        if derived is not None:
+            return derived
+    return (*evaluate(ctx, ckpt_path), None)
+
+
+@rank_zero_only
+def _remember_clean(cfg: DictConfig, record: JobRecord, out_dir: Path) -> None:
+    """A clean evaluation's record, for the cells that can be derived from it."""
+    if _derives(cfg):
+        CLEAN_EVALS.remember(record, out_dir, Path(str(cfg.paths.cache_dir)) / EVAL_INDEX)
+
+
 def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int, dict | None]:
     """Evaluate a checkpoint on the val split under ``cfg.corruption``; logs to the job's tb/ and
     saves the val boxes beside metrics.json (the record's ``predictions``; None on other ranks)."""
@@ -686,9 +762,7 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int, dict | Non
     module = _module(ctx, detector, fusion, 1, str(hp.get("cache_key", "")), ctx.cfg.augment)
     logger = TensorBoardLogger(save_dir=str(ctx.out_dir), name="tb", version="", default_hp_metric=False)
     trainer = build_trainer(ctx, 1, logger, [], validate_each_epoch=True)
-    changed = (("lidar",) if corruption.touches_lidar else ()) \
-        + (("camera",) if corruption.touches_camera or corruption.touches_calibration else ())
-    with SHARED_EVAL.memoized(detector, admit=corruption.is_identity, changed=changed):
+    with SHARED_EVAL.memoized(detector, admit=corruption.is_identity, changed=reached(corruption)):
         trainer.validate(module, datamodule=dm, verbose=False)
     metrics = module.val_metrics
     applied = summarize_applied(module.applied)

@@ -73,6 +73,10 @@ class JobRecord:
     """The saved boxes (``save_predictions``): file names, bytes, their SHA-256 (``sha256``: the boxes
     these metrics are of), the metric config that re-scores them (``metric``) and the metrics key
     that reproduces (``mAP_key``)."""
+    derived_from: dict | None = None
+    """For a cell whose corruption reaches no sensor its model reads: the clean record whose
+    metrics and saved boxes it carries instead of an evaluation (``record``: its directory,
+    relative to this one's; ``corruption``: its corruption), see ``train.shared_eval``."""
     error: str | None = None
     traceback: str | None = None
 
@@ -179,7 +183,8 @@ class JobRecord:
 
 _KINDS = {"status": str, "choices": dict, "git_commit": str, "config": dict, "metrics": dict,
           "applied": dict, "num_val_samples": int, "checkpoint": str, "trained": list,
-          "timing": dict, "machine": dict, "lineage": dict, "predictions": dict, "error": str, "traceback": str}
+          "timing": dict, "machine": dict, "lineage": dict, "predictions": dict, "derived_from": dict, "error": str,
+          "traceback": str}
 
 
 def save_predictions(job_dir: Path, gt: dict, pred: dict, metric: dict, mAP_key: str = "mAP") -> dict:

@@ -1,15 +1,32 @@
 """Evaluations of one process share the model and its streams' clean outputs
-(``sweep.share_eval_mb``): the results are those of fresh, unshared jobs, byte for byte, and the
-memory kept stays within the budget."""
+(``sweep.share_eval_mb``), a fusion model's image features under misalignment, and a reference
+whose sensor a corruption does not reach takes its clean cell's result: the records are those of
+fresh, unshared jobs, byte for byte, and the memory kept stays within the budget."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
 import pytest
 import torch
 
 from fusionlab import experiment
-from fusionlab.records import GROUND_TRUTH, PREDICTIONS
-from fusionlab.train.shared_eval import MB, SHARED, EvalShare, OutputStore, share_budget
+from fusionlab.data.synthetic import SyntheticReader
+from fusionlab.records import FILENAME, GROUND_TRUTH, PREDICTIONS
+from fusionlab.train.shared_eval import (
+    CLEAN,
+    EVAL_INDEX,
+    MB,
+    SHARED,
+    EvalShare,
+    OutputStore,
+    same_inputs,
+    share_budget,
+)
 
 CELLS = ["none", "beams_reducing", "dark", "none"]  # clean fills; LiDAR / camera family reuse one stream
 
@@ -22,13 +39,22 @@ def _job(compose_cfg, out, corruption, *extra):
 
 
 def _result(rec, out):
+    """What the job wrote: its metrics and applied corruption, and the saved boxes."""
+    written = json.loads((out / FILENAME).read_text())
     files = {name: (out / name).read_bytes() for name in (PREDICTIONS, GROUND_TRUTH)}
-    return rec["metrics"], rec["applied"], files
+    return written["metrics"], written["applied"], files
+
+
+def _fresh_state(compose_cfg):
+    """No model, stream output or clean record kept from earlier tests."""
+    SHARED.clear()
+    CLEAN.forget()
+    shutil.rmtree(Path(str(compose_cfg("experiment=smoke").paths.cache_dir)) / EVAL_INDEX, ignore_errors=True)
 
 
 @pytest.mark.slow
 def test_shared_jobs_in_one_process_give_the_fresh_jobs_results(compose_cfg, tmp_path):
-    SHARED.clear()
+    _fresh_state(compose_cfg)
     shared = [_result(_job(compose_cfg, tmp_path / f"s{i}", c), tmp_path / f"s{i}") for i, c in enumerate(CELLS)]
     assert SHARED.store is not None and SHARED.store.hits > 0  # the later cells did reuse outputs
     kept = SHARED.detector
@@ -112,3 +138,86 @@ def test_a_bad_budget_is_one_line_naming_the_key(compose_cfg, value):
         experiment.validate_config(compose_cfg("experiment=smoke", f"sweep.share_eval_mb={value}"))
     assert "\n" not in str(err.value)
     assert share_budget(0) == 0 and share_budget(2) == 2 * MB
+
+
+# ---------------------------------------------------------------------------------------------
+# a grid: references, a fusion model, corruptions of each sensor
+
+METHODS = ["lidar_only", "camera_only", "conv_se"]
+GRID = ["none", "rot3", "dark", "beams_reducing"]  # clean, calibration, camera, LiDAR
+DERIVED = {("lidar_only", "rot3"), ("lidar_only", "dark"), ("camera_only", "beams_reducing")}
+
+
+def _cell(compose_cfg, out, method, corruption, *extra):
+    severity = ["corruption.severity=3"] if corruption in ("dark", "beams_reducing") else []
+    rec = experiment.run(compose_cfg("experiment=smoke", f"fusion={method}", f"corruption={corruption}",
+                                     *severity, *extra), out)
+    assert rec["status"] == "ok", rec.get("error")
+    # what the job wrote, but how long it took, how the sweep ran and where the result came from
+    written = json.loads((out / FILENAME).read_text())
+    written["config"].pop("sweep")
+    for key in ("timing", "derived_from"):
+        written.pop(key, None)
+    files = {name: (out / name).read_bytes() for name in (PREDICTIONS, GROUND_TRUTH)}
+    return rec, (written, files)
+
+
+@pytest.mark.slow
+def test_a_grids_shared_derived_and_unshared_records_are_the_same(compose_cfg, tmp_path):
+    """The grid in order (each model's clean cell first), shared: the references' unreached cells
+    are derived from their clean cell, the fusion model's misaligned cell reuses its image
+    features and LiDAR stream; every record and saved box equals the unshared job's, bit for
+    bit. A derived cell whose source is gone is evaluated."""
+    _fresh_state(compose_cfg)
+    shared, records = {}, {}
+    for method in METHODS:
+        for c in GRID:
+            out = tmp_path / "shared" / f"{method}-{c}"
+            records[method, c], shared[method, c] = _cell(compose_cfg, out, method, c)
+            if (method, c) == ("conv_se", "rot3"):  # the misaligned cell ran the camera's view
+                hits = SHARED.store.hits_by            # transform on reused image features
+                assert hits["CameraStream.image_features"] > 0 and hits["lidar"] > 0
+                assert hits["camera"] == 0
+    for (method, c), rec in records.items():
+        derived = rec.get("derived_from")
+        assert (derived is not None) == ((method, c) in DERIVED), (method, c, derived)
+        if derived:  # names its source, whose metrics and boxes it carries
+            source = (tmp_path / "shared" / f"{method}-{c}" / derived["record"]).resolve()
+            assert source == (tmp_path / "shared" / f"{method}-none").resolve()
+            assert derived["corruption"] == "none"
+            assert json.loads((source / FILENAME).read_text())["metrics"] == rec["metrics"]
+    assert records["lidar_only", "rot3"]["applied"]["misaligned_samples"] > 0  # its own corruption
+    unshared = {}
+    for method in METHODS:
+        for c in GRID:
+            SHARED.clear()
+            out = tmp_path / "unshared" / f"{method}-{c}"
+            rec, unshared[method, c] = _cell(compose_cfg, out, method, c, "sweep.share_eval_mb=0")
+            assert "derived_from" not in rec
+    assert shared == unshared  # records (metrics, applied, ...) and saved boxes, bit for bit
+    metrics = {cell: written["metrics"] for cell, (written, _) in shared.items()}
+    assert metrics["lidar_only", "rot3"] == metrics["lidar_only", "none"]
+    assert metrics["conv_se", "rot3"] != metrics["conv_se", "none"]  # misalignment did act
+    # the source deleted: the cell is evaluated, to the same result
+    shutil.rmtree(tmp_path / "shared" / "lidar_only-none")
+    rec, again = _cell(compose_cfg, tmp_path / "again", "lidar_only", "rot3")
+    assert "derived_from" not in rec and again == unshared["lidar_only", "rot3"]
+
+
+def test_inputs_are_the_same_only_where_the_model_reads_nothing_that_changed():
+    """The check a derived cell makes on every sample: the labels, and the sensors the model
+    reads, byte for byte."""
+    clean = SyntheticReader(splits={"val": 1}).load("synthetic-val-000000")
+    sweep = clean.sweeps[0]
+    moved = dataclasses.replace(clean, sweeps=(dataclasses.replace(sweep, points=sweep.points + 1),
+                                               *clean.sweeps[1:]))
+    darker = dataclasses.replace(clean, images=clean.images // 2)
+    shifted = dataclasses.replace(clean, lidar2cam=clean.lidar2cam + 0.01)
+    relabelled = dataclasses.replace(clean, boxes=dataclasses.replace(
+        clean.boxes, num_pts=np.zeros_like(clean.boxes.num_pts)))
+    lidar, camera = frozenset({"lidar"}), frozenset({"camera", "calibration"})
+    assert same_inputs(clean, dataclasses.replace(clean), lidar | camera)
+    assert not same_inputs(clean, moved, lidar) and same_inputs(clean, moved, camera)
+    assert same_inputs(clean, darker, lidar) and not same_inputs(clean, darker, camera)
+    assert same_inputs(clean, shifted, lidar) and not same_inputs(clean, shifted, camera)
+    assert not same_inputs(clean, relabelled, lidar)

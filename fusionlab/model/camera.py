@@ -149,10 +149,14 @@ class LiftSplat(nn.Module):
 
     def forward(self, feats: torch.Tensor, lidar2img: torch.Tensor, image_hw) -> torch.Tensor:
         """(B*C, Cin, fh, fw) image features + (B, C, 4, 4) lidar2img -> (B, Cc, H, W)."""
+        return self.splat(self.depth_net(feats), lidar2img, image_hw)
+
+    def splat(self, x: torch.Tensor, lidar2img: torch.Tensor, image_hw) -> torch.Tensor:
+        """``forward`` from the depth net's output x (B*C, D + Cctx, fh, fw): the part that reads
+        the calibration."""
         g = self.grid
         bsz, ncam = lidar2img.shape[:2]
-        fh, fw = feats.shape[-2:]
-        x = self.depth_net(feats)
+        fh, fw = x.shape[-2:]
         depth = x[:, : self.num_depth].softmax(1)  # (BC, D, fh, fw)
         ctx = x[:, self.num_depth :]  # (BC, Cctx, fh, fw)
         # (BC, D, fh, fw, Cctx): frustum order d, v, u matches voxel_index.
@@ -169,6 +173,12 @@ class LiftSplat(nn.Module):
 
 class CameraStream(nn.Module):
     """uint8 images (B, C, 3, H, W) + lidar2img (B, C, 4, 4) -> camera BEV (B, Cc, H, W)."""
+
+    reads = frozenset({"camera", "calibration"})
+    """The sensors (``fusionlab.corrupt.family.SENSORS``) whose data it reads: the images, and
+    the calibration in the view transform only."""
+    parts = {"image_features": frozenset({"camera"})}
+    """Methods that read fewer sensors than the stream, by what they read."""
 
     def __init__(
         self,
@@ -207,9 +217,15 @@ class CameraStream(nn.Module):
                 f"Batch.lidar2img must be (B, C, 4, 4) = {(*images.shape[:2], 4, 4)}, got "
                 f"{tuple(lidar2img.shape)}"
             )
+        lifted = self.image_features(images)
+        return self.lss.splat(lifted, lidar2img.to(torch.float32), tuple(images.shape[-2:]))
+
+    def image_features(self, images: torch.Tensor) -> torch.Tensor:
+        """(B*C, D + Cctx, fh, fw): each pixel's depth logits and context, all that the stream
+        computes from the images before the view transform reads the calibration (so an
+        evaluation under misalignment can reuse it: ``fusionlab.train.shared_eval``)."""
         bsz, ncam, _, ih, iw = images.shape
         x = images.reshape(bsz * ncam, 3, ih, iw)
         x = x.contiguous(memory_format=torch.channels_last) if self.channels_last else x
         x = (x.to(self.mean.dtype) - self.mean) / self.std
-        feats = self.neck(self.backbone(x))
-        return self.lss(feats, lidar2img.to(torch.float32), (ih, iw))
+        return self.lss.depth_net(self.neck(self.backbone(x)))

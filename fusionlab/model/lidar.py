@@ -467,6 +467,9 @@ class SECONDFPN(nn.Module):
 class LidarStream(nn.Module):
     """Points -> LiDAR BEV (B, Cl, H, W) on the shared grid; Cl = sum of the FPN widths."""
 
+    reads = frozenset({"lidar"})
+    """The sensors (``fusionlab.corrupt.family.SENSORS``) whose data it reads: the points."""
+
     def __init__(
         self,
         grid: BEVGrid,

@@ -1,12 +1,18 @@
 """Training callbacks: the augmentation epoch, the last-epoch noise switch, the checkpoint kept
-before the final epoch and the one kept after every epoch (to resume an interrupted training)."""
+before the final epoch and the one kept after every epoch (to resume an interrupted training),
+and one progress line per epoch where no progress bar shows."""
 
 from __future__ import annotations
 
+import logging
+import math
 import os
+import time
 from pathlib import Path
 
 import lightning.pytorch as pl
+
+log = logging.getLogger("fusionlab")
 
 
 class AugmentationEpoch(pl.Callback):
@@ -92,3 +98,46 @@ class KeepLastEpoch(pl.Callback):
         gen = getattr(self.datamodule, "train_generator", None)
         if getattr(self, "_saving", False) and gen is not None:
             checkpoint[self.GENERATOR] = gen.get_state()
+
+
+def duration(seconds: float) -> str:
+    """``42 s``, ``3 min 05 s``, ``1 h 02 min``."""
+    s = int(round(seconds))
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s // 3600} h {s % 3600 // 60:02d} min"
+
+
+class EpochLog(pl.Callback):
+    """One log line per training epoch: epoch i/n, the epoch's mean loss, the validation mAP when
+    the epoch validated, the time so far and about how much is left. For runs without a progress
+    bar (``trainer.progress`` false, output not a terminal, CI, a sweep), which would otherwise
+    say nothing between "training ..." and the end of the fit."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.t0: float | None = None
+        self.first = 0
+
+    def on_train_start(self, trainer, pl_module) -> None:
+        self.t0, self.first = time.perf_counter(), trainer.current_epoch
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        if not trainer.is_global_zero:
+            return
+        elapsed = time.perf_counter() - (self.t0 or time.perf_counter())
+        epoch, total = trainer.current_epoch + 1, int(trainer.max_epochs or 0)
+        parts = [f"{self.name}: epoch {epoch}/{total}"]
+        metrics = trainer.callback_metrics
+        loss = metrics.get("loss/total_epoch", metrics.get("loss/total"))
+        if loss is not None and math.isfinite(float(loss)):
+            parts.append(f"loss {float(loss):.4f}")
+        if "val/mAP" in metrics:
+            parts.append(f"val mAP {float(metrics['val/mAP']):.4f}")
+        parts.append(f"{duration(elapsed)} elapsed")
+        done = epoch - self.first
+        if 0 < done and epoch < total:
+            parts.append(f"about {duration(elapsed / done * (total - epoch))} left")
+        log.info("  ".join(parts))

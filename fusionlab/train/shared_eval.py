@@ -13,20 +13,45 @@ differ from an unshared evaluation; only the time does.
 Memory is bounded by ``sweep.share_eval_mb``: one model at a time (a job for another checkpoint
 drops the previous model and its outputs), outputs admitted only by a clean job (identity
 corruption, so corrupted inputs never crowd out the reusable ones) and only while the total
-stays under the budget; 0 turns sharing off (a fresh model per job, nothing kept).
+stays under the budget; 0 turns sharing off (a fresh model per job, nothing kept, nothing
+derived).
+
+Below a stream, a part that reads fewer sensors is kept too (``parts`` of a stream, such as the
+camera's image features, which do not read the calibration): under misalignment a fusion model
+then runs only the camera's view transform, its fusion step and head per sample.
+
+And a whole cell is derived instead of evaluated when its corruption reaches no sensor the model
+reads (lidar_only under a camera or calibration family, camera_only under a LiDAR one, a clean
+cell again): the model sees bit-identical inputs, so the clean cell's metrics and saved boxes
+are its own. Its record says so (``derived_from``: the source record, relative to its own
+directory); the source must be a clean evaluation of the same checkpoint and config at the same
+commit (found in this process, or for a commit without local changes in the cache's ``evals/``
+index), and the corrupted inputs are checked equal to the clean ones sample by sample (what the
+corruption recorded, ``applied``, is the job's own). No valid source: the cell is evaluated.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable
+import logging
+import os
+import shutil
+from collections import Counter
+from collections.abc import Callable, Iterable
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
 import torch
 
-from .cache import file_sum
+from ..corrupt import summarize_applied, validate_corruption
+from ..corrupt.family import SENSORS
+from ..records import JobRecord, RecordError, file_sha256
+from ..utils import json_default, strict_json, write_json
+from .cache import config_hash, file_sum
+
+log = logging.getLogger("fusionlab")
 
 MB = 1 << 20
 
@@ -64,6 +89,8 @@ class OutputStore:
         self.bytes = 0
         self.admit = False
         self.hits = self.misses = 0
+        self.hits_by: Counter[str] = Counter()
+        """Hits per stream or part (``camera``, ``camera.image_features``, ``lidar``)."""
 
     def get(self, key: tuple) -> torch.Tensor | None:
         out = self.entries.get(key)
@@ -71,6 +98,7 @@ class OutputStore:
             self.misses += 1
             return None
         self.hits += 1
+        self.hits_by[key[0]] += 1
         return out.clone()  # the caller may write into it; the stored copy stays as computed
 
     def put(self, key: tuple, out) -> None:
@@ -92,14 +120,25 @@ class MemoStream(torch.nn.Module):
         self.stream, self.tag, self.store = stream, tag, store
 
     def forward(self, *args):
-        if not torch.is_inference_mode_enabled() or not (self.store.admit or self.store.bytes):
-            return self.stream(*args)  # nothing to find and nothing to keep: no digest
-        key = (self.tag, *_digest(args))
-        out = self.store.get(key)
-        if out is None:
-            out = self.stream(*args)
-            self.store.put(key, out)
-        return out
+        return _memo_call(self.stream, self.tag, self.store, args)
+
+
+def _memo_call(fn, tag: str, store: OutputStore, args: tuple):
+    """``fn(*args)``, or the stored output of a call with bit-identical arguments."""
+    if not torch.is_inference_mode_enabled() or not (store.admit or store.bytes):
+        return fn(*args)  # nothing to find and nothing to keep: no digest
+    key = (tag, *_digest(args))
+    out = store.get(key)
+    if out is None:
+        out = fn(*args)
+        store.put(key, out)
+    return out
+
+
+def _memo_part(fn, tag: str, store: OutputStore):
+    def part(*args):
+        return _memo_call(fn, tag, store, args)
+    return part
 
 
 class EvalShare:
@@ -128,29 +167,203 @@ class EvalShare:
         return self.detector
 
     @contextmanager
-    def memoized(self, detector, admit: bool, changed: tuple[str, ...] = ()):
-        """``detector``'s camera and LiDAR streams answered from the store during the block
-        (admitting new outputs when ``admit``); the detector is restored afterwards.
+    def memoized(self, detector, admit: bool, changed: Iterable[str] = ()):
+        """``detector``'s camera and LiDAR streams, and their ``parts``, answered from the store
+        during the block (admitting new outputs when ``admit``); restored afterwards.
 
-        ``changed``: streams whose inputs the corruption says it changes; they run without a
-        digest (a saving only: a stream that is looked up still misses on any changed byte).
+        ``changed``: the sensors (``fusionlab.corrupt.family.SENSORS``) whose data the corruption
+        changes: a stream or part that reads one of them runs without a digest (a saving only:
+        one that is looked up still misses on any changed byte). A stream reads what its
+        ``reads`` says (its own name where it says nothing).
         """
         store = self.store
         if store is None or detector is not self.detector:
             yield
             return
+        changed = frozenset(changed)
         store.admit = bool(admit)
-        saved = {n: getattr(detector, n) for n in ("camera", "lidar")
-                 if getattr(detector, n, None) is not None and n not in changed}
+        saved, parts = {}, []
+        for name in ("camera", "lidar"):
+            stream = getattr(detector, name, None)
+            if stream is None:
+                continue
+            for part, reads in getattr(stream, "parts", {}).items():
+                if not reads & changed:
+                    parts.append((stream, part))
+            if not getattr(stream, "reads", frozenset({name})) & changed:
+                saved[name] = stream
         try:
+            for stream, part in parts:
+                tag = f"{type(stream).__name__}.{part}"
+                setattr(stream, part, _memo_part(getattr(stream, part), tag, store))
             for name, stream in saved.items():
                 setattr(detector, name, MemoStream(stream, name, store))
             yield
         finally:
             for name, stream in saved.items():
                 setattr(detector, name, stream)
+            for stream, part in parts:
+                delattr(stream, part)  # the method again
             store.admit = False
 
 
 SHARED = EvalShare()
 """The one per process: jobs of a sweep run in sequence, so one model is kept at a time."""
+
+
+# ---------------------------------------------------------------------------------------------
+# cells derived from the clean cell
+
+EVAL_INDEX = "evals"
+"""Below the cache root: one file per clean evaluation, naming its record (commits without local
+changes only)."""
+
+
+def reached(corruption) -> frozenset[str]:
+    """The sensors whose data ``corruption`` changes, as its parts and families declare
+    (``Corruption.touches_*``)."""
+    return frozenset(s for s in SENSORS if getattr(corruption, f"touches_{s}"))
+
+
+def model_reads(fusion) -> frozenset[str]:
+    """The sensors a detector with fusion step ``fusion`` (a config node or name) reads: the
+    ``reads`` of the streams its step needs (``build_detector`` builds exactly those)."""
+    from ..model import CameraStream, LidarStream, step_class
+
+    step = step_class(fusion)
+    return (LidarStream.reads if step.needs_lidar else frozenset()) \
+        | (CameraStream.reads if step.needs_camera else frozenset())
+
+
+def _job(config: dict) -> dict:
+    """What a cell computes besides its corruption (``sweep.*`` says how a sweep runs)."""
+    return {k: v for k, v in (config or {}).items() if k not in ("corruption", "sweep")}
+
+
+def _plain(config: dict) -> dict:
+    return json.loads(json.dumps(strict_json(config), default=json_default))
+
+
+def clean_key(config: dict, model_sha: str) -> str:
+    """The key of a cell's clean evaluation: its config but the corruption, and the weights."""
+    return config_hash({"config": _job(_plain(config)), "model": model_sha})
+
+
+def _committed(commit: str) -> bool:
+    return bool(commit) and commit != "unknown" and not commit.endswith("-dirty")
+
+
+class CleanRecords:
+    """Where the clean evaluations lie: this process's, and (for a commit without local changes)
+    those of the cache's index."""
+
+    def __init__(self):
+        self.local: dict[str, Path] = {}
+
+    def forget(self) -> None:
+        self.local.clear()
+
+    def remember(self, record: JobRecord, job_dir: Path, index: Path) -> None:
+        """Note ``record`` (written in ``job_dir``) when it is a clean evaluation."""
+        if (record.status != "ok" or record.derived_from is not None or not record.lineage
+                or not validate_corruption(record.config.get("corruption")).is_identity):
+            return
+        key = clean_key(record.config, record.lineage["model"])
+        self.local[key] = Path(job_dir).resolve()
+        if _committed(record.git_commit):
+            index.mkdir(parents=True, exist_ok=True)
+            write_json(index / f"{key}.json", {"record": str(self.local[key]),
+                                               "git_commit": record.git_commit})
+
+    def candidates(self, key: str, index: Path, commit: str) -> list[Path]:
+        out = [self.local[key]] if key in self.local else []
+        if _committed(commit):
+            try:
+                entry = json.loads((index / f"{key}.json").read_text())
+                out.append(Path(entry["record"]))
+            except (OSError, ValueError, KeyError, TypeError):
+                pass
+        return out
+
+
+CLEAN = CleanRecords()
+
+
+def _source(job_dir: Path, config: dict, model_sha: str, commit: str, n_val: int) -> JobRecord | None:
+    """The record in ``job_dir`` when it is a clean evaluation of this cell's model and config at
+    this commit, with its saved boxes in place; else None."""
+    try:
+        rec = JobRecord.read(job_dir)
+    except RecordError:
+        return None
+    saved = rec.predictions or {}
+    files = [Path(job_dir) / str(saved.get(k, "")) for k in ("gt", "pred")]
+    if not (rec.status == "ok" and rec.derived_from is None and rec.git_commit == commit
+            and (rec.lineage or {}).get("model") == model_sha and rec.num_val_samples == n_val
+            and _job(rec.config) == _job(_plain(config)) and saved and all(f.is_file() for f in files)
+            and sum(f.stat().st_size for f in files) == saved.get("bytes")):
+        return None
+    sums = saved.get("sha256")
+    if isinstance(sums, dict) and any(file_sha256(f) != sums.get(k) for k, f in zip(("gt", "pred"), files)):
+        return None
+    try:
+        if not validate_corruption(rec.config.get("corruption")).is_identity:
+            return None
+    except ValueError:
+        return None
+    return rec
+
+
+def _same(a, b) -> bool:
+    return a is b or (np.shape(a) == np.shape(b) and np.array_equal(a, b))
+
+
+def same_inputs(clean, corrupted, reads: frozenset[str]) -> bool:
+    """Whether ``corrupted`` gives a model that reads ``reads`` the inputs and labels of
+    ``clean``, byte for byte."""
+    parts = [(clean.boxes, corrupted.boxes)]
+    if "lidar" in reads:
+        if len(clean.sweeps) != len(corrupted.sweeps):
+            return False
+        parts += list(zip(clean.sweeps, corrupted.sweeps))
+    for (a, b) in parts:
+        for field in a.__dataclass_fields__:
+            if not _same(getattr(a, field), getattr(b, field)):
+                return False
+    if "camera" in reads and not _same(clean.images, corrupted.images):
+        return False
+    return "calibration" not in reads or (_same(clean.K, corrupted.K)
+                                          and _same(clean.lidar2cam, corrupted.lidar2cam))
+
+
+def derive(out_dir: Path, config: dict, model_sha: str, commit: str, corruption, reads,
+           samples, val_keys: list[str], index: Path):
+    """The cell's result from its clean cell's record, when the corruption reaches no sensor the
+    model reads and a valid source exists: (metrics, applied, samples, predictions,
+    derived_from), with the source's saved boxes copied into ``out_dir``; None otherwise."""
+    if reached(corruption) & reads:
+        return None
+    key = clean_key(config, model_sha)
+    source = next(((d, r) for d in CLEAN.candidates(key, index, commit)
+                   if (r := _source(d, config, model_sha, commit, len(val_keys))) is not None), None)
+    if source is None:
+        return None
+    job_dir, rec = source
+    applied = []
+    for k in val_keys:  # what the corruption does, and that the model's inputs stay as they were
+        clean = samples.get(k)
+        corrupted = corruption(clean)
+        if not same_inputs(clean, corrupted, reads):
+            log.warning("corruption %s changed sample %s's %s although it declares it reaches only "
+                        "%s: evaluating the cell", getattr(corruption, "name", "?"), k,
+                        "/".join(sorted(reads)), "/".join(sorted(reached(corruption))) or "nothing")
+            return None
+        applied.append(corrupted.applied)
+    out_dir = Path(out_dir)
+    for name in (rec.predictions["gt"], rec.predictions["pred"]):
+        shutil.copyfile(Path(job_dir) / name, out_dir / name)
+    where = os.path.relpath(Path(job_dir).resolve(), out_dir.resolve())
+    derived_from = {"record": where, "corruption": str(rec.config["corruption"].get("name"))}
+    log.info("corruption %s reaches no sensor %s reads: derived from %s", corruption.name,
+             rec.choices.get("fusion", "?"), where)
+    return rec.metrics, summarize_applied(applied), rec.num_val_samples, rec.predictions, derived_from
