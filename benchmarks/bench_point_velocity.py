@@ -13,22 +13,21 @@ lidar_only forward that a cell's evaluation runs besides (``backbone=small``, ba
 schedule's 4, fresh weights: the network's cost does not depend on them; decoding included,
 the vote not). Prints the time per sample and per box, the vote's share of forward + vote, and
 the velocity error per class for moving (> 1 m/s) and still (<= 0.2 m/s) boxes; appends the
-figures and the machine to ``benchmarks/results/point_velocity.csv`` (``--no-record``: don't).
+figures and the machine to ``benchmarks/results/bench_point_velocity.csv`` (``--no-record``:
+don't).
 Times are CPU seconds of this process, so another job on the other cores counts less.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import platform
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 import torch
 import yaml
+from record import record, strip_record_flag
 
 from fusionlab.data.batch import collate
 from fusionlab.data.synthetic import SyntheticReader
@@ -36,11 +35,8 @@ from fusionlab.data.transforms import resize_images
 from fusionlab.grid import BEVGrid
 from fusionlab.model import build_detector
 from fusionlab.model.point_velocity import PointVelocity
-from fusionlab.records import this_machine
-from fusionlab.utils import git_commit
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "benchmarks" / "results" / "point_velocity.csv"
 BATCH = 4
 
 
@@ -77,8 +73,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=50)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--note", default="", help="recorded with the row (what else ran, say)")
-    ap.add_argument("--no-record", action="store_true", help="print only, append no CSV row")
-    args = ap.parse_args()
+    args = ap.parse_args(strip_record_flag())
     torch.set_num_threads(args.threads)
     backbone = yaml.safe_load((ROOT / "conf" / "backbone" / "small.yaml").read_text())
     pv = PointVelocity(**backbone["point_velocity"])
@@ -126,33 +121,16 @@ def main() -> None:
     print("|---|---|---:|---:|---:|")
     for (name, kind), e in sorted(errors.items()):
         print(f"| {name} | {kind} | {len(e)} | {np.median(e):.2f} | {np.mean(e):.2f} |")
-    if args.no_record:
-        return
-    machine = this_machine()
     moving = [e for (_, kind), v in errors.items() if kind == "moving" for e in v]
-    row = {
-        "date_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"), "git_commit": git_commit(),
-        "samples": n, "voting_boxes_per_sample": round(boxes / n, 2), "threads": args.threads,
-        "vote_ms_per_sample": round(vote_ms, 2), "vote_ms_per_box": round(per_box, 3),
-        "gated_boxes_per_sample": round(gated_boxes / n, 2),
-        "gated_vote_ms_per_sample": round(gated_ms, 2),
+    record("bench_point_velocity", {
+        "samples": n, "voting_boxes_per_sample": round(boxes / n, 2),
+        "gated_boxes_per_sample": round(gated_boxes / n, 2), "vote_ms_per_sample": round(vote_ms, 2),
+        "vote_ms_per_box": round(per_box, 3), "gated_vote_ms_per_sample": round(gated_ms, 2),
         "forward_ms_per_sample": round(forward_ms, 2), "vote_share": round(share, 4),
         "gated_vote_share": round(gated_share, 4),
         "moving_median_error_mps": round(float(np.median(moving)), 4) if moving else "",
-        "cpu": machine["cpu"], "cpu_capability": machine.get("cpu_capability", ""),
-        "simd_flags": simd_flags(), "cpu_count": machine["cpu_count"],
-        "torch": machine.get("torch", ""),
-        "python": platform.python_version(), "note": args.note,
-    }
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    new = not RESULTS.is_file()
-    with RESULTS.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
-    print(f"recorded: {RESULTS.relative_to(ROOT)}")
-
+        "simd_flags": simd_flags(), "notes": args.note,
+    })
 
 if __name__ == "__main__":
     main()
