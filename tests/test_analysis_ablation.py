@@ -186,9 +186,10 @@ def test_document_has_each_ablation_section_and_the_cli_takes_them(tmp_path):
     assert "## Ablation: the last-epoch augmentation" in text and "--ablation augmentation" in text
     assert "## Ablation: the frozen camera" in text and "No sweep of this ablation was given" in text
     # the stream sets under seed 0's fusion models: the ablation's, and the grid's unnamed ones
-    seed0 = next(line for line in text.splitlines() if line.startswith("- seed 0: "))
+    provenance = (out.parent / "provenance.md").read_text()
+    seed0 = next(line for line in provenance.splitlines() if line.startswith("- seed 0: "))
     assert seed0.startswith("- seed 0: `camera_only=bbbbbbbbbbbb lidar_only=aaaaaaaaaaaa` (ours); not named (")
-    assert "- seed 1: " not in text  # no record at seed 1 names its streams
+    assert "- seed 1: " not in provenance  # no record at seed 1 names its streams
     assert analysis_main(["results", "--misalignment", str(mis[0]), "--ablation", "nonesuch", str(three),
                           "--out", str(out)]) == 2
 

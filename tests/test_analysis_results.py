@@ -25,6 +25,11 @@ ROB_METHODS = ["lidar_only", "camera_only", "conv_se", "ours", "ours_aug"]
 ROB_CORRS = ["none", "layers16", "layers4", "layers1", "points90", "points80", "points50"]
 GRID_OF = {"misalignment": (MIS_METHODS, MIS_CORRS), "robustness": (ROB_METHODS, ROB_CORRS)}
 
+
+def plain(text: str) -> str:
+    """The document without its row links to the provenance page."""
+    return re.sub(r"\[([^]]+)\]\(provenance\.md#[^)]+\)", r"\1", text)
+
 # A world in which every sensor check passes and every claim holds (mAP points, seed offset 0).
 CLEAN = {"add": 50.0, "concat": 45.0, "fc": 49.0, "conv": 48.0, "conv_encdec": 47.0,
          "conv_se": 55.0, "ours": 53.0, "ours_aug": 55.5, "lidar_only": 45.0,
@@ -144,9 +149,19 @@ def test_good_world_passes_everything_with_mean_std(tmp_path):
     claims = verdicts(judge.paper_claims(mis, rob))
     assert claims == {"clean": REPRODUCED, "robust": REPRODUCED, "aug": REPRODUCED,
                       "concat": REPRODUCED}
-    text = document.render(mis, rob, tmp_path / "img", tmp_path / "results.md")
+    text = plain(document.render(mis, rob, tmp_path / "img", tmp_path / "results.md"))
     assert "| conv_se | mAP | <u>55.00 ± 0.50</u> |" in text  # second to ours + aug 55.50
-    assert "ΔmAP" in text and "Cells with several seeds show mean ± sample std" in text
+    assert "ΔmAP" in text and "a cell of several seeds shows the mean ± sample std" in text
+    assert "Seeds: misalignment grid 0, 1, 2; robustness grid 0, 1, 2." in text
+    # the first table comes before line 40; its rows link to their sweeps on the provenance page
+    first = next(i for i, ln in enumerate(text.splitlines()) if ln.startswith("|"))
+    assert first < 40
+    raw = document.render(mis, rob, tmp_path / "img", tmp_path / "results.md")
+    assert "| [conv_se](provenance.md#misalignment-conv-se-none) | mAP |" in raw
+    prov = document.render_provenance(mis, rob)
+    assert '| <a id="misalignment-conv-se-none"></a>conv_se | 0, 1, 2 | ' in prov
+    assert "[`misalignment_seed0`](#sweep-misalignment-seed0)" in prov
+    assert '<a id="sweep-misalignment-seed0"></a>' in prov
     assert "None: every expected cell has a finished job" in text
 
 
@@ -385,7 +400,8 @@ def test_missing_grid_and_cells_are_reported_not_fatal(tmp_path):
     assert re.search(r"- misalignment: failed: fc / trans10 \(seed 0\) in misalignment_seed0/"
                      r"\S+: RuntimeError: boom", text)
     assert "missing: ours + aug / rot3 (seed 2)" in text
-    assert "| misalignment | `misalignment_seed0` | 0 | 46 / 1 / 1 (of 48) |" in text
+    assert "`misalignment_seed0` | misalignment | 0 | 46 / 1 / 1 (of 48) |" in \
+        (out.parent / "provenance.md").read_text()
     assert (out.parent / "img" / "misalignment.png").is_file()
 
 
@@ -411,7 +427,9 @@ def test_provenance_header(tmp_path):
             os.utime(path, (1_000_000 + 10 * k + 5000 * i,) * 2)
         os.utime(sweep / "multirun.yaml", (1_000_000 - 600 + 5000 * i,) * 2)
     mis, _ = grids(dirs)
-    text = document.render(mis, None, tmp_path / "img", tmp_path / "results.md", command="CMD")
+    assert "```\nCMD\n```" in document.render(mis, None, tmp_path / "img", tmp_path / "results.md",
+                                           command="CMD")
+    text = document.render_provenance(mis, None, command="CMD")
     assert "```\nCMD\n```" in text
     for seed in (0, 1):
         assert (f"python -m fusionlab -m experiment=misalignment_grid seed={seed} "
@@ -421,16 +439,15 @@ def test_provenance_header(tmp_path):
     # 8 trainings x 100 s and 48 evaluations x 2 s per seed; 470 s between first and last
     # metrics.json, 1070 s from multirun.yaml to the last one.
     row = next(ln for ln in text.splitlines() if "`misalignment_seed1` |" in ln)
-    assert row == ("| misalignment | `misalignment_seed1` | 1 | 48 / 0 / 0 (of 48) | 0.22 h (800 s)"
-                   " | 0.03 h (96 s) | 0.13 h (470 s) | 0.30 h (1070 s) |")
+    assert row == ('| <a id="sweep-misalignment-seed1"></a>`misalignment_seed1` | misalignment | 1 | '
+                   "48 / 0 / 0 (of 48) | 0.22 h (800 s) | 0.03 h (96 s) | 0.13 h (470 s) | 0.30 h (1070 s) |")
     assert "Total over all jobs: training 0.44 h (1600 s), evaluation 0.05 h (192 s)" in text
     assert "Seeds in the misalignment grid: 0, 1." in text
     assert "**Machine that generated this report**" in text and "torch threads" in text
 
     recorded = make_sweep(tmp_path / "rec", "misalignment", good_world()["misalignment"], 0,
                           machine={"cpu": "TestCPU 9000", "cpu_count": 2})
-    text = document.render(judge.load_grid("misalignment", [recorded]), None,
-                          tmp_path / "img", tmp_path / "results.md")
+    text = document.render_provenance(judge.load_grid("misalignment", [recorded]), None)
     assert "Recorded by the jobs themselves" in text
     assert "- 48 jobs: cpu TestCPU 9000, cpu_count 2" in text
     assert "Machine that generated this report" not in text
@@ -446,8 +463,7 @@ def test_wall_time_from_recorded_timestamps_not_mtimes(tmp_path):
         path.write_text(json.dumps(doc))
         os.utime(path, (9_000_000,) * 2)  # as if just checked out
     os.utime(sweep / "multirun.yaml", (9_000_000,) * 2)
-    text = document.render(judge.load_grid("misalignment", [sweep]), None, tmp_path / "img",
-                          tmp_path / "results.md")
+    text = document.render_provenance(judge.load_grid("misalignment", [sweep]), None)
     row = next(ln for ln in text.splitlines() if "`misalignment_seed0` |" in ln)
     # 48 jobs finish 10 s apart: 470 s first to last, 473 s from the first job's start.
     assert row.endswith("| 0.13 h (470 s) | 0.13 h (473 s) |"), row
@@ -487,7 +503,7 @@ def test_cli_writes_document_and_images(tmp_path):
     assert (figs / "robustness.png").read_bytes() != (figs / "robustness_fusion.png").read_bytes()
     assert "python -m fusionlab.analysis results --misalignment" in text
     assert text.count("**PASS**") == 3 and text.count("**reproduced**") == 4
-    assert "torch threads 1 (OMP_NUM_THREADS=1)" in text
+    assert "torch threads 1 (OMP_NUM_THREADS=1)" in (out.parent / "provenance.md").read_text()
     # a missing sweep directory is one line and exit 2
     bad = subprocess.run([sys.executable, "-m", "fusionlab.analysis", "results", "--robustness",
                           str(tmp_path / "nope"), "--out", str(tmp_path / "x.md")],
@@ -547,7 +563,7 @@ def test_bootstrap_per_cell_from_saved_predictions(tmp_path):
             rec.predictions = save_predictions(job, gt, pred, PRESETS["synthetic"].to_dict())
             rec.write(job)
     rob = judge.load_grid("robustness", dirs["robustness"])
-    text = document.render(None, rob, tmp_path / "img", tmp_path / "results.md", resamples=50)
+    text = plain(document.render(None, rob, tmp_path / "img", tmp_path / "results.md", resamples=50))
     section = text.split("### Evaluation noise (robustness)")[1].split("## ")[0]
     row = next(line for line in section.splitlines() if line.startswith("| conv_se |"))
     assert "n/a" not in row and row.count("[") == len(ROB_CORRS)
@@ -556,7 +572,7 @@ def test_bootstrap_per_cell_from_saved_predictions(tmp_path):
     job = next(Path(r["job_dir"]) for r in rob.rows if r["method"].fusion == "conv_se")
     cached = json.loads((job / "bootstrap.json").read_text())
     assert [len(v["draws"]) for v in cached.values()] == [50]
-    assert document.render(None, rob, tmp_path / "img", tmp_path / "results.md", resamples=50) == text
+    assert plain(document.render(None, rob, tmp_path / "img", tmp_path / "results.md", resamples=50)) == text
 
 
 def test_table_iii_drops_beside_the_paper(tmp_path):

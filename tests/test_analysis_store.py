@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -65,13 +66,16 @@ def test_results_from_the_store_are_byte_identical_to_results_from_the_folders(s
                   command=f"python -m fusionlab.analysis results --study {study}")
     text = out.read_text()
     assert out.read_bytes() == folders.read_bytes()
+    assert (out.parent / "provenance.md").read_bytes() == (folders.parent / "provenance.md").read_bytes()
     for png in sorted((out.parent / "img").iterdir()):
         assert png.read_bytes() == (folders.parent / "img" / png.name).read_bytes(), png.name
     # the draws came through: the noise table has intervals, and the stored sweeps their names
     noise = text.split("### Evaluation noise (misalignment)", 1)[1]
-    row = next(ln for ln in noise.splitlines() if ln.startswith("| conv_se |"))
-    assert row.count("[") == 6 and "n/a" not in row
-    assert "`misalignment_v4_seed3_conv_se`" in text and COMMAND.replace("results/study.yaml", str(study)) in text
+    row = next(ln for ln in noise.splitlines() if ln.startswith("| [conv_se](provenance.md#"))
+    assert len(re.findall(r"\d \[\d", row)) == 6 and "n/a" not in row
+    assert COMMAND.replace("results/study.yaml", str(study)) in text
+    assert "[`misalignment_v4_seed3_conv_se`](#sweep-misalignment-v4-seed3-conv-se)" in \
+        (out.parent / "provenance.md").read_text()
 
 
 def test_stored_rows_are_the_folders_rows(sweeps, tmp_path):
@@ -202,3 +206,21 @@ def test_draws_outside_the_cache_rounding_are_refused():
         store_mod._draw_row("s", "j", {**entry, "draws": [0.123456789] * 3}, 3)
     with pytest.raises(StoreError, match="not an mAP"):
         store_mod._draw_row("s", "j", {**entry, "draws": [1.5] * 3}, 3)
+
+
+def test_the_committed_results_regenerate_from_the_committed_store(tmp_path):
+    """docs/results.md and docs/provenance.md are what the store and its manifest give, and the
+    results open with their tables: the first within 40 lines, no heading naming an issue, at
+    most 600 lines."""
+    out = tmp_path / "docs" / "results.md"
+    env = dict(os.environ, OMP_NUM_THREADS="1", MPLBACKEND="Agg")
+    proc = subprocess.run([sys.executable, "-m", "fusionlab.analysis", "results", "--study",
+                           "results/study.yaml", "--out", str(out)],
+                          capture_output=True, text=True, cwd=REPO, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_text() == (REPO / "docs" / "results.md").read_text()
+    assert (out.parent / "provenance.md").read_text() == (REPO / "docs" / "provenance.md").read_text()
+    lines = out.read_text().splitlines()
+    assert len(lines) <= 600
+    assert next(i for i, ln in enumerate(lines) if ln.startswith("|")) < 40
+    assert not [ln for ln in lines if ln.startswith("#") and re.search(r"\bissue\b", ln, re.I)]

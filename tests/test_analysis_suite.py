@@ -204,7 +204,8 @@ def test_results_document_suite_section(tmp_path):
     assert cli.main(["results", "--suite", str(root), "--out", str(out)]) == 0
     text = out.read_text()
     section = text.split("## Corruption suite: robustness scores")[1].split("\n## ")[0]
-    assert "python -m fusionlab -m experiment=corruption_suite seed=0,1" in section
+    assert "python -m fusionlab -m experiment=corruption_suite seed=0,1" in \
+        (out.parent / "provenance.md").read_text()  # the commands are on the provenance page
     assert "### Robustness scores (corruption suite)" in section and "#### On mAP" in section
     assert "### AP by distance from the ego" in section
     assert "![RA_c per method and family on NDS and mAP](img/suite.png)" in section

@@ -17,6 +17,7 @@ from typing import Any
 
 from .claims import NOT_REPRODUCED, REPRODUCED, UNCLEAR, Grid, decide, fmt_margin, load_grid
 from .labels import CLEAN, NO_AUGMENT, Method, augment_label, fusion_info
+from .render import linked
 from .stats import Comparison, compare, relative_change, sample_std
 from .sweep import finite, replicate_key
 
@@ -88,7 +89,7 @@ ABLATIONS = {
                  "corruption=none,rot3,trans100 seed=0,1,2"),
     ),
     "precision": Ablation(
-        "precision", "bf16 against fp32 (issue 16)",
+        "precision", "Ablation: bf16 against fp32",
         "Does training and evaluating in bf16 autocast (trainer.precision=bf16-mixed) give fp32's "
         "mAP? The default moves to bf16 only if no paired difference exceeds the between-seed "
         "noise (the fp32 cell's std over seeds).",
@@ -261,10 +262,11 @@ def _answer(found: list[Finding], ablation: Ablation) -> str:
     return answer
 
 
-def ablation_section(ablation: Ablation, grid: Grid | None, references: Sequence[Grid | None]) -> list[str]:
+def ablation_section(ablation: Ablation, grid: Grid | None, references: Sequence[Grid | None],
+                     link: str | None = None) -> list[str]:
     """Markdown: the ablation's variants (mean ± std over seeds), then each variant against its
     reference row by seed, and the answer to the question. ``references``: the grids whose rows
-    may be reference rows (or variants) too."""
+    may be reference rows (or variants) too; ``link``: where the rows' labels point (the sweeps)."""
     out = [f"## {ablation.title}", "", ablation.question, ""]
     if ablation.command:
         others = f", {ablation.others}" if ablation.others else ""
@@ -283,7 +285,7 @@ def ablation_section(ablation: Ablation, grid: Grid | None, references: Sequence
             "|---|" + "---:|" * (len(ablation.cells) + len(shown))]
     for v in sorted(table, key=_order):
         cells = table[v]
-        out.append(f"| {v.label()} | " + " | ".join(_stat(cells.get(c, {})) for c in ablation.cells)
+        out.append(f"| {linked(v.label(), link)} | " + " | ".join(_stat(cells.get(c, {})) for c in ablation.cells)
                    + "".join(f" | {_stat(drops(cells, c), '.1f')}" for c in shown) + " |")
     if robustness:
         out += ["", "Drop: (clean − corrupted) / clean mAP in %, per seed. Each variant against its "

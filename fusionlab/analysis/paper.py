@@ -13,6 +13,7 @@ from typing import Any
 from ..eval.nuscenes import RANGE_BANDS
 from .claims import AUGMENTED, ONE_SEED_CLAIM_MARGIN, Grid
 from .labels import CLEAN, Method
+from .render import linked
 from .stats import compare, relative_change, sample_std
 from .sweep import range_key
 
@@ -54,7 +55,7 @@ def _mean_std(values: list[float], fmt: str = "+.1f") -> str:
     return f"{sum(values) / len(values):{fmt}} ± {sample_std(values):.1f} (n={len(values)})"
 
 
-def table_iii_section(mis: Grid | None) -> list[str]:
+def table_iii_section(mis: Grid | None, link=None) -> list[str]:
     """Markdown: per method and misalignment, the paper's drop and this grid's (mean ± std)."""
     out = ["## The paper's Table III beside this grid", "",
            "Relative mAP change under each misalignment, (mAP - mAP clean) / mAP clean, in %: "
@@ -70,7 +71,7 @@ def table_iii_section(mis: Grid | None) -> list[str]:
             continue
         cells = [f"{paper_drop(fusion, augment, c):+.1f} / {_mean_std(grid_drops(mis, fusion, augment, c))}"
                  for c in MISALIGNMENTS]
-        out.append(f"| {mis.label(method)} | " + " | ".join(cells) + " |")
+        out.append(f"| {linked(mis.label(method), link(method) if link else None)} | " + " | ".join(cells) + " |")
     out += ["", "Each cell: paper / here.", ""]
     return out
 
@@ -101,7 +102,7 @@ def pooled_drops(grids: Sequence[Grid | None], fusion: str, augment: str, corrup
                            pooled_cells(grids, fusion, augment, corruption, key))
 
 
-def range_section(mis: Grid | None, others: Sequence[Grid | None] = ()) -> list[str]:
+def range_section(mis: Grid | None, others: Sequence[Grid | None] = (), link=None) -> list[str]:
     """Markdown: clean AP per distance band and its relative drop at rot3 and trans100, pooled
     over the misalignment grid and the reference rows of ``others`` (the ablations' grids).
 
@@ -131,7 +132,8 @@ def range_section(mis: Grid | None, others: Sequence[Grid | None] = ()) -> list[
             clean = list(pooled_cells(grids, fusion, augment, CLEAN, key).values())
             drops = [_mean_std(list(pooled_drops(grids, fusion, augment, c, key).values()))
                      for c in RANGE_CORRUPTIONS]
-            out.append(f"| {mis.label(method)} | {band} | {_mean_std(clean, '.2f')} | "
+            name = linked(mis.label(method), link(method) if link else None)
+            out.append(f"| {name} | {band} | {_mean_std(clean, '.2f')} | "
                        + " | ".join(drops) + " |")
     near, far = range_key(bands[0]), range_key(bands[-1])
     out += ["", f"Does the cost grow with range? Per replicate, the change in the nearest band "

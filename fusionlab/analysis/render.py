@@ -35,9 +35,16 @@ def cell_text(table: Table, method, corruption: str, metric: str) -> str:
     return FAILED if cell.failed else MISSING
 
 
-def format_markdown(table: Table, delta: bool = False, issues: bool = True) -> str:
+def linked(text: str, url: str | None) -> str:
+    """``text`` as a Markdown link to ``url`` (as it is without one)."""
+    return f"[{text}]({url})" if url else text
+
+
+def format_markdown(table: Table, delta: bool = False, issues: bool = True, link=None,
+                    notes: bool = True) -> str:
     """GitHub Markdown: **best**, <u>second</u>, one mAP/NDS (and ΔmAP) row group per method;
-    ``issues`` lists failed and missing cells below it."""
+    ``issues`` lists failed and missing cells below it; ``link(method)``: where a row's label
+    points (its sweeps); ``notes=False`` leaves out the notes a document states once."""
     head = ["Method", "Metric"] + [
         f"{c} ({lab})" if (lab := table.corruption(c)["label"]) is not None and c != CLEAN else c
         for c in table.corruptions
@@ -50,24 +57,31 @@ def format_markdown(table: Table, delta: bool = False, issues: bool = True) -> s
                 text = cell_text(table, method, corruption, metric)
                 mark = table.marks.get((method, corruption, metric))
                 cells.append({"best": f"**{text}**", "second": f"<u>{text}</u>"}.get(mark, text))
-            lines.append("| " + " | ".join([table.label(method) if i == 0 else "", metric] + cells) + " |")
+            name = linked(table.label(method), link(method) if link else None) if i == 0 else ""
+            lines.append("| " + " | ".join([name, metric] + cells) + " |")
         if delta:
             cells = ["" if c == CLEAN else _fmt_delta(table.delta(method, c)) for c in table.corruptions]
             lines.append("| " + " | ".join(["", "ΔmAP"] + cells) + " |")
     out = "\n".join(lines) + "\n"
+    if notes:
+        out += "\n".join(markdown_notes(table, delta)) + "\n"
+    if issues and table.issues:
+        out += "\n### Failed and missing cells\n\n" + "".join(f"- {i}\n" for i in table.issues)
+    return out
+
+
+def markdown_notes(table: Table, delta: bool = False) -> list[str]:
+    """What ``format_markdown``'s cells mean."""
     notes = ["", "Values in %; **best** and <u>second</u> per column and metric."]
     if any(table.cell(m, c).n(met) > 1 for m in table.methods for c in table.corruptions
            for met in table.metrics):
         notes.append("Cells with several seeds show mean ± sample std over seeds.")
     if delta:
         notes.append("ΔmAP = (mAP − mAP_clean) / mAP_clean.")
-    out += "\n".join(notes) + "\n"
-    if issues and table.issues:
-        out += "\n### Failed and missing cells\n\n" + "".join(f"- {i}\n" for i in table.issues)
-    return out
+    return notes
 
 
-def format_noise(table: Table, noise: dict) -> str:
+def format_noise(table: Table, noise: dict, link=None) -> str:
     """Markdown: each cell's mAP with its bootstrap interval over val samples (``rescore``), or
     n/a with the reason listed below the table."""
     head = ["Method"] + list(table.corruptions)
@@ -82,7 +96,7 @@ def format_noise(table: Table, noise: dict) -> str:
                 cells.append("n/a")
             else:
                 cells.append(f"{b.value:.2f} {b.interval.text(signed=False)}")
-        lines.append("| " + " | ".join([table.label(method)] + cells) + " |")
+        lines.append("| " + " | ".join([linked(table.label(method), link(method) if link else None)] + cells) + " |")
     shown = [b for b in noise.values() if not isinstance(b, str)]
     notes = [""]
     if shown:

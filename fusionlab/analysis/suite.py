@@ -15,7 +15,7 @@ from ..eval.robustness import CLEAN as SCORE_CLEAN
 from ..eval.robustness import DEFAULT_BASELINE, FAMILY_SCORES, MEAN_SCORES, robustness_by_metric
 from .claims import ONE_SEED_CLAIM_MARGIN, Grid, fmt_margin, misalignment_drop
 from .labels import CLEAN, Method, conf_node, tex_escape
-from .render import format_latex, format_markdown, image_link
+from .render import format_latex, format_markdown, image_link, linked
 from .stats import CONFIDENCE, Replicate, compare
 from .sweep import conf_method, finite, range_key, replicate_key
 from .table import MISSING, Table, build_table
@@ -177,16 +177,21 @@ def _seed_counts(suite: Suite) -> str:
     return ", ".join(map(str, sorted(ns))) or "0"
 
 
-def format_suite_markdown(suite: Suite, level: int = 2) -> str:
+def format_suite_markdown(suite: Suite, level: int = 2, link=None) -> str:
     """One table per metric (rows: score x method, columns: families and the mean), then the
-    per-distance AP grid; ``level``: the heading level of the two parts."""
+    per-distance AP grid; ``level``: the heading level of the two parts; ``link(method)``: where a
+    row's label points (its sweeps)."""
     h = "#" * level
+
+    def label(method: Method) -> str:
+        return linked(suite.table.label(method), link(method) if link else None)
+
     out = [f"{h} Robustness scores (corruption suite)", ""]
     for metric in METRICS:
         head = ["Score", "Method", *(suite.titles[f][0] for f in suite.families), "mean"]
         out += [f"{h}# On {metric}", "", "| " + " | ".join(head) + " |",
                 "|---|---|" + "---:|" * (len(head) - 2)]
-        out += ["| " + " | ".join(r) + " |" for r in _grid_rows(suite, metric, " ± ", suite.table.label)]
+        out += ["| " + " | ".join(r) + " |" for r in _grid_rows(suite, metric, " ± ", label)]
         out.append("")
     for note in _notes(suite):
         out += [note, ""]
@@ -194,7 +199,7 @@ def format_suite_markdown(suite: Suite, level: int = 2) -> str:
     if suite.ranges is None:
         out.append("The job records hold no `by_range` AP (written before it was recorded).")
     else:
-        out.append(format_markdown(suite.ranges, issues=False).rstrip())
+        out.append(format_markdown(suite.ranges, issues=False, link=link).rstrip())
         out.append(f"Rows: the mAP of the boxes {', '.join(n for n, _, _ in RANGE_BANDS)} from the ego "
                    "(GT and predictions filtered by BEV distance, as the class_range filter).")
     return "\n".join(out).rstrip() + "\n"
@@ -359,21 +364,23 @@ def write_suite(rows: list[dict[str, Any]], root: Path, baseline: str = DEFAULT_
 
 
 def document_section(grid: Grid, img_dir: Path, out_dir: Path, baseline: str = DEFAULT_BASELINE,
-                     mis: Grid | None = None) -> list[str]:
-    """The results document's suite section from the pooled suite sweeps: the command that made
-    them, the score tables, the heat map, the per-distance AP, and the most robust step per
-    family with ours' rank against the misalignment grid ``mis``."""
+                     mis: Grid | None = None, link=None, commands: bool = True) -> list[str]:
+    """The results document's suite section from the pooled suite sweeps: the commands that made
+    them (unless ``commands=False``: a provenance page lists them), the score tables, the heat
+    map, the per-distance AP, and the most robust step per family with ours' rank against the
+    misalignment grid ``mis``; ``link(method)``: where a row's label points."""
     out = ["## Corruption suite: robustness scores", ""]
     if grid.table is None:
         return out + [f"The suite sweep{'s' * (len(grid.sweeps) > 1)} "
                       f"({', '.join(f'`{s.label}`' for s in grid.sweeps)}) hold no job yet.", ""]
-    out += ["Made by:", "", "```"]
-    out += [sw.command or f"(unknown: no readable multirun.yaml in {sw.label})" for sw in grid.sweeps]
-    out += ["```", ""]
+    if commands:
+        out += ["Made by:", "", "```"]
+        out += [sw.command or f"(unknown: no readable multirun.yaml in {sw.label})" for sw in grid.sweeps]
+        out += ["```", ""]
     suite = build_suite(grid.rows, baseline)
     if suite is None:
         return out + ["These sweeps hold no cell of a corruption-suite family.", ""]
-    out.append(format_suite_markdown(suite, level=3).rstrip())
+    out.append(format_suite_markdown(suite, level=3, link=link).rstrip())
     if not suite.methods:
         return out + [""]
     img_dir.mkdir(parents=True, exist_ok=True)
