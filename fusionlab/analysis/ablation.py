@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from .claims import NOT_REPRODUCED, REPRODUCED, UNCLEAR, Grid, decide, fmt_margin, load_grid
+from .claims import NOT_REPRODUCED, REPRODUCED, UNCLEAR, PooledSweeps, decide, fmt_margin, load_grid
 from .labels import CLEAN, NO_AUGMENT, Method, augment_label, fusion_info
 from .render import linked
 from .stats import Comparison, compare, relative_change, sample_std
@@ -262,7 +262,7 @@ def _answer(found: list[Finding], ablation: Ablation) -> str:
     return answer
 
 
-def ablation_section(ablation: Ablation, grid: Grid | None, references: Sequence[Grid | None],
+def ablation_section(ablation: Ablation, grid: PooledSweeps | None, references: Sequence[PooledSweeps | None],
                      link: str | None = None) -> list[str]:
     """Markdown: the ablation's variants (mean ± std over seeds), then each variant against its
     reference row by seed, and the answer to the question. ``references``: the grids whose rows
@@ -321,7 +321,7 @@ def ablation_section(ablation: Ablation, grid: Grid | None, references: Sequence
     return out + ["", f"**Answer** (at this seed count): {_answer(found, ablation)}.", ""]
 
 
-def load_ablations(given: Mapping[str, Sequence]) -> dict[str, Grid | None]:
+def load_ablations(given: Mapping[str, Sequence]) -> dict[str, PooledSweeps | None]:
     """``--ablation NAME SWEEP_DIR...`` pairs -> their pooled sweeps (unknown names refused)."""
     unknown = sorted(set(given) - set(ABLATIONS))
     if unknown:

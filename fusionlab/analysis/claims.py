@@ -85,7 +85,7 @@ by `fusionlab.eval` from the saved predictions); it is not part of the rules abo
 
 
 @dataclass
-class Grid:
+class PooledSweeps:
     """The sweeps of one kind pooled: their rows and one ``Table``, seeds as mean ± std."""
 
     kind: str
@@ -143,7 +143,7 @@ def _split_rows(sw: Sweep, tags: Callable[[dict[str, Any]], tuple[str, ...]]) ->
 
 def load_grid(kind: str, sweep_dirs: Sequence[str | Path],
               tags: Callable[[dict[str, Any]], tuple[str, ...]] | None = None,
-              holds: Callable[[Method, str], bool] | None = None) -> Grid | None:
+              holds: Callable[[Method, str], bool] | None = None) -> PooledSweeps | None:
     """Pool the sweeps of one kind (None when none given); ``tags`` splits rows into methods
     by what only the pooled sweeps tell apart (``_split_rows``); ``holds(method, corruption)``
     keeps only the cells the grid is about (an ablation pools reference sweeps of other cells).
@@ -157,9 +157,9 @@ def load_grid(kind: str, sweep_dirs: Sequence[str | Path],
     held = holds or (lambda method, corruption: True)
     rows = [r for sw in sweeps for r in sw.rows if held(r["method"], str(r.get("corruption")))]
     if not rows:
-        return Grid(kind, sweeps, rows, None)
+        return PooledSweeps(kind, sweeps, rows, None)
     expected = {(m, c) for sw in sweeps for m, c in sw.expected if held(m, c)}
-    return Grid(kind, sweeps, rows, build_table(rows, ("mAP", "NDS"), expected=expected))
+    return PooledSweeps(kind, sweeps, rows, build_table(rows, ("mAP", "NDS"), expected=expected))
 
 
 
@@ -174,7 +174,7 @@ class Verdict:
     lines: list[str] = field(default_factory=list)
 
 
-def _missing(grid: Grid | None, what: str) -> str:
+def _missing(grid: PooledSweeps | None, what: str) -> str:
     if grid is None:
         return f"no {what} sweep was given"
     return f"missing in the {what} grid"
@@ -184,7 +184,7 @@ def fmt_margin(x: float) -> str:
     return f"{x:+.2f}" if math.isfinite(x) else "n/a"
 
 
-def check_fusion_helps(rob: Grid | None) -> Verdict:
+def check_fusion_helps(rob: PooledSweeps | None) -> Verdict:
     """(a) conv_se clean beats both references by >= FUSION_GAIN points, decisively, and the
     camera reaches CAMERA_SHARE of the LiDAR (nuScenes' balance, docs/world.md)."""
     title = "(a) Fusion helps: conv_se clean mAP vs lidar_only and camera_only"
@@ -225,7 +225,7 @@ def check_fusion_helps(rob: Grid | None) -> Verdict:
     return Verdict("a", title, verdict, summary, lines)
 
 
-def check_misalignment_hurts(mis: Grid | None) -> Verdict:
+def check_misalignment_hurts(mis: PooledSweeps | None) -> Verdict:
     """(b) conv_se loses >= MISALIGNMENT_LOSS % at rot3 and trans100, decisively; losses grow
     with severity."""
     title = "(b) Misalignment hurts: conv_se mAP loss against its clean mAP"
@@ -269,7 +269,7 @@ def check_misalignment_hurts(mis: Grid | None) -> Verdict:
     return Verdict("b", title, verdict, summary, lines)
 
 
-def check_lidar_degradation(rob: Grid | None) -> Verdict:
+def check_lidar_degradation(rob: PooledSweeps | None) -> Verdict:
     """Sensor check (c): lidar_only keeps <= 25 % at layers1, a fusion model keeps decisively more."""
     title = "(c) LiDAR degradation hurts LiDAR: fraction of clean mAP kept at layers1"
     if rob is None:
@@ -317,7 +317,7 @@ def check_lidar_degradation(rob: Grid | None) -> Verdict:
     return Verdict("c", title, verdict, summary, lines)
 
 
-def sensor_checks(mis: Grid | None, rob: Grid | None) -> list[Verdict]:
+def sensor_checks(mis: PooledSweeps | None, rob: PooledSweeps | None) -> list[Verdict]:
     """The sensor checks (a)-(c)."""
     return [check_fusion_helps(rob), check_misalignment_hurts(mis), check_lidar_degradation(rob)]
 
@@ -327,7 +327,7 @@ def decide(c: Comparison) -> str:
     return {1: REPRODUCED, -1: NOT_REPRODUCED}.get(c.side, UNCLEAR)
 
 
-def _steps(grid: Grid, augment: str = "none") -> list[Method]:
+def _steps(grid: PooledSweeps, augment: str = "none") -> list[Method]:
     """Fusion-step methods of a grid (single-sensor references left out) with that augment."""
     if grid.table is None:
         return []
@@ -342,7 +342,7 @@ def _over_shared(c: Comparison, *cells: Stat) -> str:
     return ""
 
 
-def _rank_claim(grid: Grid | None, key: str, title: str, subject: str, pool: Sequence[str] | None,
+def _rank_claim(grid: PooledSweeps | None, key: str, title: str, subject: str, pool: Sequence[str] | None,
                 highest: bool) -> Verdict:
     """``subject`` has the highest (or lowest) clean mAP among ``pool`` (None: all steps)."""
     if grid is None or grid.table is None:
@@ -377,25 +377,25 @@ def _rank_claim(grid: Grid | None, key: str, title: str, subject: str, pool: Seq
     return Verdict(key, title, verdict, summary, lines)
 
 
-def claim_conv_se_best_clean(mis: Grid | None) -> Verdict:
+def claim_conv_se_best_clean(mis: PooledSweeps | None) -> Verdict:
     return _rank_claim(mis, "clean", "conv_se is the best fusion step on clean data",
                        "conv_se", None, highest=True)
 
 
-def claim_concat_worst(mis: Grid | None) -> Verdict:
+def claim_concat_worst(mis: PooledSweeps | None) -> Verdict:
     return _rank_claim(mis, "concat", "Concatenation is the worst of the simple steps "
                        f"({', '.join(SIMPLE_STEPS)}) on clean data", "concat", SIMPLE_STEPS,
                        highest=False)
 
 
-def misalignment_drop(mis: Grid, method: Method) -> float:
+def misalignment_drop(mis: PooledSweeps, method: Method) -> float:
     """The method's mean relative mAP drop, in % of its clean mAP, over the misalignment family's
     corruptions (the paper's robustness measure); NaN when clean or any of them is missing."""
     deltas = [mis.table.delta(method, c) for c in family_members("misalignment")]
     return -sum(deltas) / len(deltas) if deltas and all(math.isfinite(d) for d in deltas) else math.nan
 
 
-def claim_ours_most_robust(mis: Grid | None) -> Verdict:
+def claim_ours_most_robust(mis: PooledSweeps | None) -> Verdict:
     """Smallest mean relative mAP drop over the 5 misalignment corruptions, non-augmented."""
     title = "ours is the most robust to misalignment (smallest mean relative mAP drop)"
     if mis is None or mis.table is None:
@@ -441,7 +441,7 @@ def claim_ours_most_robust(mis: Grid | None) -> Verdict:
     return Verdict("robust", title, verdict, summary, lines)
 
 
-def _clean_over_grids(grids: Sequence[Grid], augment: str) -> dict[Replicate, float]:
+def _clean_over_grids(grids: Sequence[PooledSweeps], augment: str) -> dict[Replicate, float]:
     """ours (with ``augment``) clean mAP per seed over every grid that holds it, each seed once:
     both grids evaluate the same models on the same clean val split, so a seed one grid lacks
     still counts."""
@@ -453,7 +453,7 @@ def _clean_over_grids(grids: Sequence[Grid], augment: str) -> dict[Replicate, fl
     return out
 
 
-def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
+def claim_augmentation_helps(mis: PooledSweeps | None, rob: PooledSweeps | None) -> Verdict:
     """ours + aug >= ours in every corruption column of both grids; the clean column once, over
     the seeds of both (they evaluate the same models on the same clean val split)."""
     title = "Last-epoch augmentation helps in every setting (ours + aug vs ours, every column)"
@@ -516,7 +516,7 @@ def claim_augmentation_helps(mis: Grid | None, rob: Grid | None) -> Verdict:
     return Verdict("aug", title, verdict, summary, lines)
 
 
-def paper_claims(mis: Grid | None, rob: Grid | None) -> list[Verdict]:
+def paper_claims(mis: PooledSweeps | None, rob: PooledSweeps | None) -> list[Verdict]:
     """The paper's four findings, each with its verdict at this seed count."""
     return [claim_conv_se_best_clean(mis), claim_ours_most_robust(mis),
             claim_augmentation_helps(mis, rob), claim_concat_worst(mis)]

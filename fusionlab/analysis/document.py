@@ -19,7 +19,7 @@ from pathlib import Path
 from ..records import this_machine
 from ..train.cache import STREAMS
 from .ablation import ABLATIONS, ablation_section, load_ablations
-from .claims import RULES_TEXT, Grid, Verdict, load_grid, paper_claims, sensor_checks
+from .claims import RULES_TEXT, PooledSweeps, Verdict, load_grid, paper_claims, sensor_checks
 from .labels import Method
 from .paper import range_section, table_iii_section
 from .plot import plot_grid
@@ -61,7 +61,7 @@ def row_anchor(kind: str, method: Method) -> str:
     return anchor(kind, method.fusion, method.augment, *method.tags)
 
 
-def _unique_sweeps(grids: dict[str, Grid | None]) -> list[tuple[list[str], Sweep]]:
+def _unique_sweeps(grids: dict[str, PooledSweeps | None]) -> list[tuple[list[str], Sweep]]:
     """Each sweep once (by label), with the kinds that read it, in the order they come."""
     found: dict[str, tuple[list[str], Sweep]] = {}
     for kind, g in grids.items():
@@ -74,7 +74,7 @@ def _sweep_link(sw: Sweep) -> str:
     return f"[`{sw.label}`](#{anchor('sweep', sw.label)})"
 
 
-def _rows_and_sweeps(grids: dict[str, Grid | None]) -> list[str]:
+def _rows_and_sweeps(grids: dict[str, PooledSweeps | None]) -> list[str]:
     """Per grid, each row with the seeds and sweeps behind it: where the results' row labels
     point."""
     out = ["## Rows and their sweeps", "",
@@ -94,7 +94,7 @@ def _rows_and_sweeps(grids: dict[str, Grid | None]) -> list[str]:
     return out
 
 
-def _provenance(grids: dict[str, Grid | None]) -> list[str]:
+def _provenance(grids: dict[str, PooledSweeps | None]) -> list[str]:
     """The provenance page's body: rows and their sweeps, the sweep index (seeds, jobs, time),
     code, machines, streams and the commands."""
     sweeps = _unique_sweeps(grids)
@@ -207,7 +207,7 @@ def _stream_sets(sweeps) -> list[str]:
     return out + [""]
 
 
-def _grid_section(kind: str, grid: Grid | None, img_dir: Path, out_dir: Path,
+def _grid_section(kind: str, grid: PooledSweeps | None, img_dir: Path, out_dir: Path,
                   resamples: int = RESAMPLES) -> list[str]:
     out = [f"## {KIND_TITLES[kind]}", ""]
     link = _row_links(kind)
@@ -255,7 +255,7 @@ def _row_links(kind: str):
     return lambda method: f"{PROVENANCE}#{row_anchor(kind, method)}"
 
 
-def _settings(grids: dict[str, Grid | None]) -> list[str]:
+def _settings(grids: dict[str, PooledSweeps | None]) -> list[str]:
     """The settings every table shares, said once."""
     data = sorted({str(r.get("data")) for g in grids.values() if g for r in g.rows if r.get("data")})
     samples = []
@@ -278,9 +278,9 @@ def _settings(grids: dict[str, Grid | None]) -> list[str]:
     return [text, ""]
 
 
-def render(mis: Grid | None, rob: Grid | None, img_dir: Path, out_path: Path,
-           command: str | None = None, resamples: int = RESAMPLES, suite: Grid | None = None,
-           baseline: str = DEFAULT_BASELINE, ablations: dict[str, Grid | None] | None = None) -> str:
+def render(mis: PooledSweeps | None, rob: PooledSweeps | None, img_dir: Path, out_path: Path,
+           command: str | None = None, resamples: int = RESAMPLES, suite: PooledSweeps | None = None,
+           baseline: str = DEFAULT_BASELINE, ablations: dict[str, PooledSweeps | None] | None = None) -> str:
     """The results document (writes the plot PNGs into ``img_dir``): the grids first, then the
     checks, the claims, the paper's table, the ablations (those not given say so) and the suite
     (only when given); row labels link to the provenance page (``render_provenance``)."""
@@ -323,8 +323,8 @@ def render(mis: Grid | None, rob: Grid | None, img_dir: Path, out_path: Path,
     return "\n".join(out).rstrip() + "\n"
 
 
-def render_provenance(mis: Grid | None, rob: Grid | None, command: str | None = None,
-                      suite: Grid | None = None, ablations: dict[str, Grid | None] | None = None,
+def render_provenance(mis: PooledSweeps | None, rob: PooledSweeps | None, command: str | None = None,
+                      suite: PooledSweeps | None = None, ablations: dict[str, PooledSweeps | None] | None = None,
                       results: str = "results.md") -> str:
     """The provenance page of the results document ``results``: each row's sweeps, the sweep
     index (seeds, jobs, time), code, machines and commands."""
@@ -335,8 +335,8 @@ def render_provenance(mis: Grid | None, rob: Grid | None, command: str | None = 
     return "\n".join(out).rstrip() + "\n"
 
 
-def _grids(mis: Grid | None, rob: Grid | None, suite: Grid | None,
-           ablations: dict[str, Grid | None] | None) -> dict[str, Grid | None]:
+def _grids(mis: PooledSweeps | None, rob: PooledSweeps | None, suite: PooledSweeps | None,
+           ablations: dict[str, PooledSweeps | None] | None) -> dict[str, PooledSweeps | None]:
     grids = {"misalignment": mis, "robustness": rob}
     if suite is not None:
         grids["suite"] = suite

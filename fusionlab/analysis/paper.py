@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from ..eval.nuscenes import RANGE_BANDS
-from .claims import AUGMENTED, ONE_SEED_CLAIM_MARGIN, Grid
+from .claims import AUGMENTED, ONE_SEED_CLAIM_MARGIN, PooledSweeps
 from .labels import CLEAN, Method
 from .render import linked
 from .stats import compare, relative_change, sample_std
@@ -41,7 +41,7 @@ def paper_drop(fusion: str, augment: str, corruption: str) -> float | None:
     return 100.0 * (value - clean) / clean
 
 
-def grid_drops(grid: Grid, fusion: str, augment: str, corruption: str,
+def grid_drops(grid: PooledSweeps, fusion: str, augment: str, corruption: str,
                key: str = "mAP") -> list[float]:
     """Per seed, this grid's relative drop of ``key`` in % (seeds with both cells finished)."""
     return list(pooled_drops([grid], fusion, augment, corruption, key).values())
@@ -55,7 +55,7 @@ def _mean_std(values: list[float], fmt: str = "+.1f") -> str:
     return f"{sum(values) / len(values):{fmt}} ± {sample_std(values):.1f} (n={len(values)})"
 
 
-def table_iii_section(mis: Grid | None, link=None) -> list[str]:
+def table_iii_section(mis: PooledSweeps | None, link=None) -> list[str]:
     """Markdown: per method and misalignment, the paper's drop and this grid's (mean ± std)."""
     out = ["## The paper's Table III beside this grid", "",
            "Relative mAP change under each misalignment, (mAP - mAP clean) / mAP clean, in %: "
@@ -81,7 +81,7 @@ GROWS = {1: "grows with range", -1: "shrinks with range", 0: "undecided"}
 RANGE_METHODS = (("conv_se", "none"), ("ours", "none"), ("ours", AUGMENTED))
 
 
-def pooled_cells(grids: Sequence[Grid | None], fusion: str, augment: str, corruption: str,
+def pooled_cells(grids: Sequence[PooledSweeps | None], fusion: str, augment: str, corruption: str,
                  key: str = "mAP") -> dict[Any, float]:
     """replicate (``replicate_key``) -> ``key`` in points of (fusion, augment) at ``corruption``,
     from every grid's untagged row of it (the first grid's row, tagged or not, as its table finds
@@ -95,14 +95,14 @@ def pooled_cells(grids: Sequence[Grid | None], fusion: str, augment: str, corrup
     return out
 
 
-def pooled_drops(grids: Sequence[Grid | None], fusion: str, augment: str, corruption: str,
+def pooled_drops(grids: Sequence[PooledSweeps | None], fusion: str, augment: str, corruption: str,
                  key: str = "mAP") -> dict[Any, float]:
     """replicate -> relative change of ``key`` in % at ``corruption`` (replicates with both cells)."""
     return relative_change(pooled_cells(grids, fusion, augment, CLEAN, key),
                            pooled_cells(grids, fusion, augment, corruption, key))
 
 
-def range_section(mis: Grid | None, others: Sequence[Grid | None] = (), link=None) -> list[str]:
+def range_section(mis: PooledSweeps | None, others: Sequence[PooledSweeps | None] = (), link=None) -> list[str]:
     """Markdown: clean AP per distance band and its relative drop at rot3 and trans100, pooled
     over the misalignment grid and the reference rows of ``others`` (the ablations' grids).
 

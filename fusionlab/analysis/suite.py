@@ -13,7 +13,7 @@ from typing import Any
 from ..eval.nuscenes import RANGE_BANDS
 from ..eval.robustness import CLEAN as SCORE_CLEAN
 from ..eval.robustness import DEFAULT_BASELINE, FAMILY_SCORES, MEAN_SCORES, robustness_by_metric
-from .claims import ONE_SEED_CLAIM_MARGIN, Grid, fmt_margin, misalignment_drop
+from .claims import ONE_SEED_CLAIM_MARGIN, PooledSweeps, fmt_margin, misalignment_drop
 from .labels import CLEAN, Method, conf_node, tex_escape
 from .render import format_latex, format_markdown, image_link, linked
 from .stats import CONFIDENCE, Replicate, compare
@@ -227,7 +227,7 @@ def _separation(first: dict, second: dict) -> str:
     return f"{fmt_margin(c.margin)} ({how}): {'**separated**' if c.side > 0 else 'not separated'}"
 
 
-def ranking_section(suite: Suite, mis: Grid | None = None, metric: str = "mAP", level: int = 3) -> list[str]:
+def ranking_section(suite: Suite, mis: PooledSweeps | None = None, metric: str = "mAP", level: int = 3) -> list[str]:
     """Which fusion step is most robust per family (the single-sensor references left out):
     the highest RA and the next, whether the seeds separate them, the highest RRA (the most
     ``metric`` kept, relative to the baseline), and where ``ours`` ranks; then ``ours``' rank
@@ -264,7 +264,7 @@ def ranking_section(suite: Suite, mis: Grid | None = None, metric: str = "mAP", 
     return out
 
 
-def _misalignment_rank(suite: Suite, mis: Grid | None, metric: str, steps: list[Method],
+def _misalignment_rank(suite: Suite, mis: PooledSweeps | None, metric: str, steps: list[Method],
                        ours: Method | None) -> list[str]:
     """One sentence: ours' rank by mRA here against its rank on the misalignment grid, over the
     fusion steps both hold."""
@@ -363,8 +363,8 @@ def write_suite(rows: list[dict[str, Any]], root: Path, baseline: str = DEFAULT_
     return paths
 
 
-def document_section(grid: Grid, img_dir: Path, out_dir: Path, baseline: str = DEFAULT_BASELINE,
-                     mis: Grid | None = None, link=None, commands: bool = True) -> list[str]:
+def document_section(grid: PooledSweeps, img_dir: Path, out_dir: Path, baseline: str = DEFAULT_BASELINE,
+                     mis: PooledSweeps | None = None, link=None, commands: bool = True) -> list[str]:
     """The results document's suite section from the pooled suite sweeps: the commands that made
     them (unless ``commands=False``: a provenance page lists them), the score tables, the heat
     map, the per-distance AP, and the most robust step per family with ours' rank against the
