@@ -210,10 +210,10 @@ class PointVelocity:
         return local, ok
 
     def _hits(self, new, new_ok, old, old_ok, lag, a, c):
-        """Where this earlier sweep explains a keyframe point: (row, along bin, across bin, r)
-        per pair of a keyframe point (row = box * points + point) and an earlier point at about
-        the same height whose displacement over ``lag`` falls in the box's velocity bins (``a``,
-        ``c`` (K,) each side of 0); ``r``: how many bins the tolerance makes at this lag."""
+        """Where this earlier sweep explains a keyframe point: (box, keyframe point, along bin,
+        across bin) per pair of a keyframe point and an earlier point at about the same height
+        whose displacement over ``lag`` falls in the box's velocity bins (``a``, ``c`` (K,) each
+        side of 0), and ``r``: how many bins the tolerance makes at this lag."""
         k, m = new.shape[:2]
         dz = new[:, :, None, 2] - old[:, None, :, 2]
         pair = torch.nonzero(new_ok[:, :, None] & old_ok[:, None, :] & (dz.abs() < self.tolerance))
@@ -227,7 +227,8 @@ class PointVelocity:
         ic = torch.round(d[:, 1] / lag / self.step).long() + c
         inside = torch.nonzero((ia >= 0) & (ia <= 2 * a) & (ic >= 0) & (ic <= 2 * c)).squeeze(1)
         r = max(1, int(round(self.tolerance / lag / self.step)))
-        return rows.index_select(0, inside), ia.index_select(0, inside), ic.index_select(0, inside), r
+        return (box.index_select(0, inside), kp.index_select(0, inside), ia.index_select(0, inside),
+                ic.index_select(0, inside), r)
 
     @staticmethod
     def _count_marks(hits, k, m, na, nc):
@@ -242,14 +243,12 @@ class PointVelocity:
         words, sweeps = -(-m // 64), len(hits)
         big = max(r for *_, r in hits)
         pa, pc = na + 2 * big, nc + 2 * big
-        key = torch.cat([((s * k * m + rows) * na + ia) * nc + ic
-                         for s, (rows, ia, ic, _) in enumerate(hits)])
-        key = torch.unique(key)  # each (sweep, point, along, across) once
-        cell, row = key % (na * nc), key // (na * nc)
-        sweep, box, kp = row // (k * m), row % (k * m) // m, row % m
-        at = (((sweep * k + box) * words + kp // 64) * pa + cell // nc + big) * pc + cell % nc + big
+        # each mark as (word, bit), once: the word of its sweep, box, bin and 64 keyframe points
+        key = torch.cat([((((s * k + box) * words + (kp >> 6)) * pa + ia + big) * pc + ic + big) * 64
+                         + (kp & 63) for s, (box, kp, ia, ic, _) in enumerate(hits)])
+        key = torch.unique(key)
         marks = torch.zeros(sweeps * k * words * pa * pc, dtype=torch.long).index_add_(
-            0, at, torch.ones_like(at) << (kp % 64))  # distinct bits: their sum is their OR
+            0, key >> 6, _BIT.index_select(0, key & 63))  # distinct bits: their sum is their OR
         marks = marks.view(sweeps, k * words, pa, pc)
         score = torch.zeros(k, na, nc)
         for s, (*_, r) in enumerate(hits):
@@ -278,6 +277,10 @@ class PointVelocity:
         tied = (near & (score >= PLATEAU * peak[:, None, None])).float()
         n = tied.sum((1, 2)).clamp(min=1)
         return (tied * ga).sum((1, 2)) / n, (tied * gc).sum((1, 2)) / n, peak
+
+
+_BIT = torch.tensor([1 << i for i in range(63)] + [-(1 << 63)])
+"""Bit i of an int64, by i (bit 63 is the sign)."""
 
 
 def _popcount(x: torch.Tensor) -> torch.Tensor:
