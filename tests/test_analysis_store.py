@@ -224,3 +224,30 @@ def test_the_committed_results_regenerate_from_the_committed_store(tmp_path):
     assert len(lines) <= 600
     assert next(i for i, ln in enumerate(lines) if ln.startswith("|")) < 40
     assert not [ln for ln in lines if ln.startswith("#") and re.search(r"\bissue\b", ln, re.I)]
+
+
+def test_store_list_and_prune_from_the_command_line(sweeps, tmp_path, capsys):
+    root = str(tmp_path / "results")
+    assert analysis_main(["store", "add", *(str(sweeps / f) for f in FOLDERS), "--store", root]) == 0
+    assert capsys.readouterr().out.splitlines() == [
+        f"{n}: added (6 jobs, 6 ok, 6 with bootstrap draws)" for n in NAMES]
+    assert analysis_main(["store", "list", "--store", root]) == 0
+    listed = capsys.readouterr().out.splitlines()
+    assert [ln.split(":")[0] for ln in listed] == list(NAMES)
+    assert listed[0].startswith(f"{NAMES[0]}: 6/6 ok, seeds 3, world synthetic-") and listed[0].endswith("on AVX512")
+    assert analysis_main(["store", "prune", "--store", root]) == 2  # nothing named: refused
+    assert analysis_main(["store", "prune", "--sweep", "*seed3*", "--store", root]) == 0
+    assert capsys.readouterr().out == f"pruned 1 sweep: {NAMES[0]}\n"
+    assert Store(Path(root)).names() == [NAMES[1]]
+    assert analysis_main(["store", "add", str(sweeps / FOLDERS[0]), str(sweeps / FOLDERS[1]),
+                          "--name", "x", "--store", root]) == 2
+
+
+def test_results_take_a_study_or_folders_not_both(sweeps, tmp_path, capsys):
+    store = Store(tmp_path / "results")
+    store.add(sweeps / FOLDERS[0])
+    study = _manifest(store.root, names=[NAMES[0]])
+    assert analysis_main(["results", "--study", str(study), "--misalignment", str(sweeps / FOLDERS[1])]) == 2
+    assert "--study names the sweeps" in capsys.readouterr().err
+    assert analysis_main(["results", "--study", str(tmp_path / "nope.yaml")]) == 2
+    assert "study manifest" in capsys.readouterr().err

@@ -1,7 +1,9 @@
-"""The command line of the analysis: ``report SWEEP_DIR`` (grid files), ``results --misalignment
-... --robustness ... [--suite ...] --out docs/results.md`` (the results document), ``rescore
-JOB_DIR...`` (a job's saved predictions scored again, with a bootstrap interval) and ``lineage
-SWEEP_DIR...`` (the weights older records evaluated, from the model cache)."""
+"""The command line of the analysis: ``report SWEEP_DIR`` (grid files), ``results --study
+results/study.yaml`` (the results document and its provenance page, from the record store; or
+from sweep folders: ``--misalignment ... --robustness ... [--suite ...]``), ``store add|list|prune``
+(the record store), ``glance --study ...`` (the README's table), ``rescore JOB_DIR...`` (a job's
+saved predictions scored again, with a bootstrap interval) and ``lineage SWEEP_DIR...`` (the
+weights older records evaluated, from the model cache)."""
 
 from __future__ import annotations
 
