@@ -90,8 +90,7 @@ def test_documentation_index_has_one_line_per_docs_page_and_links_resolve():
     assert set(pages) <= set(listed), set(pages) - set(listed)
     assert len(listed) == len(set(listed))
     for target in re.findall(r"\]\(([^)#]+)\)", README):
-        # docs/faults.md is written by the failure-handling work at the same time as this index
-        assert (REPO / target).exists() or target == "docs/faults.md", target
+        assert (REPO / target).exists(), target
 
 
 @pytest.mark.parametrize("page", MY_PAGES)
