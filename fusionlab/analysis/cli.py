@@ -21,6 +21,7 @@ from .rescore import RESAMPLES, cell_bootstrap, metric_config, rescore
 from .store import DEFAULT_ROOT, Store
 from .study import Study, glance
 from .suite import DEFAULT_BASELINE
+from .sweep import _shown_path
 from .world_check import write_world_check
 
 PROG = "python -m fusionlab.analysis"
@@ -156,8 +157,8 @@ def _results_command(args) -> str:
     """The command line that regenerates the document, as the document shows it: with a study,
     the manifest says where it goes, so wherever this run wrote it the command is the same."""
     words = [*PROG.split(), "results"]
-    if args.study is not None:
-        words += ["--study", str(args.study)]
+    if args.study is not None:  # as the repository root sees it, wherever it was typed from
+        words += ["--study", _shown_path(args.study)]
         return shlex.join(words + (["--bootstrap", str(args.bootstrap)] if args.bootstrap is not None else []))
     for flag, dirs in (("--misalignment", args.misalignment), ("--robustness", args.robustness),
                        ("--suite", args.suite)):
