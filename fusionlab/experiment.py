@@ -205,7 +205,8 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
     _write_record(record, out_dir)
     _remember_clean(cfg, record, out_dir)
     m = record.metrics
-    log.info("mAP %.4f  NDS %.4f  (%s, corruption=%s)", m["mAP"], m["NDS"], record.choices["fusion"],
+    shown = [math.nan if m[k] is None else m[k] for k in ("mAP", "NDS")]  # None: a derived cell's NaN
+    log.info("mAP %.4f  NDS %.4f  (%s, corruption=%s)", *shown, record.choices["fusion"],
              record.choices["corruption"])
     return record.to_json()
 
@@ -223,8 +224,10 @@ def _write_record(record: JobRecord, out_dir: Path) -> None:
 
 
 def objective(record: dict) -> float:
-    """What a sweeper optimises: val mAP, NaN for a failed job."""
-    return float(record["metrics"]["mAP"]) if record.get("status") == "ok" else math.nan
+    """What a sweeper optimises: val mAP, NaN for a failed job (and for a NaN mAP read back from
+    a record as null)."""
+    mAP = record["metrics"]["mAP"] if record.get("status") == "ok" else None  # noqa: N806
+    return math.nan if mAP is None else float(mAP)
 
 
 # --------------------------------------------------------------------------------------------
