@@ -11,6 +11,7 @@ import json
 import math
 import re
 import shlex
+from abc import ABC, abstractmethod
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -602,14 +603,15 @@ def build_sweep(path: Path, label: str, hydra: dict, rows: list[dict[str, Any]],
                  max(done) if done else None, cells, jobs_asked(hydra))
 
 
-class SweepRef:
+class SweepRef(ABC):
     """A sweep to load by name (the record store's, or a folder under another label); each
     ``load`` gives fresh rows, since pooling tags them."""
 
     label: str
 
+    @abstractmethod
     def load(self) -> Sweep:
-        raise NotImplementedError
+        """The sweep, its rows new."""
 
 
 @dataclass
