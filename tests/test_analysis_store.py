@@ -184,6 +184,9 @@ def test_study_manifest_errors_name_the_file_and_key(sweeps, tmp_path):
     path.write_text("suite: conv_se\n")
     with pytest.raises(ValueError, match=r"'suite' must be a list of sweep names"):
         Study.read(path)
+    path.write_text(f"ablations:\n  precison: [{NAMES[0]}]\n")
+    with pytest.raises(ValueError, match=r"study.yaml: ablations.precison: no such ablation \(known: "):
+        Study.read(path)
 
 
 def test_glance_is_the_grid_at_clean_rot3_and_trans100(sweeps, tmp_path, capsys):

@@ -17,6 +17,7 @@ from typing import Any
 
 import yaml
 
+from .ablation import ABLATIONS
 from .rescore import RESAMPLES
 from .store import Store, StoredSweep
 from .suite import DEFAULT_BASELINE
@@ -61,6 +62,10 @@ class Study:
         if not isinstance(ablations_doc, Mapping):
             raise ValueError(f"study manifest {path}: 'ablations' must map an ablation's name to its sweeps")
         ablations = {str(k): _names(v, f"ablations.{k}", path) for k, v in ablations_doc.items()}
+        unknown = [k for k in ablations if k not in ABLATIONS]
+        if unknown:
+            raise ValueError(f"study manifest {path}: ablations.{unknown[0]}: no such ablation "
+                             f"(known: {', '.join(ABLATIONS)})")
         bootstrap = doc.get("bootstrap", RESAMPLES)
         if isinstance(bootstrap, bool) or not isinstance(bootstrap, int) or bootstrap < 0:
             raise ValueError(f"study manifest {path}: 'bootstrap' must be a count of resamples, got {bootstrap!r}")
