@@ -12,7 +12,9 @@ loop taken apart (sample decode from the cache, corruption, resize, collate, for
 decode, per-sample evaluator records), the evaluator itself, and writing predictions,
 TensorBoard scalars and images. Finally the whole ``experiment.evaluate`` as a job runs it, and
 again after a clean cell of the same model in the same process, as a sweep runs it (the model
-and its streams' clean outputs shared, ``sweep.share_eval_mb``).
+and its streams' clean outputs shared, ``sweep.share_eval_mb``), and the cell as a sweep's job
+takes it after its clean cell's job: derived from the clean record where the corruption reaches
+no sensor the model reads (lidar_only under misalignment, say), else evaluated.
 
 Prints figures for this machine and appends them to benchmarks/results/ (``--no-record``: print
 only); nothing is asserted (tests never time anything).
@@ -138,6 +140,26 @@ def whole(cfg, out: Path) -> float:
     return time.perf_counter() - t0
 
 
+def derived(cfg, clean_cfg, out: Path) -> float | None:
+    """The cell as a sweep's job takes it after its clean cell ran as a job (``experiment.run``,
+    which notes its record): ``evaluate_or_derive``'s seconds when the cell was derived from the
+    clean record (its corruption reaches no sensor the model reads), else None."""
+    from fusionlab.records import JobRecord
+
+    experiment.run(clean_cfg, out / "clean-job")
+    (out / "cell").mkdir(parents=True, exist_ok=True)
+    experiment._reset_process_state(cfg)
+    ctx = experiment.make_context(cfg, out / "cell")
+    ckpt = ctx.models.entry(model_key(cfg, str(cfg.fusion.name), cfg.augment)) / MODEL
+    record = JobRecord(status="running", choices=experiment.choices_of(cfg), git_commit=git_commit(),
+                       config=experiment._config_record(cfg))
+    lineage = ctx.models.lineage(cfg, str(cfg.fusion.name), ckpt)
+    t0 = time.perf_counter()
+    *_, source = experiment.evaluate_or_derive(ctx, ckpt, record, lineage)
+    seconds = time.perf_counter() - t0
+    return seconds if source is not None else None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=1, help="breakdown repeats (figures are per job)")
@@ -173,11 +195,16 @@ def main() -> None:
         store = SHARED.store
         print(f"experiment.evaluate of this cell: unshared {plain:.2f} s; after a clean cell of the same "
               f"model in the same process {shared:.2f} s (the clean cell itself: {first:.2f} s; "
-              f"stream outputs kept {store.bytes / 2**20:.0f} MB, {store.hits} reused, {store.misses} run)")
+              f"stream outputs kept {store.bytes / 2**20:.0f} MB, {store.hits} reused, {store.misses} run; "
+              f"by part: {dict(store.hits_by)})")
+        derive_s = derived(cfg, clean, Path(tmp) / "derived")
+        print("derived from the clean cell's record: " + ("no (the corruption reaches a sensor the "
+              "model reads)" if derive_s is None else f"{derive_s:.2f} s"))
         record("bench_suite_eval", {
             "overrides": " ".join(args.overrides),
             **{re.sub(r"\W+", "_", name.split(" (")[0]).strip("_") + "_s": sec for name, sec in rows.items()},
-            "sum_s": total, "eval_unshared_s": plain, "eval_shared_s": shared, "eval_clean_s": first})
+            "sum_s": total, "eval_unshared_s": plain, "eval_shared_s": shared, "eval_clean_s": first,
+            "eval_derived_s": "" if derive_s is None else derive_s})
 
 if __name__ == "__main__":
     main()
