@@ -529,6 +529,9 @@ def test_the_sweep_lock_is_held_from_start_to_report(tmp_path):
                             "sweep": {"allow_failures": True}})
     first, second = ReportCallback(plot=False), ReportCallback(plot=False)
     first.on_multirun_start(cfg)
+    import pickle
+
+    pickle.loads(pickle.dumps(first))  # launchers (joblib, submitit) send it to their workers
     with pytest.raises(SystemExit, match="another sweep is running"):
         second.on_multirun_start(cfg)
     first.on_multirun_end(cfg)  # released, whatever the report made of an empty sweep

@@ -41,6 +41,11 @@ class ReportCallback(Callback):
         self.metrics = tuple(str(m) for m in metrics)
         self.plot = bool(plot)
 
+    def __getstate__(self) -> dict:
+        """Launchers send the callbacks to their workers: the sweep lock stays with the process
+        that holds it."""
+        return {k: v for k, v in self.__dict__.items() if k != "_lock"}
+
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
         """A single job's output folder, checked before Hydra writes into it (``.hydra/``, the log
         file): one that cannot be created, or is read-only without a record, ends the command in
