@@ -187,8 +187,10 @@ class EvalShare:
             stream = getattr(detector, name, None)
             if stream is None:
                 continue
+            # (not inside a compiled stream: its graph would break, and recompile every job)
+            compiled = getattr(stream, "_compiled_call_impl", None) is not None
             for part, reads in getattr(stream, "parts", {}).items():
-                if not reads & changed:
+                if not reads & changed and not compiled:
                     parts.append((stream, part))
             if not getattr(stream, "reads", frozenset({name})) & changed:
                 saved[name] = stream
