@@ -1,7 +1,7 @@
 # pre-commit install   (once per clone; then every `git commit` runs these on the staged files)
 # pre-commit run --all-files   (everything; ruff-format would reformat the whole tree: not yet)
 # The ruff hooks run the same ruff as `make lint`, pinned here and installed by pre-commit itself.
-exclude: ^(docs/sweeps/|results/|docs/results\.md$)   # generated records and documents
+exclude: ^(results/|tests/data/|docs/results\.md$|docs/provenance\.md$)   # generated records and documents
 repos:
   - repo: local
     hooks:
