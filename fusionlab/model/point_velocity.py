@@ -21,6 +21,7 @@ import torch
 
 MIN_POINTS = 3  # keyframe points a box needs for a vote; fewer keep the head's velocity
 PLATEAU = 0.95  # share of the best vote that counts as the same peak
+CELLS_PER_M = 2  # the grid that finds the points near a box: 0.5 m cells (1 m and 0.25 m: slower)
 
 
 class PointVelocity:
@@ -154,9 +155,10 @@ class PointVelocity:
         heading and above ``bottom``, in the box frame: (K, count, 3) and their validity; a box
         keeps its points of highest ``keys``, first in its row (the invalid ones after them).
 
-        Only the points near a box are tested, as (box, point) pairs: the points sorted once by
-        1 m column in x, then by y, each box reads the runs of its columns that fall within its
-        axis-aligned extent, so the cost follows the points near the boxes, not boxes x points."""
+        Only the points near a box are tested, as (box, point) pairs: the points grouped by
+        cell once (``CELLS_PER_M``), each box reads the runs of the cells its axis-aligned extent
+        reaches, one run per column, so the cost follows the points near the boxes, not boxes x
+        points."""
         k = len(center)
         local = torch.zeros(k, count, 3)
         ok = torch.zeros(k, count, dtype=torch.bool)
@@ -166,20 +168,18 @@ class PointVelocity:
         # the box's extent in x and y, widened so that rounding never drops a point inside it
         ex = (half[:, 0] * cy.abs() + half[:, 1] * sy.abs()) * (1 + 1e-5) + 1e-4
         ey = (half[:, 0] * sy.abs() + half[:, 1] * cy.abs()) * (1 + 1e-5) + 1e-4
-        pts, keys = _near_boxes(pts, keys, center, ex, ey)
+        pts, keys, cell, (i0, j0, i1, j1, ny) = _near_boxes(pts, keys, center, ex, ey)
         if len(pts) == 0:
             return local, ok
-        column = torch.floor(pts[:, 0]).double()
-        stride = 4.0 * (float(pts[:, 1].abs().max()) + float(ey.max()) + 1.0)  # columns apart
-        sorted_key, order = torch.sort(column * stride + pts[:, 1].double())
-        first = torch.floor(center[:, 0] - ex).long()
-        runs = torch.floor(center[:, 0] + ex).long() - first + 1  # columns per box
+        # the points by cell (x column-major), and where each cell's run starts
+        order = torch.argsort(cell)
+        start = torch.zeros(int(i1.max()) * ny + 1, dtype=torch.long)
+        start[1:] = torch.cumsum(torch.bincount(cell, minlength=len(start) - 1), 0)[: len(start) - 1]
+        runs = i1 - i0  # columns per box
         qbox = torch.repeat_interleave(torch.arange(k), runs)
-        qcol = first[qbox] + torch.arange(len(qbox)) - (torch.cumsum(runs, 0) - runs)[qbox]
-        qcol = qcol.double()
-        lo = torch.searchsorted(sorted_key, qcol * stride + (center[qbox, 1] - ey[qbox]).double())
-        hi = torch.searchsorted(sorted_key, qcol * stride + (center[qbox, 1] + ey[qbox]).double(),
-                                right=True)
+        qcol = i0[qbox] + torch.arange(len(qbox)) - (torch.cumsum(runs, 0) - runs)[qbox]
+        lo = start.index_select(0, qcol * ny + j0[qbox])
+        hi = start.index_select(0, qcol * ny + j1[qbox])
         n = hi - lo
         box = torch.repeat_interleave(qbox, n)
         at = torch.arange(len(box)) + torch.repeat_interleave(lo - (torch.cumsum(n, 0) - n), n)
@@ -306,10 +306,12 @@ def _distinct(values: torch.Tensor, most: int = 64) -> list[float]:
 
 
 def _near_boxes(pts, keys, center, ex, ey):
-    """The points (and their keys) in the 1 m cells that some box's extent (``ex``, ``ey`` each
-    side of its centre) reaches: every point within a box's extent is among them."""
-    first = torch.stack([torch.floor(center[:, 0] - ex), torch.floor(center[:, 1] - ey)], 1).long()
-    last = torch.stack([torch.floor(center[:, 0] + ex), torch.floor(center[:, 1] + ey)], 1).long()
+    """The points (and their keys) in the cells that some box's extent (``ex``, ``ey`` each side
+    of its centre) reaches, so every point within a box's extent is among them; with each kept
+    point's cell (x-major over the boxes' bounding grid) and each box's cells: first column and
+    row, and one past its last, and the grid's rows."""
+    first = torch.floor(torch.stack([center[:, 0] - ex, center[:, 1] - ey], 1) * CELLS_PER_M).long()
+    last = torch.floor(torch.stack([center[:, 0] + ex, center[:, 1] + ey], 1) * CELLS_PER_M).long()
     lo, hi = first.amin(0), last.amax(0)
     nx, ny = (hi - lo + 1).tolist()
     # each box's cells by a 2-D difference array (+1 and -1 at its corners, then two cumsums)
@@ -320,9 +322,11 @@ def _near_boxes(pts, keys, center, ex, ey):
     for i, j, sign in ((i0, j0, 1), (i1, j0, -1), (i0, j1, -1), (i1, j1, 1)):
         edges.index_put_((i, j), sign * one, accumulate=True)
     covered = edges.cumsum(0).cumsum(1)[:nx, :ny] > 0
-    i = torch.floor(pts[:, 0]).long() - lo[0]
-    j = torch.floor(pts[:, 1]).long() - lo[1]
+    i = torch.floor(pts[:, 0] * CELLS_PER_M).long() - lo[0]
+    j = torch.floor(pts[:, 1] * CELLS_PER_M).long() - lo[1]
     inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
-    inside &= covered.view(-1).index_select(0, (i.clamp(0, nx - 1) * ny + j.clamp(0, ny - 1)))
+    cell = i.clamp(0, nx - 1) * ny + j.clamp(0, ny - 1)
+    inside &= covered.view(-1).index_select(0, cell)
     keep = torch.nonzero(inside).squeeze(1)
-    return pts.index_select(0, keep), keys.index_select(0, keep)
+    return (pts.index_select(0, keep), keys.index_select(0, keep), cell.index_select(0, keep),
+            (i0, j0, i1, j1, ny))
