@@ -293,6 +293,30 @@ def test_an_interrupted_training_resumes_and_equals_an_uninterrupted_one(tmp_pat
     assert rec["metrics"]["mAP"] == whole["metrics"]["mAP"]
 
 
+class _DiskFullAfterFirstEpoch(model_callbacks.KeepLastEpoch):
+    """The disk fills up while the second epoch's checkpoint is written."""
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        if trainer.current_epoch == 1:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self.path))
+        super().on_train_epoch_end(trainer, pl_module)
+
+
+@pytest.mark.slow
+def test_a_training_stopped_by_a_full_disk_resumes_once_it_is_freed(tmp_path, monkeypatch, caplog):
+    caplog.set_level(logging.INFO, logger="fusionlab")
+    two = "schedule.lidar_pretrain_epochs=2"
+    monkeypatch.setattr(experiment, "KeepLastEpoch", _DiskFullAfterFirstEpoch)
+    rec = experiment.run(compose_in(tmp_path, two), tmp_path / "job")
+    assert rec["status"] == "failed" and "No space left on device" in rec["error"]
+    monkeypatch.undo()
+    (work,) = (tmp_path / "cache" / "models").glob(".*.resume")
+    assert (work / "last.ckpt").is_file()  # the first epoch, kept
+    rec = experiment.run(compose_in(tmp_path, two), tmp_path / "job")
+    assert rec["status"] == "ok" and len(rec["trained"]) == 1
+    assert any("resuming the interrupted training after epoch 1 of 2" in r.getMessage() for r in caplog.records)
+
+
 def test_a_kept_epoch_of_another_key_is_never_resumed(trained, tmp_path, caplog):
     _, key, entry = trained
     work = tmp_path / "work"

@@ -188,7 +188,8 @@ class NuScenesReader:
         so a file fixed or restored in place is read again (one stat per file)."""
         if self._fingerprint is None:
             index = self._get_index()
-            files = [self.root / f["path"] for rec in index["samples"].values()
+            root = str(self.root)
+            files = [os.path.join(root, f["path"]) for rec in index["samples"].values()
                      for f in (*rec["sweeps"], *rec["cams"])]
             self._fingerprint = short_hash({"tables": self._tables_key(), "files": files_digest(files)})
         return self._fingerprint

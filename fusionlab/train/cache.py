@@ -326,6 +326,8 @@ class ModelCache:
                 (tmp / LAST).unlink(missing_ok=True)  # the entry holds what its checksums list
                 _write_sums(tmp, [n for n in (MODEL, BEFORE_FINAL, INFO) if (tmp / n).is_file()])
                 os.replace(tmp, final)
+            except OSError:  # a full disk, say: the epochs kept resume once it is fixed
+                raise
             except Exception:  # a failed training's state is not resumed; an interrupted one's is
                 shutil.rmtree(tmp, ignore_errors=True)
                 raise
@@ -333,7 +335,8 @@ class ModelCache:
 
     def work_dir(self, key: str) -> Path:
         """Where the training of ``key`` writes until it is published: kept when the training is
-        interrupted (a signal, or killed outright), so a rerun resumes from its last epoch."""
+        interrupted (a signal, killed outright, or a disk error), so a rerun resumes from its last
+        epoch; removed when it fails otherwise."""
         return self.root / f".{key}.resume"
 
     def _aside_path(self, key: str) -> Path:
