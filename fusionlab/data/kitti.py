@@ -100,6 +100,7 @@ class KittiReader:
         require_path(self.root, "KITTI root (the folder holding training/ and ImageSets/)")
         self._keys: dict[str, list[str]] = {}
         self._bad: dict[str, str] = {}
+        self._fingerprint: str | None = None
 
     # ---- Reader protocol ----
 
@@ -135,14 +136,16 @@ class KittiReader:
         """The config, the split files and the size and mtime of every frame file the splits list
         (scan, image, calibration, labels): a file edited in place is read again, which a folder's
         mtime does not show. One stat per file."""
-        sets = [self.root / p for p in self.split_files.values()]
-        return short_hash({
-            "reader": "kitti", "format": READER_FORMAT_VERSION, "root": str(self.root),
-            "splits": self.split_files, "classes": self.classes,
-            "image_size": self.image_size, "image_scale": self.image_scale,
-            "num_rings": self.num_rings, "ring_from": self.ring_from,
-            "files": stat_signature(sets), "frames": files_digest(self._frame_files()),
-        })
+        if self._fingerprint is None:  # once per reader: the cache folder a run writes into
+            sets = [self.root / p for p in self.split_files.values()]
+            self._fingerprint = short_hash({
+                "reader": "kitti", "format": READER_FORMAT_VERSION, "root": str(self.root),
+                "splits": self.split_files, "classes": self.classes,
+                "image_size": self.image_size, "image_scale": self.image_scale,
+                "num_rings": self.num_rings, "ring_from": self.ring_from,
+                "files": stat_signature(sets), "frames": files_digest(self._frame_files()),
+            })
+        return self._fingerprint
 
     def _frame_files(self) -> list[Path]:
         """Every file ``load`` reads for the frames of the configured split files."""
