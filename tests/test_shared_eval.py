@@ -221,3 +221,27 @@ def test_inputs_are_the_same_only_where_the_model_reads_nothing_that_changed():
     assert same_inputs(clean, darker, lidar) and not same_inputs(clean, darker, camera)
     assert same_inputs(clean, shifted, lidar) and not same_inputs(clean, shifted, camera)
     assert not same_inputs(clean, relabelled, lidar)
+
+
+def test_a_clean_record_is_found_across_processes_only_at_a_commit_without_local_changes(tmp_path):
+    """The cache's index names a clean evaluation for later processes when its commit is the
+    code that ran (no local changes); this process always finds its own."""
+    from fusionlab.records import JobRecord
+    from fusionlab.train.shared_eval import CleanRecords, clean_key
+
+    config = {"corruption": {"name": "none"}, "fusion": {"name": "lidar_only"}, "seed": 0}
+    index = tmp_path / EVAL_INDEX
+    key = clean_key(config, "f" * 64)
+    for commit, across in (("abc123", True), ("abc123-dirty", False)):
+        shutil.rmtree(index, ignore_errors=True)
+        record = JobRecord(status="ok", choices={}, git_commit=commit, config=config,
+                           lineage={"model": "f" * 64})
+        here = CleanRecords()
+        here.remember(record, tmp_path / "job", index)
+        assert here.candidates(key, index, commit) == [(tmp_path / "job").resolve()]
+        assert CleanRecords().candidates(key, index, commit) == ([(tmp_path / "job").resolve()] if across else [])
+    corrupted = JobRecord(status="ok", choices={}, git_commit="abc123", lineage={"model": "f" * 64},
+                          config={**config, "corruption": {"name": "rot3", "misalign": {"rot": 3.0}}})
+    other = CleanRecords()
+    other.remember(corrupted, tmp_path / "rot3", index)  # not clean: never a source
+    assert other.local == {}

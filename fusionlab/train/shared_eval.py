@@ -281,8 +281,8 @@ class CleanRecords:
         out = [self.local[key]] if key in self.local else []
         if _committed(commit):
             try:
-                entry = json.loads((index / f"{key}.json").read_text())
-                out.append(Path(entry["record"]))
+                entry = Path(json.loads((index / f"{key}.json").read_text())["record"])
+                out += [entry] if entry not in out else []
             except (OSError, ValueError, KeyError, TypeError):
                 pass
         return out
