@@ -1,8 +1,10 @@
 """Content-addressed model cache: one entry per training-relevant config, trained once, and the
 key (the part of the config that determines a trained model).
 
-Entries are written into a temporary directory and renamed into place when complete, so a
-half-written entry is never used; concurrent jobs that need the same model wait on a file lock.
+Entries are written into a work folder (``.<key>.resume``) and renamed into place when complete,
+so a half-written entry is never used; an interrupted training leaves its folder, with the
+checkpoint of its last epoch, and a rerun resumes from it. Concurrent jobs that need the same model
+wait on a file lock.
 Each entry records the size and SHA-256 of its files when it is published and is checked against
 them when it is used: a damaged entry is moved aside and retrained, never loaded.
 """
@@ -319,6 +321,8 @@ class ModelCache:
                             problem, aside)
             tmp = self.work_dir(key)
             tmp.mkdir(exist_ok=True)
+            for stray in tmp.glob(".*.tmp"):  # files being written when it was stopped
+                stray.unlink(missing_ok=True)
             try:
                 train(tmp)
                 if not (tmp / MODEL).is_file():
