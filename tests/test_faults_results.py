@@ -97,6 +97,7 @@ def test_the_keys_of_the_fusion_steps_as_their_files_define_them_are_unchanged(c
     assert model_cache.model_key(relabelled, step, cfg.augment) == model_cache.model_key(cfg, step, cfg.augment)
 
 
+@pytest.mark.slow
 def test_another_class_under_a_fusion_steps_name_trains_its_own_model(trained, tmp_path):
     out, key, _ = trained
     target = f"{__name__}.LidarOnlyNegated"
@@ -127,6 +128,7 @@ def _replace_weights(ckpt: Path, key: str | None = None) -> None:
     torch.save(state, ckpt)
 
 
+@pytest.mark.slow
 def test_eval_of_a_replaced_cache_entry_checkpoint_is_refused(trained, entry_restored, tmp_path):
     _, _, entry = trained
     ckpt = entry / "model.ckpt"
@@ -137,6 +139,7 @@ def test_eval_of_a_replaced_cache_entry_checkpoint_is_refused(trained, entry_res
     assert "checksums.json" in rec["error"]
 
 
+@pytest.mark.slow
 def test_eval_records_the_sha_of_the_file_it_loaded(trained, tmp_path):
     _, _, entry = trained
     copy = tmp_path / "elsewhere" / "model.ckpt"
@@ -153,6 +156,7 @@ def test_eval_records_the_sha_of_the_file_it_loaded(trained, tmp_path):
     assert intact["lineage"]["model"] == model_cache.published_sha(entry)
 
 
+@pytest.mark.slow
 def test_an_entry_without_checksums_is_adopted_only_with_its_own_key(trained, tmp_path):
     _, key, entry = trained
     models = tmp_path / "models"
@@ -180,6 +184,7 @@ def _swap_predictions(job: Path) -> None:
     path.write_bytes(gzip.compress(json.dumps(boxes).encode()))
 
 
+@pytest.mark.slow
 def test_the_record_holds_the_sha256_of_its_boxes(trained):
     out, _, _ = trained
     job = out / "jobs" / "first"
@@ -188,6 +193,7 @@ def test_the_record_holds_the_sha256_of_its_boxes(trained):
                     "pred": model_cache.file_sum(job / "predictions.json.gz")["sha256"]}
 
 
+@pytest.mark.slow
 def test_swapped_boxes_are_refused_naming_the_file_and_get_no_bootstrap(trained, tmp_path, capsys):
     job = _copy_job(trained, tmp_path)
     _swap_predictions(job)
@@ -201,6 +207,7 @@ def test_swapped_boxes_are_refused_naming_the_file_and_get_no_bootstrap(trained,
     assert len(err) == 1 and "predictions.json.gz is not the file" in err[0]
 
 
+@pytest.mark.slow
 def test_a_finished_job_whose_boxes_were_swapped_is_evaluated_again(trained, tmp_path):
     out, _, _ = trained
     job = _copy_job(trained, tmp_path)
@@ -211,6 +218,7 @@ def test_a_finished_job_whose_boxes_were_swapped_is_evaluated_again(trained, tmp
     assert rescore_mod.rescore(job)["mAP"] == pytest.approx(rec["metrics"]["mAP"])
 
 
+@pytest.mark.slow
 def test_rescore_without_the_ground_truth_names_it(trained, tmp_path, capsys):
     job = _copy_job(trained, tmp_path)
     (job / "gt.json.gz").unlink()
@@ -219,6 +227,7 @@ def test_rescore_without_the_ground_truth_names_it(trained, tmp_path, capsys):
     assert "gt.json.gz is missing" in err and "predictions.json.gz" not in err
 
 
+@pytest.mark.slow
 def test_a_truncated_record_is_named_with_its_file(trained, tmp_path, capsys):
     job = _copy_job(trained, tmp_path)
     text = (job / "metrics.json").read_text()
@@ -232,6 +241,7 @@ def test_a_truncated_record_is_named_with_its_file(trained, tmp_path, capsys):
 # cached bootstrap draws are checked on reading
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bad", ["strings", "impossible"])
 def test_bad_cached_draws_are_computed_again_or_named(trained, tmp_path, bad):
     job = _copy_job(trained, tmp_path)
@@ -317,6 +327,7 @@ def test_a_training_stopped_by_a_full_disk_resumes_once_it_is_freed(tmp_path, mo
     assert any("resuming the interrupted training after epoch 1 of 2" in r.getMessage() for r in caplog.records)
 
 
+@pytest.mark.slow
 def test_a_kept_epoch_of_another_key_is_never_resumed(trained, tmp_path, caplog):
     _, key, entry = trained
     work = tmp_path / "work"
@@ -392,6 +403,7 @@ def _full_disk_for(monkeypatch, suffix: str) -> None:
     monkeypatch.setattr(Path, "write_text", full)
 
 
+@pytest.mark.slow
 def test_a_full_disk_while_the_record_is_written_says_so_and_leaves_no_temporary_file(
         trained, tmp_path, monkeypatch):
     out, _, _ = trained
@@ -419,6 +431,7 @@ main()
 """
 
 
+@pytest.mark.slow
 def test_the_cli_says_in_one_line_that_the_record_could_not_be_written(trained, tmp_path):
     out, _, _ = trained
     run_dir = tmp_path / "run"
@@ -607,6 +620,7 @@ def _run(argv: list[str], outputs: Path) -> subprocess.CompletedProcess:
     return subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.slow
 def test_a_finished_job_on_a_read_only_disk_is_checked_and_skipped(trained, tmp_path):
     out, _, _ = trained
     run_dir = tmp_path / "run"
