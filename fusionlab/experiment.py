@@ -733,7 +733,10 @@ def evaluate_or_derive(ctx: Context, ckpt_path: Path, record: JobRecord, lineage
 def _remember_clean(cfg: DictConfig, record: JobRecord, out_dir: Path) -> None:
     """A clean evaluation's record, for the cells that can be derived from it."""
     if _derives(cfg):
-        CLEAN_EVALS.remember(record, out_dir, Path(str(cfg.paths.cache_dir)) / EVAL_INDEX)
+        try:
+            CLEAN_EVALS.remember(record, out_dir, Path(str(cfg.paths.cache_dir)) / EVAL_INDEX)
+        except OSError as err:  # a read-only or full cache: later cells are evaluated, not derived
+            log.warning("the clean record could not be noted in the cache's index (%s)", err)
 
 
 def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int, dict | None]:
