@@ -770,6 +770,11 @@ def evaluate(ctx: Context, ckpt_path: Path) -> tuple[dict, dict, int, dict | Non
     trainer = build_trainer(ctx, 1, logger, [], validate_each_epoch=True)
     with SHARED_EVAL.memoized(detector, admit=corruption.is_identity, changed=reached(corruption)):
         trainer.validate(module, datamodule=dm, verbose=False)
+    store = SHARED_EVAL.store
+    if corruption.is_identity and store is not None and store.shortfall_mb():
+        log.info("sweep.share_eval_mb=%d kept the stream outputs of part of the val samples only: about "
+                 "%d MB would keep them all for the model's other cells", store.max_bytes // 2**20,
+                 (store.bytes + store.refused_bytes) // 2**20 + 1)
     metrics = module.val_metrics
     applied = summarize_applied(module.applied)
     saved = None

@@ -118,6 +118,7 @@ def test_memory_stays_within_the_budget_and_one_model_is_kept(tmp_path):
     store.put(("a",), torch.zeros(20))                      # 80 bytes
     store.put(("b",), torch.zeros(20))                      # would make 160: refused
     assert list(store.entries) == [("a",)] and store.bytes == 80
+    assert store.refused_bytes == 80 and store.shortfall_mb() == 1  # what a budget would need more
     a, b = tmp_path / "a.ckpt", tmp_path / "b.ckpt"
     a.write_bytes(b"A")
     b.write_bytes(b"B")

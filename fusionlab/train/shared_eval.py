@@ -91,6 +91,8 @@ class OutputStore:
         self.hits = self.misses = 0
         self.hits_by: Counter[str] = Counter()
         """Hits per stream or part (``camera``, ``camera.image_features``, ``lidar``)."""
+        self.refused_bytes = 0
+        """Outputs offered that did not fit the budget."""
 
     def get(self, key: tuple) -> torch.Tensor | None:
         out = self.entries.get(key)
@@ -108,6 +110,12 @@ class OutputStore:
         if self.bytes + size <= self.max_bytes:
             self.entries[key] = out.detach().clone()
             self.bytes += size
+        else:
+            self.refused_bytes += size
+
+    def shortfall_mb(self) -> int:
+        """MB more a budget would need to have kept every output offered so far (0: none refused)."""
+        return -(-self.refused_bytes // MB)
 
 
 class MemoStream(torch.nn.Module):
