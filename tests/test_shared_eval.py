@@ -115,8 +115,8 @@ def test_outputs_are_reused_only_for_identical_inputs_and_admitted_only_by_clean
 def test_memory_stays_within_the_budget_and_one_model_is_kept(tmp_path):
     store = OutputStore(max_bytes=100)
     store.admit = True
-    store.put(("a",), torch.zeros(20))                      # 80 bytes
-    store.put(("b",), torch.zeros(20))                      # would make 160: refused
+    store.put(("a",), torch.ones(20))                       # 80 bytes (no zeros: kept dense)
+    store.put(("b",), torch.ones(20))                       # would make 160: refused
     assert list(store.entries) == [("a",)] and store.bytes == 80
     assert store.refused_bytes == 80 and store.shortfall_mb() == 1  # what a budget would need more
     a, b = tmp_path / "a.ckpt", tmp_path / "b.ckpt"
@@ -246,3 +246,27 @@ def test_a_clean_record_is_found_across_processes_only_at_a_commit_without_local
     other = CleanRecords()
     other.remember(corrupted, tmp_path / "rot3", index)  # not clean: never a source
     assert other.local == {}
+
+
+def test_a_mostly_zero_output_is_kept_in_less_memory_and_comes_back_bit_for_bit():
+    """A ReLU map is kept as its nonzero words: about half the bytes, and the same bits (-0.0 and
+    a NaN included) in the same memory layout when it comes back."""
+    torch.manual_seed(0)
+    store = OutputStore(max_bytes=1 << 30)
+    store.admit = True
+    maps = {"channels_last": torch.relu(torch.randn(2, 8, 16, 16)).contiguous(memory_format=torch.channels_last),
+            "contiguous": torch.relu(torch.randn(3, 5, 7)), "dense": torch.randn(4, 4)}
+    for name, x in maps.items():
+        flat = x.permute(0, 2, 3, 1).reshape(-1) if name == "channels_last" else x.view(-1)
+        flat[1], flat[2] = -0.0, float("nan")
+        store.put((name,), x)
+    dense = sum(x.numel() * 4 for x in maps.values())
+    assert store.bytes < 0.7 * dense and store.bytes > 4 * maps["dense"].numel()
+    for name, x in maps.items():
+        y = store.get((name,))
+        assert y.shape == x.shape and y.stride() == x.stride()
+        assert torch.equal(y.view(torch.int32), x.view(torch.int32)) if name != "channels_last" else \
+            torch.equal(y.permute(0, 2, 3, 1).reshape(-1).view(torch.int32),
+                        x.permute(0, 2, 3, 1).reshape(-1).view(torch.int32))
+        y.add_(1)  # a caller writing into it leaves the stored output as it was
+    assert torch.equal(store.get(("contiguous",)).view(torch.int32), maps["contiguous"].view(torch.int32))

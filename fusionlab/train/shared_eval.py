@@ -80,12 +80,57 @@ def _digest(args) -> tuple:
     return tuple(meta), h.hexdigest()
 
 
+_WORDS = {2: torch.int16, 4: torch.int32, 8: torch.int64}
+
+
+class _Sparse:
+    """A stored output as its nonzero words and a bitmask of where they lie, for outputs that are
+    mostly zeros (ReLU maps, about half zeros): exact, since the words are compared and copied as
+    bits (-0.0 and NaN payloads kept), and the memory layout (contiguous or channels-last) is
+    rebuilt as it was."""
+
+    def __init__(self, flat: torch.Tensor, mask: torch.Tensor, shape, channels_last: bool):
+        self.numel, self.shape, self.channels_last = flat.numel(), tuple(shape), channels_last
+        self.dtype = flat.dtype
+        self.values = flat.masked_select(mask)
+        self.mask = torch.from_numpy(np.packbits(mask.numpy()))
+        self.bytes = self.values.numel() * self.values.element_size() + self.mask.numel()
+
+    @classmethod
+    def of(cls, out: torch.Tensor) -> _Sparse | None:
+        """The sparse form of ``out`` when it saves a fifth or more, else None."""
+        if out.device.type != "cpu" or not out.is_floating_point() or out.element_size() not in _WORDS:
+            return None
+        if out.is_contiguous():
+            flat, cl = out.reshape(-1), False
+        elif out.dim() == 4 and out.is_contiguous(memory_format=torch.channels_last):
+            flat, cl = out.permute(0, 2, 3, 1).reshape(-1), True  # its memory order, no copy
+        else:
+            return None
+        mask = flat.view(_WORDS[out.element_size()]) != 0
+        nnz = int(mask.sum())
+        if nnz * out.element_size() + flat.numel() / 8 > 0.8 * flat.numel() * out.element_size():
+            return None
+        return cls(flat, mask, out.shape, cl)
+
+    def tensor(self) -> torch.Tensor:
+        mask = torch.from_numpy(np.unpackbits(self.mask.numpy(), count=self.numel).view(bool))
+        flat = torch.zeros(self.numel, dtype=self.dtype)
+        flat.masked_scatter_(mask, self.values)
+        if not self.channels_last:
+            return flat.view(self.shape)
+        n, c, h, w = self.shape
+        return flat.view(n, h, w, c).permute(0, 3, 1, 2)
+
+
 class OutputStore:
-    """Stream outputs by (stream, input digest), up to ``max_bytes``; admits only while ``admit``."""
+    """Stream outputs by (stream, input digest), up to ``max_bytes``; admits only while ``admit``.
+    An output that is mostly zeros is kept as its nonzero words (``_Sparse``), so the budget
+    holds about twice the samples of a ReLU map."""
 
     def __init__(self, max_bytes: int):
         self.max_bytes = int(max_bytes)
-        self.entries: dict[tuple, torch.Tensor] = {}
+        self.entries: dict[tuple, torch.Tensor | _Sparse] = {}
         self.bytes = 0
         self.admit = False
         self.hits = self.misses = 0
@@ -101,14 +146,18 @@ class OutputStore:
             return None
         self.hits += 1
         self.hits_by[key[0]] += 1
+        if isinstance(out, _Sparse):
+            return out.tensor()  # a new tensor each time
         return out.clone()  # the caller may write into it; the stored copy stays as computed
 
     def put(self, key: tuple, out) -> None:
         if not (self.admit and isinstance(out, torch.Tensor)) or key in self.entries:
             return
-        size = out.numel() * out.element_size()
+        out = out.detach()
+        sparse = _Sparse.of(out)
+        size = sparse.bytes if sparse is not None else out.numel() * out.element_size()
         if self.bytes + size <= self.max_bytes:
-            self.entries[key] = out.detach().clone()
+            self.entries[key] = sparse if sparse is not None else out.clone()
             self.bytes += size
         else:
             self.refused_bytes += size
