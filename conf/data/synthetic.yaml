@@ -42,3 +42,4 @@ reader:
   # scene content
   density: 1.0                  # scales the number of labelled objects
   lookalikes: 10.0              # mean number of unlabelled LiDAR look-alikes per scene (every class)
+  lookalike_parts: 0.0          # share of them built from their class's own parts: the LiDAR sees the class's shape, only the camera tells them apart (docs/world.md)
