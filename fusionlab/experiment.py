@@ -208,7 +208,7 @@ def run(cfg: DictConfig, out_dir: str | Path) -> dict:
     shown = [math.nan if m[k] is None else m[k] for k in ("mAP", "NDS")]  # None: a derived cell's NaN
     log.info("mAP %.4f  NDS %.4f  (%s, corruption=%s)", *shown, record.choices["fusion"],
              record.choices["corruption"])
-    return record.to_json()
+    return strict_json(record.to_json())  # as written: an evaluated and a derived cell read alike
 
 
 @rank_zero_only

@@ -135,7 +135,7 @@ def test_a_real_job_record_reads_back_through_the_schema(trained, tmp_path):
     rec = JobRecord.read(job)
     assert rec.to_json() == doc  # nothing written outside the schema
     fields = set(JobRecord.__dataclass_fields__)
-    assert set(doc) == fields - {"error", "traceback"}
+    assert set(doc) == fields - {"error", "traceback", "derived_from"}  # failed / derived jobs
     assert rec.trained == [key] and rec.machine["cpu_count"] >= 1 and rec.timing["eval_s"] > 0
     row = sweep.read_job(out / "jobs", job)
     assert row["status"] == "ok" and row["mAP"] == doc["metrics"]["mAP"]
@@ -144,7 +144,7 @@ def test_a_real_job_record_reads_back_through_the_schema(trained, tmp_path):
 
     failed = experiment.run(compose_in(tmp_path, "seed=abc"), tmp_path / "job")
     assert set(failed) == fields - {"metrics", "applied", "num_val_samples", "checkpoint", "trained", "lineage",
-                                    "predictions"}
+                                    "predictions", "derived_from"}
     assert JobRecord.read(tmp_path / "job").error == failed["error"]
 
 
