@@ -131,15 +131,17 @@ DEPTH_BANDS = ((0.0, 10.0), (10.0, 20.0), (20.0, 32.0), (32.0, float("inf")))
 
 def camera_depth(ctx, detector, keys: list[str], batch_size: int = 4) -> dict:
     """The camera's depth: per distance band of the LiDAR returns inside labelled boxes, the
-    view transform's expected depth (sum of bin centre x probability) at the feature cell the
-    return projects into, against the nearest such return's camera depth. Returns per band the
-    cells, the mean error (bias), the mean absolute error and the share within one depth bin."""
+    view transform's expected depth (sum of bin centre x probability) and its most likely bin at
+    the feature cell the return projects into, against the nearest such return's camera depth.
+    Returns per band the cells, the expected depth's mean error (bias), mean absolute error and
+    share within one depth bin, and the most likely bin's mean absolute error and share."""
     lss = detector.camera.lss
     centres = lss.d_min + (torch.arange(lss.num_depth, dtype=torch.float32) + 0.5) * lss.d_step
     captured: list[torch.Tensor] = []
     hook = lss.depth_net.register_forward_hook(
         lambda _m, _i, out: captured.append(out[:, : lss.num_depth].softmax(1)))
     errors: dict[int, list[float]] = {i: [] for i in range(len(DEPTH_BANDS))}
+    mode_errors: dict[int, list[float]] = {i: [] for i in range(len(DEPTH_BANDS))}
     detector.eval()
     try:
         for i in range(0, len(keys), batch_size):
@@ -150,23 +152,29 @@ def camera_depth(ctx, detector, keys: list[str], batch_size: int = 4) -> dict:
             with torch.no_grad():
                 detector.camera(batch.images, batch.lidar2img)
             expected = (captured[0] * centres.view(1, -1, 1, 1)).sum(1)  # (B*C, fh, fw)
+            mode = centres[captured[0].argmax(1)]  # the most likely bin's centre
             ncam = batch.images.shape[1]
             ih, iw = batch.images.shape[-2:]
             for b, s in enumerate(samples):
-                for band, err in _depth_errors(s, batch.lidar2img[b].double(),
-                                               expected[b * ncam:(b + 1) * ncam], (ih, iw)):
-                    errors[band].append(err)
+                for depth_map, into in ((expected, errors), (mode, mode_errors)):
+                    for band, err in _depth_errors(s, batch.lidar2img[b].double(),
+                                                   depth_map[b * ncam:(b + 1) * ncam], (ih, iw)):
+                        into[band].append(err)
     finally:
         hook.remove()
     out = {}
     for band, (lo, hi) in enumerate(DEPTH_BANDS):
         e = torch.tensor(errors[band], dtype=torch.float64)
+        m = torch.tensor(mode_errors[band], dtype=torch.float64)
         name = f"{lo:g}-{hi:g}m" if hi != float("inf") else f"{lo:g}m+"
+        nan = float("nan")
         out[name] = {"cells": len(e),
-                     "bias": float(e.mean()) if len(e) else float("nan"),
-                     "abs": float(e.abs().mean()) if len(e) else float("nan"),
-                     "within_bin": float((e.abs() <= lss.d_step).double().mean())
-                     if len(e) else float("nan")}
+                     "bias": float(e.mean()) if len(e) else nan,
+                     "abs": float(e.abs().mean()) if len(e) else nan,
+                     "within_bin": float((e.abs() <= lss.d_step).double().mean()) if len(e) else nan,
+                     "mode_abs": float(m.abs().mean()) if len(m) else nan,
+                     "mode_within_bin": float((m.abs() <= lss.d_step).double().mean())
+                     if len(m) else nan}
     return out
 
 
@@ -214,9 +222,10 @@ def _depth_errors(sample: Sample, lidar2img: torch.Tensor, expected: torch.Tenso
 def format_depth(depth: dict) -> str:
     """The depth report as one Markdown table."""
     lines = ["### camera_depth: expected depth minus the nearest LiDAR return on objects", "",
-             "| band | cells | bias (m) | mean abs (m) | within one bin |", "|---|---:|---:|---:|---:|"]
-    lines += [f"| {b} | {v['cells']} | {v['bias']:.2f} | {v['abs']:.2f} | {v['within_bin']:.2f} |"
-              for b, v in depth.items()]
+             "| band | cells | bias (m) | mean abs (m) | within one bin | mode: mean abs (m) | "
+             "mode: within one bin |", "|---|---:|---:|---:|---:|---:|---:|"]
+    lines += [f"| {b} | {v['cells']} | {v['bias']:.2f} | {v['abs']:.2f} | {v['within_bin']:.2f} | "
+              f"{v['mode_abs']:.2f} | {v['mode_within_bin']:.2f} |" for b, v in depth.items()]
     return "\n".join(lines)
 
 
