@@ -154,10 +154,11 @@ def _cell(compose_cfg, out, method, corruption, *extra):
     rec = experiment.run(compose_cfg("experiment=smoke", f"fusion={method}", f"corruption={corruption}",
                                      *severity, *extra), out)
     assert rec["status"] == "ok", rec.get("error")
-    # what the job wrote, but how long it took, how the sweep ran and where the result came from
+    # what the job wrote, but how long it took, how the sweep ran, where the result came from and
+    # whether this job trained its model or found it cached
     written = json.loads((out / FILENAME).read_text())
     written["config"].pop("sweep")
-    for key in ("timing", "derived_from"):
+    for key in ("timing", "derived_from", "trained"):
         written.pop(key, None)
     files = {name: (out / name).read_bytes() for name in (PREDICTIONS, GROUND_TRUTH)}
     return rec, (written, files)
@@ -169,12 +170,17 @@ def test_a_grids_shared_derived_and_unshared_records_are_the_same(compose_cfg, t
     are derived from their clean cell, the fusion model's misaligned cell reuses its image
     features and LiDAR stream; every record and saved box equals the unshared job's, bit for
     bit. A derived cell whose source is gone is evaluated."""
-    _fresh_state(compose_cfg)
+    own = tmp_path / "outputs"  # a cache of its own: another worker's clean record is no source
+
+    def cfg(*overrides):
+        return compose_cfg(f"paths.output_dir={own}", *overrides)
+
+    _fresh_state(cfg)
     shared, records = {}, {}
     for method in METHODS:
         for c in GRID:
             out = tmp_path / "shared" / f"{method}-{c}"
-            records[method, c], shared[method, c] = _cell(compose_cfg, out, method, c)
+            records[method, c], shared[method, c] = _cell(cfg, out, method, c)
             if (method, c) == ("conv_se", "rot3"):  # the misaligned cell ran the camera's view
                 hits = SHARED.store.hits_by            # transform on reused image features
                 assert hits["CameraStream.image_features"] > 0 and hits["lidar"] > 0
@@ -193,7 +199,7 @@ def test_a_grids_shared_derived_and_unshared_records_are_the_same(compose_cfg, t
         for c in GRID:
             SHARED.clear()
             out = tmp_path / "unshared" / f"{method}-{c}"
-            rec, unshared[method, c] = _cell(compose_cfg, out, method, c, "sweep.share_eval_mb=0")
+            rec, unshared[method, c] = _cell(cfg, out, method, c, "sweep.share_eval_mb=0")
             assert "derived_from" not in rec
     assert shared == unshared  # records (metrics, applied, ...) and saved boxes, bit for bit
     metrics = {cell: written["metrics"] for cell, (written, _) in shared.items()}
@@ -201,7 +207,7 @@ def test_a_grids_shared_derived_and_unshared_records_are_the_same(compose_cfg, t
     assert metrics["conv_se", "rot3"] != metrics["conv_se", "none"]  # misalignment did act
     # the source deleted: the cell is evaluated, to the same result
     shutil.rmtree(tmp_path / "shared" / "lidar_only-none")
-    rec, again = _cell(compose_cfg, tmp_path / "again", "lidar_only", "rot3")
+    rec, again = _cell(cfg, tmp_path / "again", "lidar_only", "rot3")
     assert "derived_from" not in rec and again == unshared["lidar_only", "rot3"]
 
 
