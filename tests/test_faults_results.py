@@ -620,6 +620,15 @@ def _run(argv: list[str], outputs: Path) -> subprocess.CompletedProcess:
     return subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
 
 
+def _run_read_only(folder: Path, argv: list[str], outputs: Path) -> subprocess.CompletedProcess:
+    """``_run`` with ``folder`` read-only for that command alone."""
+    argv, undo = _read_only(folder, argv)
+    try:
+        return _run(argv, outputs)
+    finally:
+        undo()
+
+
 @pytest.mark.slow
 def test_a_finished_job_on_a_read_only_disk_is_checked_and_skipped(trained, tmp_path):
     out, _, _ = trained
@@ -628,20 +637,12 @@ def test_a_finished_job_on_a_read_only_disk_is_checked_and_skipped(trained, tmp_
     first = _run(job, tmp_path)
     assert first.returncode == 0, first.stderr
     before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
-    argv, undo = _read_only(run_dir, job)
-    try:
-        again = _run(argv, tmp_path)
-    finally:
-        undo()
+    again = _run_read_only(run_dir, job, tmp_path)
     assert again.returncode == 0, again.stderr
     assert "job already finished" in again.stdout + again.stderr and "Traceback" not in again.stderr
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
     other = [*job, "corruption=points50"]  # not finished there: refused in one line, before any work
-    argv, undo = _read_only(run_dir, other)
-    try:
-        refused = _run(argv, tmp_path)
-    finally:
-        undo()
+    refused = _run_read_only(run_dir, other, tmp_path)
     assert refused.returncode == 1, refused.stderr
     last = refused.stderr.strip().splitlines()[-1]
     assert "Traceback" not in refused.stderr and "cannot be written" in last and str(run_dir) in last
@@ -651,11 +652,7 @@ def test_an_empty_read_only_or_invalid_output_folder_is_one_line(tmp_path):
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     job = [sys.executable, "-m", "fusionlab", *SMOKE]
-    argv, undo = _read_only(run_dir, [*job, f"hydra.run.dir={run_dir}"])
-    try:
-        proc = _run(argv, tmp_path)
-    finally:
-        undo()
+    proc = _run_read_only(run_dir, [*job, f"hydra.run.dir={run_dir}"], tmp_path)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 1 and len(lines) == 1 and "is read-only" in lines[0], proc.stderr
     proc = _run([*job, "hydra.run.dir=/dev/null/run"], tmp_path)
@@ -670,12 +667,8 @@ def test_report_on_a_read_only_sweep_says_it_cannot_write_the_grid(tmp_path):
     sweep = tmp_path / "sweep"
     for i, corruption in enumerate(("none", "rot3")):
         make_job(sweep, i, "ours", corruption)
-    argv, undo = _read_only(sweep, [sys.executable, "-m", "fusionlab.analysis", "report", str(sweep),
-                                    "--no-plot", "--quiet"])
-    try:
-        proc = _run(argv, tmp_path)
-    finally:
-        undo()
+    proc = _run_read_only(sweep, [sys.executable, "-m", "fusionlab.analysis", "report", str(sweep),
+                                  "--no-plot", "--quiet"], tmp_path)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
     assert f"cannot write the grid files in {sweep}" in lines[0] and not list(sweep.glob("grid.*"))
