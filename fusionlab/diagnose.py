@@ -181,6 +181,7 @@ def camera_depth(ctx, detector, keys: list[str], batch_size: int = 4) -> dict:
 def _depth_errors(sample: Sample, lidar2img: torch.Tensor, expected: torch.Tensor, image_hw):
     """(band, expected - LiDAR depth) per feature cell hit by a keyframe return inside a box."""
     from .eval.geometry import points_in_box
+    from .model.camera import project_to_cells
 
     xyz = sample.sweeps[0].points[:, :3].astype(np.float64)
     boxes = sample.boxes
@@ -191,22 +192,15 @@ def _depth_errors(sample: Sample, lidar2img: torch.Tensor, expected: torch.Tenso
         inside |= points_in_box(xyz, center, size, yaw)
     pts = torch.as_tensor(xyz[inside])
     ncam, fh, fw = expected.shape
-    ih, iw = image_hw
     dist = torch.linalg.norm(pts[:, :2], dim=1)
-    homo = torch.cat([pts, torch.ones(len(pts), 1, dtype=pts.dtype)], 1)
+    cells, depths = project_to_cells(pts, lidar2img, image_hw, (fh, fw))
     out = []
     for c in range(ncam):
-        p = homo @ lidar2img[c].T
-        z = p[:, 2]
-        ok = z > 0.5
-        u, v = p[:, 0] / z.clamp(min=1e-6), p[:, 1] / z.clamp(min=1e-6)
-        cu = torch.floor((u + 0.5) * fw / iw).long()
-        cv = torch.floor((v + 0.5) * fh / ih).long()
-        ok &= (cu >= 0) & (cu < fw) & (cv >= 0) & (cv < fh)
-        cell = (cv * fw + cu)[ok]
+        ok = cells[c] < fh * fw
+        cell = cells[c][ok]
         if not len(cell):
             continue
-        zc, dc = z[ok], dist[ok]
+        zc, dc = depths[c][ok], dist[ok]
         order = torch.argsort(zc, descending=True)  # the nearest return per cell is written last
         nearest = torch.full((fh * fw,), float("nan"), dtype=torch.float64)
         band_of = torch.zeros(fh * fw, dtype=torch.long)

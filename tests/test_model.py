@@ -744,3 +744,71 @@ def test_pillar_max_gradient_goes_to_each_pillars_max_point():
             expected[best, torch.arange(4)] = upstream[p]
     assert torch.equal(h.grad, expected)
     assert torch.isinf(out[7:]).all() and (out[7:] < 0).all()  # empty pillars: -inf
+
+
+def depth_supervised(name: str, weight: float = 1.0):
+    return build(name, camera={**tiny_cfg()["camera"], "depth_supervision": weight})
+
+
+def test_depth_targets_are_the_nearest_keyframe_return_per_feature_cell():
+    """Hand-placed returns in front of camera 0: each cell's target is the bin of its nearest
+    keyframe return; an earlier sweep's return, one past the depth range and empty cells give
+    none."""
+    cam = depth_supervised("camera_only").camera
+    lss = cam.lss
+    k, l2c = cameras(2)
+    l2i = torch.from_numpy(np.stack([k[i] @ l2c[i][:3] for i in range(2)])).float()
+    l2i = torch.cat([l2i, torch.tensor([0, 0, 0, 1.0]).expand(2, 1, 4)], 1).unsqueeze(0)
+    fh, fw = HW[0] // 8, HW[1] // 8
+    # camera 0 looks along +x from 1.5 m up: a point (d, 0, 1.5) is at depth d on its axis
+    rows = [[0, 10.0, 0, 1.5, 0, 0.0],   # the nearest in its cell: it gives the target
+            [0, 30.0, 0, 1.5, 0, 0.0],   # behind it in the same cell
+            [0, 6.0, 0, 1.5, 0, 0.05],   # nearer, but an earlier sweep
+            [0, 20.0, 15.0, 1.5, 0, 0.0],  # another cell
+            [0, 60.0, -40.0, 1.5, 0, 0.0]]  # past the depth range (45 m)
+    target = cam.depth_targets(torch.tensor(rows), l2i, HW, (fh, fw))
+    assert target.shape == (2, fh * fw)
+    from fusionlab.model.camera import project_to_cells
+
+    cells, depth = project_to_cells(torch.tensor(rows)[:, 1:4], l2i[0], HW, (fh, fw))
+    centre, side, far = int(cells[0, 0]), int(cells[0, 3]), int(cells[0, 4])
+    assert int(cells[0, 1]) == centre and len({centre, side, far}) == 3 and far < fh * fw
+    assert torch.allclose(depth[0, [0, 1, 3]], torch.tensor([10.0, 30.0, 20.0]))
+    assert int(target[0, centre]) == int((10.0 - lss.d_min) // lss.d_step)
+    assert int(target[0, side]) == int((20.0 - lss.d_min) // lss.d_step)
+    assert int(target[0, far]) == -1
+    assert int((target >= 0).sum()) == 2  # camera 1 looks away from every point
+
+
+def test_depth_supervision_trains_the_depth_net_and_only_while_the_camera_trains(batch):
+    plain = build("camera_only").train()
+    assert "depth" not in plain(batch)
+    det = depth_supervised("camera_only", 2.0).train()
+    losses = det(batch)
+    assert float(losses["depth"]) > 0
+    assert torch.allclose(losses["total"], sum(v for k, v in losses.items() if k != "total"))
+    det.zero_grad()
+    losses["depth"].backward()
+    assert det.camera.lss.depth_net.weight.grad.abs().sum() > 0
+    assert det.head.heatmap[-1].weight.grad is None  # the depth term reaches the camera only
+    assert "depth" not in det.eval()(batch)
+    fused = depth_supervised("conv_se")
+    fused.freeze_camera()
+    assert "depth" not in fused.train()(batch)
+    with pytest.raises(ValueError, match="backbone.camera.depth_supervision"):
+        depth_supervised("camera_only", -1.0)
+
+
+def test_depth_supervision_is_in_the_key_of_camera_models_only(compose_cfg):
+    from fusionlab.train.cache import model_key
+
+    keys = {}
+    for extra in ([], ["++backbone.camera.depth_supervision=0"],
+                  ["++backbone.camera.depth_supervision=1.0"]):
+        cfg = compose_cfg("experiment=smoke", *extra)
+        keys[len(keys)] = {f: model_key(cfg, f, cfg.augment)
+                           for f in ("lidar_only", "camera_only", "conv_se")}
+    off, zero, on = keys.values()
+    assert off == zero  # 0 is the default: every model keeps its key
+    assert on["lidar_only"] == off["lidar_only"]
+    assert on["camera_only"] != off["camera_only"] and on["conv_se"] != off["conv_se"]

@@ -6,6 +6,10 @@ Per pixel of the stride-8 feature map LSS predicts a depth distribution and a co
 outer product is lifted along the pixel's ray with ``inverse(lidar2img)`` (per sample and camera,
 since calibrations differ) and summed into BEV voxels with one ``index_add_`` over flat voxel
 indices. The z bins are flattened into channels and a small conv stack gives the camera BEV.
+
+With ``depth_supervision`` > 0 the depth distribution is also trained on the LiDAR, as BEVDepth
+does: per feature cell, cross-entropy against the bin of the nearest keyframe return that
+projects into it (docs/model.md, "Depth supervision").
 """
 
 from __future__ import annotations
@@ -171,6 +175,25 @@ class LiftSplat(nn.Module):
         return self.bev(bev)
 
 
+def project_to_cells(
+    xyz: torch.Tensor, lidar2img: torch.Tensor, image_hw, feat_hw, min_depth: float = 0.5
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where LiDAR-frame points (N, 3) fall in each camera's stride feature map: (C, N) flat cell
+    indices (``fh * fw`` where a point is behind the camera, nearer than ``min_depth`` or outside
+    the image) and (C, N) camera depths, for lidar2img (C, 4, 4) in the pixels of ``image_hw``.
+    A pixel u belongs to the cell whose centre ``LiftSplat.frustum`` puts nearest to it."""
+    (ih, iw), (fh, fw) = image_hw, feat_hw
+    homo = torch.cat([xyz, torch.ones(len(xyz), 1, dtype=xyz.dtype, device=xyz.device)], 1)
+    p = torch.einsum("cij,nj->cni", lidar2img.to(xyz.dtype), homo)
+    z = p[..., 2]
+    u = p[..., 0] / z.clamp(min=1e-6)
+    v = p[..., 1] / z.clamp(min=1e-6)
+    cu = torch.floor((u + 0.5) * fw / iw).long()
+    cv = torch.floor((v + 0.5) * fh / ih).long()
+    ok = (z > min_depth) & (cu >= 0) & (cu < fw) & (cv >= 0) & (cv < fh)
+    return torch.where(ok, cv * fw + cu, torch.full_like(cu, fh * fw)), z
+
+
 class CameraStream(nn.Module):
     """uint8 images (B, C, 3, H, W) + lidar2img (B, C, 4, 4) -> camera BEV (B, Cc, H, W)."""
 
@@ -191,10 +214,17 @@ class CameraStream(nn.Module):
         context_channels: int = 64,
         bev_channels: Sequence[int] = (1024, 512, 512, 256),
         channels_last: bool = False,
+        depth_supervision: float = 0.0,
     ):
         super().__init__()
+        if depth_supervision < 0:
+            raise ValueError(
+                f"backbone.camera.depth_supervision must be >= 0 (a loss weight), got "
+                f"{depth_supervision}"
+            )
         self.grid = grid
         self.channels_last = channels_last
+        self.depth_supervision = float(depth_supervision)
         self.backbone = ImageBackbone(list(image_channels), list(image_blocks))
         self.neck = ImageNeck(self.backbone.out_channels, neck_channels)
         self.lss = LiftSplat(
@@ -209,7 +239,9 @@ class CameraStream(nn.Module):
         )
         init_weights(self)
 
-    def forward(self, images: torch.Tensor, lidar2img: torch.Tensor) -> torch.Tensor:
+    def forward(self, images: torch.Tensor, lidar2img: torch.Tensor, with_depth: bool = False):
+        """The camera BEV; with ``with_depth`` also the depth net's output (``image_features``),
+        for ``depth_loss``."""
         if images.ndim != 5 or images.shape[2] != 3:
             raise ValueError(f"Batch.images must be (B, C, 3, H, W), got {tuple(images.shape)}")
         if lidar2img.shape != (*images.shape[:2], 4, 4):
@@ -218,7 +250,38 @@ class CameraStream(nn.Module):
                 f"{tuple(lidar2img.shape)}"
             )
         lifted = self.image_features(images)
-        return self.lss.splat(lifted, lidar2img.to(torch.float32), tuple(images.shape[-2:]))
+        bev = self.lss.splat(lifted, lidar2img.to(torch.float32), tuple(images.shape[-2:]))
+        return (bev, lifted) if with_depth else bev
+
+    def depth_targets(self, points: torch.Tensor, lidar2img: torch.Tensor, image_hw, feat_hw):
+        """(B*C, fh*fw) depth bin of the nearest keyframe return (``Batch.points`` with dt 0)
+        projected into each feature cell, -1 where none falls in the depth range."""
+        lss = self.lss
+        bsz, ncam = lidar2img.shape[:2]
+        fh, fw = feat_hw
+        nearest = torch.full((bsz, ncam, fh * fw + 1), float("inf"), device=points.device)
+        keyframe = points[points[:, 5] == 0]
+        for b in range(bsz):
+            xyz = keyframe[keyframe[:, 0] == b, 1:4].float()
+            cell, z = project_to_cells(xyz, lidar2img[b].float(), image_hw, feat_hw)
+            nearest[b].scatter_reduce_(1, cell, z, "amin")
+        nearest = nearest[..., :-1].reshape(bsz * ncam, fh * fw)
+        k = torch.floor((nearest - lss.d_min) / lss.d_step)
+        ok = torch.isfinite(k) & (k >= 0) & (k < lss.num_depth)
+        return torch.where(ok, k, torch.full_like(k, -1)).long()
+
+    def depth_loss(self, lifted: torch.Tensor, points: torch.Tensor, lidar2img: torch.Tensor,
+                   image_hw) -> torch.Tensor:
+        """Cross-entropy of the depth distribution against ``depth_targets``, the mean over the
+        cells that have one (0 when none has)."""
+        num_depth = self.lss.num_depth
+        fh, fw = lifted.shape[-2:]
+        target = self.depth_targets(points, lidar2img, tuple(image_hw), (fh, fw)).reshape(-1)
+        logits = lifted[:, :num_depth].permute(0, 2, 3, 1).reshape(-1, num_depth).float()
+        hit = target >= 0
+        if not bool(hit.any()):
+            return logits.sum() * 0.0
+        return F.cross_entropy(logits[hit], target[hit])
 
     def image_features(self, images: torch.Tensor) -> torch.Tensor:
         """(B*C, D + Cctx, fh, fw): each pixel's depth logits and context, all that the stream

@@ -75,24 +75,34 @@ class Detector(nn.Module):
         self.camera_frozen = False
 
     # ---------------------------------------------------------------- features
-    def bev_features(self, batch) -> dict[str, torch.Tensor]:
-        """BEV maps (B, C, H, W): ``camera`` and ``lidar`` (those that run) and ``fused``.
+    def bev_features(self, batch, with_depth: bool = False) -> dict[str, torch.Tensor]:
+        """BEV maps (B, C, H, W): ``camera`` and ``lidar`` (those that run) and ``fused``; with
+        ``with_depth`` also ``depth``, the camera's depth net output (``CameraStream.depth_loss``).
 
         A frozen camera stream runs under no_grad: nothing flows back into it anyway.
         """
         out: dict[str, torch.Tensor] = {}
         if self.camera is not None:
             with torch.set_grad_enabled(torch.is_grad_enabled() and not self.camera_frozen):
-                out["camera"] = self.camera(batch.images, batch.lidar2img)
+                cam = self.camera(batch.images, batch.lidar2img, with_depth=with_depth)
+                if with_depth:
+                    cam, out["depth"] = cam
+                out["camera"] = cam
         if self.lidar is not None:
             out["lidar"] = self.lidar(batch.points, batch.size)
         out["fused"] = self.fusion(out.get("camera"), out.get("lidar"))
         return out
 
     def forward(self, batch) -> dict[str, torch.Tensor]:
-        """Named, weighted losses (heatmap, offset, z, size, yaw, velocity; moving with the gate)
-        and their ``total``."""
-        losses = self.head.loss(self.bev_features(batch)["fused"], batch)
+        """Named, weighted losses (heatmap, offset, z, size, yaw, velocity; moving with the gate;
+        depth while a depth-supervised camera trains) and their ``total``."""
+        camera = self.camera
+        supervise = camera is not None and camera.depth_supervision > 0 and camera.training
+        feats = self.bev_features(batch, with_depth=supervise)
+        losses = self.head.loss(feats["fused"], batch)
+        if supervise:
+            losses["depth"] = camera.depth_supervision * camera.depth_loss(
+                feats["depth"], batch.points, batch.lidar2img, batch.images.shape[-2:])
         losses["total"] = torch.stack(list(losses.values())).sum()
         return losses
 

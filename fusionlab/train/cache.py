@@ -95,6 +95,18 @@ def fusion_in_key(cfg: DictConfig, fusion: str) -> dict | None:
     return None if mine == _fusion_identity(own) else mine
 
 
+def _reads_camera(cfg: DictConfig, fusion: str) -> bool:
+    """Whether the model ``fusion`` has a camera stream (True where its class does not import)."""
+    from ..model import step_class
+
+    own = str(cfg.fusion.get("name")) == fusion
+    node = OmegaConf.to_container(cfg.fusion, resolve=True) if own else {"name": fusion}
+    try:
+        return bool(step_class(node).needs_camera)
+    except ValueError:
+        return True
+
+
 def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -> dict:
     """The part of the config that determines a trained model (the cache key's content)."""
     data = OmegaConf.to_container(cfg.data, resolve=True)
@@ -124,6 +136,10 @@ def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -
     backbone = OmegaConf.to_container(cfg.backbone, resolve=True)
     for key in DECODING_ONLY_BACKBONE_KEYS:
         backbone.pop(key, None)
+    camera = backbone.get("camera") or {}
+    if not camera.get("depth_supervision") or not _reads_camera(cfg, fusion):
+        # a loss weight added after the keys: off (or a model without a camera) keeps its key
+        camera.pop("depth_supervision", None)
     payload = {
         "data": data, "backbone": backbone, "fusion": fusion,
         "augment": aug, "schedule": schedule,
