@@ -792,6 +792,12 @@ def test_depth_supervision_trains_the_depth_net_and_only_while_the_camera_trains
     assert det.camera.lss.depth_net.weight.grad.abs().sum() > 0
     assert det.head.heatmap[-1].weight.grad is None  # the depth term reaches the camera only
     assert "depth" not in det.eval()(batch)
+
+    def refuse(*_args):
+        raise AssertionError("depth targets read at evaluation")
+
+    det.camera.depth_targets = refuse  # evaluation never reads the LiDAR for the camera
+    det.predict(batch)
     fused = depth_supervised("conv_se")
     fused.freeze_camera()
     assert "depth" not in fused.train()(batch)
