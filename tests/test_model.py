@@ -805,6 +805,21 @@ def test_depth_supervision_trains_the_depth_net_and_only_while_the_camera_trains
         depth_supervised("camera_only", -1.0)
 
 
+def test_a_depth_supervised_camera_evaluates_through_the_shared_evaluations_wrapper(batch):
+    """The shared evaluation wraps a stream it reuses (``MemoStream``); a depth-supervised
+    camera's plain call must pass through it unchanged."""
+    from fusionlab.train.shared_eval import MemoStream, OutputStore
+
+    det = depth_supervised("conv_se").eval()
+    store = OutputStore(max_bytes=1 << 30)
+    store.admit = True
+    with torch.inference_mode():
+        want = det.bev_features(batch)["fused"]
+        det.camera = MemoStream(det.camera, "camera", store)
+        assert torch.equal(det.bev_features(batch)["fused"], want)
+        assert store.bytes > 0  # the camera's output was kept for the next cell
+
+
 def test_depth_supervision_is_in_the_key_of_camera_models_only(compose_cfg):
     from fusionlab.train.cache import model_key
 

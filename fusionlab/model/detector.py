@@ -84,10 +84,11 @@ class Detector(nn.Module):
         out: dict[str, torch.Tensor] = {}
         if self.camera is not None:
             with torch.set_grad_enabled(torch.is_grad_enabled() and not self.camera_frozen):
-                cam = self.camera(batch.images, batch.lidar2img, with_depth=with_depth)
                 if with_depth:
-                    cam, out["depth"] = cam
-                out["camera"] = cam
+                    out["camera"], out["depth"] = self.camera(
+                        batch.images, batch.lidar2img, with_depth=True)
+                else:  # the stream's plain call, which the shared evaluation's wrapper takes
+                    out["camera"] = self.camera(batch.images, batch.lidar2img)
         if self.lidar is not None:
             out["lidar"] = self.lidar(batch.points, batch.size)
         out["fused"] = self.fusion(out.get("camera"), out.get("lidar"))
@@ -97,7 +98,8 @@ class Detector(nn.Module):
         """Named, weighted losses (heatmap, offset, z, size, yaw, velocity; moving with the gate;
         depth while a depth-supervised camera trains) and their ``total``."""
         camera = self.camera
-        supervise = camera is not None and camera.depth_supervision > 0 and camera.training
+        supervise = (camera is not None and camera.training
+                     and getattr(camera, "depth_supervision", 0.0) > 0)
         feats = self.bev_features(batch, with_depth=supervise)
         losses = self.head.loss(feats["fused"], batch)
         if supervise:
