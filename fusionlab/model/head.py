@@ -376,7 +376,9 @@ class CenterHead(nn.Module):
         """Weighted loss terms (LOSS_TERMS) from the head's maps and ``targets()``."""
         w = self.weights
         bsz, k, h, wd = heat_logits.shape
-        p = heat_logits.float().sigmoid().clamp(1e-4, 1 - 1e-4)
+        # in the targets' (contiguous) layout: elementwise ops between a channels-last and a
+        # contiguous tensor run some 20x slower on CPU; each element's value is the same
+        p = heat_logits.float().contiguous().sigmoid().clamp(1e-4, 1 - 1e-4)
         t = targets["heatmap"]
         pos = torch.zeros(p.numel(), dtype=torch.bool, device=p.device)
         pos[((targets["batch"] * k + targets["label"]) * h * wd + targets["cell"])] = True

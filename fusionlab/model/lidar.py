@@ -70,8 +70,10 @@ class _PillarMax(torch.autograd.Function):
     def backward(ctx, grad: torch.Tensor):
         h, pid, out = ctx.saved_tensors
         # index_select: the same gather as grad[pid], whose advanced indexing took 31 ms per
-        # (262k, 32) gather in a profiled training step (bench_train.py --profile)
-        return grad.index_select(0, pid) * (h == out.index_select(0, pid)).to(grad.dtype), None, None
+        # (262k, 32) gather in a profiled training step (bench_train.py --profile); where() takes
+        # the gradient or 0 in one pass, where a float mask times the gradient took two
+        at_max = h == out.index_select(0, pid)
+        return torch.where(at_max, grad.index_select(0, pid), 0.0), None, None
 
 
 class PillarFeatureNet(nn.Module):
