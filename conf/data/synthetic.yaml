@@ -43,3 +43,4 @@ reader:
   density: 1.0                  # scales the number of labelled objects
   lookalikes: 10.0              # mean number of unlabelled LiDAR look-alikes per scene (every class)
   lookalike_parts: 0.0          # share of them built from their class's own parts: the LiDAR sees the class's shape, only the camera tells them apart (docs/world.md)
+  road_reach: 32.0              # m of road each way that the content fills (extents and counts scale with it; set it with data.bev_range, docs/world.md)

@@ -110,6 +110,7 @@ _CVPR_RANGE = {"car": 50, "truck": 50, "bus": 50, "trailer": 50, "construction_v
                "pedestrian": 40, "motorcycle": 40, "bicycle": 40, "traffic_cone": 30, "barrier": 30}
 _SYNTH_RANGE = {"car": 32, "truck": 32, "pedestrian": 28, "bicycle": 28, "traffic_cone": 24,
                 "barrier": 24}
+_SYNTH48_RANGE = {name: metres * 1.5 for name, metres in _SYNTH_RANGE.items()}
 # KITTI's front area: cars to 70 m (the x range of the usual KITTI detectors, 69.12 m),
 # pedestrians and cyclists to 50 m (they are labelled and seen at shorter range).
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist")
@@ -120,6 +121,8 @@ PRESETS: dict[str, DetectionConfig] = {
     "detection_cvpr_2019": DetectionConfig(NUSCENES_CLASSES, _CVPR_RANGE, name="detection_cvpr_2019"),
     # The synthetic world covers [-32, 32] m; ranges scaled down like the nuScenes ones.
     "synthetic": DetectionConfig(SYNTHETIC_CLASSES, _SYNTH_RANGE, name="synthetic"),
+    # The same ranges 1.5 times as far, for a world of data.bev_range [-48, 48] m (docs/world.md).
+    "synthetic48": DetectionConfig(SYNTHETIC_CLASSES, _SYNTH48_RANGE, name="synthetic48"),
     # The nuScenes-style part of KITTI evaluation (NDS, TP errors; fusionlab.train.evaluation).
     "kitti": DetectionConfig(KITTI_CLASSES, _KITTI_RANGE, name="kitti"),
 }

@@ -154,8 +154,9 @@ def _add_infrastructure(builder: SceneBuilder, side: int) -> None:
 def _add_buildings(builder: SceneBuilder, side: int) -> None:
     """A row of buildings with windowed facades, mostly close together."""
     rng, road, roadside = builder.rng, builder.road, builder.road.sides[side]
-    s = rng.uniform(-80, -60)
-    while s < 80:
+    k = builder.params.reach_scale
+    s = rng.uniform(-80 * k, -60 * k)
+    while s < 80 * k:
         length = rng.uniform(8, 30)
         depth, height = rng.uniform(8, 20), rng.uniform(4, 18)
         d = side * (roadside.far + depth / 2)
@@ -178,8 +179,9 @@ def _add_buildings(builder: SceneBuilder, side: int) -> None:
 def _add_walls(builder: SceneBuilder, side: int) -> None:
     """A wall at the far edge of the lot / grass, with gaps."""
     rng, road, roadside = builder.rng, builder.road, builder.road.sides[side]
-    s = rng.uniform(-70, -50)
-    while s < 70:
+    k = builder.params.reach_scale
+    s = rng.uniform(-70 * k, -50 * k)
+    while s < 70 * k:
         length, height = rng.uniform(10, 40), rng.uniform(1.2, 3.0)
         if rng.random() < 0.75:
             col = jitter_colour(rng, np.array([0.58, 0.57, 0.54]))
@@ -199,8 +201,9 @@ def _add_walls(builder: SceneBuilder, side: int) -> None:
 def _add_poles_and_trees(builder: SceneBuilder, side: int) -> None:
     """Poles and tree trunks along the sidewalk's outer edge."""
     rng, roadside = builder.rng, builder.road.sides[side]
-    s = rng.uniform(-60, -45)
-    while s < 60:
+    k = builder.params.reach_scale
+    s = rng.uniform(-60 * k, -45 * k)
+    while s < 60 * k:
         d = side * (roadside.outer - 0.5)
         if rng.random() < 0.5:
             r, h = rng.uniform(0.08, 0.16), rng.uniform(4.5, 8.0)
@@ -225,12 +228,13 @@ def _add_poles_and_trees(builder: SceneBuilder, side: int) -> None:
 def _add_grass_trees(builder: SceneBuilder, side: int) -> None:
     """Trees scattered over the grass."""
     rng, roadside = builder.rng, builder.road.sides[side]
-    for _ in range(rng.poisson(6)):
+    k = builder.params.reach_scale
+    for _ in range(rng.poisson(6 * k)):
         r, h = rng.uniform(0.15, 0.4), rng.uniform(3.6, 5.5)
         d = side * rng.uniform(roadside.outer + 1, roadside.far - 1)
         builder.add_owner(
             "trunk",
-            builder.xy(rng.uniform(-45, 45), d),
+            builder.xy(rng.uniform(-45 * k, 45 * k), d),
             (2 * r, 2 * r, h),
             0.0,
             tree_parts(rng, r, h),
@@ -246,7 +250,8 @@ def _add_roadworks(builder: SceneBuilder) -> None:
     rng, road = builder.rng, builder.road
     side = int(rng.choice([1, -1]))
     lane_edge = side * (road.half_width - rng.uniform(0.3, road.lane_width - 0.3))
-    s0 = rng.uniform(-30, 15)
+    k = builder.params.reach_scale
+    s0 = rng.uniform(-30 * k, 15 * k)
     for i in range(int(rng.integers(4, 9))):
         s = s0 + i * rng.uniform(1.8, 3.2)
         _place(builder, "traffic_cone", s, lane_edge, 0.0, attribute="")
@@ -277,12 +282,13 @@ def _add_vehicles(builder: SceneBuilder, density: float) -> None:
 def _add_lane_traffic(builder: SceneBuilder, density: float) -> None:
     """Cars and some trucks in each lane at about the lane's speed, gaps shrinking with density."""
     rng, road = builder.rng, builder.road
+    k = builder.params.reach_scale
     for lane in range(-road.lanes_per_side, road.lanes_per_side):
         d = (lane + 0.5) * road.lane_width
         yaw_l = road.traffic_yaw(d)
         lane_speed = rng.uniform(4, 14)
-        s = rng.uniform(-45, -30)
-        while s < 45:
+        s = rng.uniform(-45 * k, -30 * k)
+        while s < 45 * k:
             kind = "truck" if rng.random() < 0.12 else "car"
             yaw = yaw_l + rng.normal(0, 0.03)
             speed = max(1.0, lane_speed + rng.normal(0, 1.0))
@@ -297,8 +303,9 @@ def _add_parked_vehicles(builder: SceneBuilder, side: int, density: float) -> No
     """Cars, trucks and bicycles along the parking strip (some cars parked facing the wrong way)."""
     rng, road = builder.rng, builder.road
     d = side * (road.half_width + road.sides[side].parking / 2)
-    s = rng.uniform(-40, -32)
-    while s < 40:
+    k = builder.params.reach_scale
+    s = rng.uniform(-40 * k, -32 * k)
+    while s < 40 * k:
         if rng.random() < 0.3 * min(density, 3):
             kind = "truck" if rng.random() < 0.1 else "car"
             yaw = (
@@ -327,9 +334,10 @@ def _add_parked_vehicles(builder: SceneBuilder, side: int, density: float) -> No
 def _add_parking_lot(builder: SceneBuilder, side: int, density: float) -> None:
     """Up to two rows of stalls perpendicular to the road, cars nose or tail first."""
     rng, road, roadside = builder.rng, builder.road, builder.road.sides[side]
+    k = builder.params.reach_scale
     for row_d in np.arange(roadside.outer + 3.0, roadside.far - 2.5, 6.0)[:2]:
-        s = rng.uniform(-36, -30)
-        while s < 36:
+        s = rng.uniform(-36 * k, -30 * k)
+        while s < 36 * k:
             if rng.random() < 0.12 * min(density, 8):
                 yaw = road.yaw + np.pi / 2 * rng.choice([1, -1]) + rng.normal(0, 0.04)
                 _place(builder, "car", s, side * row_d, yaw, attribute="vehicle.parked")
@@ -347,7 +355,8 @@ def _add_people(builder: SceneBuilder, density: float) -> None:
 def _add_cyclists(builder: SceneBuilder, density: float) -> None:
     """Cyclists riding with the traffic at the road's edge, a few standing."""
     rng, road = builder.rng, builder.road
-    for _ in range(rng.poisson(1.0 * density)):
+    k = builder.params.reach_scale
+    for _ in range(rng.poisson(1.0 * density * k)):
         side = int(rng.choice([1, -1]))
         d = side * (road.half_width - 0.7)
         yaw = road.traffic_yaw(d) + rng.normal(0, 0.05)
@@ -355,7 +364,7 @@ def _add_cyclists(builder: SceneBuilder, density: float) -> None:
         _place(
             builder,
             "bicycle",
-            rng.uniform(-32, 32),
+            rng.uniform(-32 * k, 32 * k),
             d,
             yaw,
             _velocity(yaw, rng.uniform(2, 6) if moving else 0.0),
@@ -370,32 +379,33 @@ def _add_sidewalk_people(builder: SceneBuilder, side: int, density: float) -> No
     """Pedestrians walking along or standing on one sidewalk, maybe a parked bicycle, and people
     on the lot or grass beyond it."""
     rng, road, roadside = builder.rng, builder.road, builder.road.sides[side]
-    for _ in range(rng.poisson(2.5 * density)):
+    k = builder.params.reach_scale
+    for _ in range(rng.poisson(2.5 * density * k)):
         d = side * rng.uniform(roadside.curb + 0.5, roadside.outer - 0.5)
         if rng.random() < 0.65:
             yaw = road.yaw + (0 if rng.random() < 0.5 else np.pi) + rng.normal(0, 0.1)
             _place(
-                builder, "pedestrian", rng.uniform(-32, 32), d, yaw,
+                builder, "pedestrian", rng.uniform(-32 * k, 32 * k), d, yaw,
                 _velocity(yaw, rng.uniform(0.7, 1.8)), "pedestrian.moving", tries=3,
                 jitter=(2, 0.3),
             )
         else:
             _place(
-                builder, "pedestrian", rng.uniform(-32, 32), d, rng.uniform(-np.pi, np.pi),
+                builder, "pedestrian", rng.uniform(-32 * k, 32 * k), d, rng.uniform(-np.pi, np.pi),
                 attribute="pedestrian.standing", tries=3, jitter=(2, 0.3),
             )
-    if rng.random() < 0.3:
+    if rng.random() < 0.3 * k:
         _place(
-            builder, "bicycle", rng.uniform(-32, 32), side * (roadside.outer - 1.2),
+            builder, "bicycle", rng.uniform(-32 * k, 32 * k), side * (roadside.outer - 1.2),
             road.yaw + np.pi / 2 + rng.normal(0, 0.2), attribute="cycle.without_rider",
             rider=False, tries=3, jitter=(3, 0.2),
         )
     if roadside.beyond in ("lot", "grass"):
-        for _ in range(rng.poisson(1.5 * density)):
+        for _ in range(rng.poisson(1.5 * density * k)):
             yaw = rng.uniform(-np.pi, np.pi)
             moving = rng.random() < 0.6
             _place(
-                builder, "pedestrian", rng.uniform(-32, 32),
+                builder, "pedestrian", rng.uniform(-32 * k, 32 * k),
                 side * rng.uniform(roadside.outer + 1, roadside.far - 1), yaw,
                 _velocity(yaw, rng.uniform(0.6, 1.6) if moving else 0.0),
                 "pedestrian.moving" if moving else "pedestrian.standing", tries=3,
@@ -406,12 +416,13 @@ def _add_crossing_pedestrians(builder: SceneBuilder, density: float) -> None:
     """Pedestrians crossing the road."""
     rng, road = builder.rng, builder.road
     road_half = road.half_width
-    for _ in range(rng.poisson(0.6 * density)):
+    k = builder.params.reach_scale
+    for _ in range(rng.poisson(0.6 * density * k)):
         yaw = road.yaw + np.pi / 2 * rng.choice([1, -1]) + rng.normal(0, 0.1)
         _place(
             builder,
             "pedestrian",
-            rng.uniform(-30, 30),
+            rng.uniform(-30 * k, 30 * k),
             rng.uniform(-road_half, road_half),
             yaw,
             _velocity(yaw, rng.uniform(0.8, 1.6)),
@@ -423,22 +434,23 @@ def _add_crossing_pedestrians(builder: SceneBuilder, density: float) -> None:
 def _add_street_furniture(builder: SceneBuilder, density: float) -> None:
     """Scattered cones and barriers at the curbs."""
     rng, road = builder.rng, builder.road
-    for _ in range(rng.poisson(1.2 * density)):
+    k = builder.params.reach_scale
+    for _ in range(rng.poisson(1.2 * density * k)):
         side = int(rng.choice([1, -1]))
         _place(
             builder,
             "traffic_cone",
-            rng.uniform(-32, 32),
+            rng.uniform(-32 * k, 32 * k),
             side * (road.sides[side].curb + rng.uniform(0.3, 1.0)),
             0.0,
             tries=3,
         )
-    for _ in range(rng.poisson(0.8 * density)):
+    for _ in range(rng.poisson(0.8 * density * k)):
         side = int(rng.choice([1, -1]))
         _place(
             builder,
             "barrier",
-            rng.uniform(-32, 32),
+            rng.uniform(-32 * k, 32 * k),
             side * (road.sides[side].curb + 0.4),
             road.yaw + rng.normal(0, 0.05),
             tries=3,
@@ -452,7 +464,7 @@ def _add_lookalikes(builder: SceneBuilder, mean_count: float) -> None:
     """Every class has look-alikes, placed where that class stands, so only the image tells a
     far, sparsely hit object from its look-alike."""
     rng = builder.rng
-    count = rng.poisson(mean_count) if mean_count > 0 else 0
+    count = rng.poisson(mean_count * builder.params.reach_scale) if mean_count > 0 else 0
     for _ in range(count):
         _add_lookalike(builder)
 
@@ -462,6 +474,7 @@ def _add_lookalike(builder: SceneBuilder) -> None:
     it. With probability ``lookalike_parts`` it is built from the class's own parts, so that the
     LiDAR sees exactly the class's shape and only the camera tells them apart; else one box."""
     rng, road = builder.rng, builder.road
+    k = builder.params.reach_scale
     mimic = str(rng.choice(list(LOOKALIKE_SHARE), p=list(LOOKALIKE_SHARE.values())))
     side = int(rng.choice([1, -1]))
     size = class_size(rng, mimic)
@@ -479,7 +492,7 @@ def _add_lookalike(builder: SceneBuilder) -> None:
     else:
         parts = None
     for _try in range(3):
-        c = builder.xy(rng.uniform(-32, 32), d)
+        c = builder.xy(rng.uniform(-32 * k, 32 * k), d)
         if not builder.inside(c, 0.0):
             continue
         if parts is None:

@@ -48,6 +48,7 @@ class WorldParams:
     density: float = 1.0
     lookalikes: float = 10.0
     lookalike_parts: float = 0.0
+    road_reach: float = 32.0  # m of road each way of the ego that the scene's content fills
 
     def __post_init__(self):
         self._check_frame()
@@ -200,10 +201,20 @@ class WorldParams:
         self._set("density", density)
         self._set("lookalikes", lookalikes)
         self._set("lookalike_parts", parts)
+        reach = _num(self.road_reach, f"{_KEY}.road_reach")
+        _check(reach > 0, f"{_KEY}.road_reach must be > 0 (m), got {reach}")
+        self._set("road_reach", reach)
+
+    @property
+    def reach_scale(self) -> float:
+        """``road_reach`` over the first world's 32 m: every along-road extent of the layout and
+        every per-scene count is multiplied by it, so content per metre of road is the same at
+        every reach (and exactly 1.0, every draw unchanged, at the default)."""
+        return self.road_reach / 32.0
 
 
 WORLD_FIELDS = tuple(f.name for f in fields(WorldParams))
-_ADDED_OFF = {"lookalike_parts": 0.0}
+_ADDED_OFF = {"lookalike_parts": 0.0, "road_reach": 32.0}
 """Fields added after the first world, with the value that generates as before they existed."""
 
 
