@@ -40,4 +40,4 @@ hydra:
     dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:
     dir: ${paths.output_dir}/sweeps/${now:%Y-%m-%d_%H-%M-%S-%f}
-    subdir: ${hydra:job.num}_${hydra:job.override_dirname}
+    subdir: ${hydra:job.num}_${job_dirname:${hydra:job.override_dirname}}   # long override lists shortened (fusionlab/cli.py)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import sys
 from pathlib import Path
 
@@ -26,7 +27,30 @@ def register_plain_methods(config_dir: str = CONFIG_DIR) -> None:
                 node={"defaults": [{"override /fusion": path.stem}, {"override /augment": "none"}]})
 
 
+MAX_DIRNAME = 160
+"""Characters of a job's override list kept in its sweep folder's name (file names end at 255)."""
+
+
+def job_dirname(overrides: str) -> str:
+    """A sweep job's folder name from its overrides: as Hydra writes them while short, else
+    their first ``MAX_DIRNAME`` characters and a hash of the whole list, so that a job with many
+    overrides still gets a folder (the full list is in its .hydra/overrides.yaml)."""
+    if len(overrides) <= MAX_DIRNAME:
+        return overrides
+    digest = hashlib.sha256(overrides.encode()).hexdigest()[:12]
+    return f"{overrides[:MAX_DIRNAME]}...{digest}"
+
+
+def register_job_dirname() -> None:
+    """Make ``${job_dirname:...}`` (conf/config.yaml's hydra.sweep.subdir) known (idempotent)."""
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.has_resolver("job_dirname"):
+        OmegaConf.register_new_resolver("job_dirname", job_dirname)
+
+
 register_resolver()  # ${from_export:...} in conf/data
+register_job_dirname()
 register_plain_methods()
 
 

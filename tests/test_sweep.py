@@ -75,6 +75,25 @@ def test_failed_job_is_recorded_and_grid_still_written(tmp_path):
     assert (sweep / "grid.md").is_file() and "failed" in (sweep / "grid.md").read_text()
 
 
+def test_a_job_with_many_overrides_still_gets_its_folder(tmp_path):
+    """Hydra names a job's folder after its overrides; past 255 characters the OS refused the
+    name (File name too long) before the job ran. The folder name is shortened with a hash and
+    the job runs: here it fails on its bad value, recorded in that folder."""
+    sweep = tmp_path / "grid"
+    defaults = {"range_noise": 0.02, "dropout": 0.02, "range_dropout": 1.5, "lidar_height": 1.84,
+                "elevation_jitter_deg": 0.05, "azimuth_res_deg": 0.4, "max_range": 70.0,
+                "min_range": 1.0, "camera_height": 1.5, "camera_offset": 0.5, "image_noise": 3.0,
+                "camera_pitch_deg": 0.0, "sweep_interval": 0.225, "lookalikes": 10.0}
+    same = [f"data.reader.{k}={v}" for k, v in defaults.items()]  # 14 values as they are
+    proc = run_cli(["-m", *SMOKE, "fusion=lidar_only", "data.reader.density=-1", *same,
+                    f"hydra.sweep.dir={sweep}"], tmp_path, check=False)
+    assert "File name too long" not in proc.stderr
+    (job,) = [p for p in sweep.iterdir() if p.is_dir()]
+    assert len(job.name) < 200
+    record = json.loads((job / "metrics.json").read_text())
+    assert record["status"] == "failed" and "data.reader.density" in record["error"]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
 def test_launchers(tmp_path, launcher):

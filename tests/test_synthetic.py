@@ -402,6 +402,7 @@ def test_far_small_objects_get_few_points_but_stay_visible_and_lookalikes_exist(
         ({"bev_range": [10, -32, -10, 32]}, "data.bev_range"),
         ({"num_sweeps": 0}, "data.reader.num_sweeps"),
         ({"range_dropout": -0.5}, "data.reader.range_dropout must be >= 0"),
+        ({"road_reach": 0}, "data.reader.road_reach must be > 0"),
     ],
 )
 def test_bad_values_raise_naming_the_key(kwargs, key):
@@ -496,3 +497,26 @@ def test_lookalikes_built_from_class_parts_have_the_class_shape_in_other_paint()
     with pytest.raises(ValueError, match="data.reader.lookalike_parts"):
         WorldParams(lookalike_parts=1.5)
     assert SyntheticReader(lookalike_parts=0.0).fingerprint() == SyntheticReader().fingerprint()
+
+
+def test_road_reach_fills_a_wider_range_at_the_same_density_and_far_objects_get_fewer_points():
+    """road_reach 48 with a [-48, 48] m range labels objects out to 48 m, about 1.5 times as
+    many per scene as the 32 m world (the same content per metre of road), and the LiDAR's
+    returns per object keep falling with distance there; at 32 nothing changes."""
+    wide = {"bev_range": [-48, -48, 48, 48], "road_reach": 48.0}
+    keys = [f"synthetic-train-{i:06d}" for i in range(8)]
+    default, far = SyntheticReader(), SyntheticReader(**wide)
+    assert SyntheticReader(road_reach=32.0).fingerprint() == default.fingerprint()
+    assert SyntheticReader(bev_range=[-48, -48, 48, 48]).fingerprint() != far.fingerprint()
+    n_default = sum(len(default.load(k).boxes) for k in keys)
+    dist, pts = [], []
+    for k in keys:
+        b = far.load(k).boxes
+        dist += list(np.hypot(b.center[:, 0], b.center[:, 1]))
+        pts += list(b.num_pts)
+    dist, pts = np.array(dist), np.array(pts)
+    assert 1.35 * n_default < len(dist) < 1.7 * n_default
+    beyond = np.abs(np.array([c for k in keys for c in far.load(k).boxes.center[:, 0]])) > 34
+    assert beyond.sum() >= 6 * len(keys)  # the road's content reaches past the old range
+    bands = [np.median(pts[(dist >= lo) & (dist < hi)]) for lo, hi in ((0, 16), (16, 32), (32, 48))]
+    assert bands[0] > bands[1] > bands[2] > 0
