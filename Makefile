@@ -26,8 +26,9 @@ test-fast: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check fusionlab tests benchmarks
 
+# LiDAR-only beside fusion=ours, clean and misaligned, at a demo budget (conf/experiment/demo.yaml)
 demo: $(STAMP)
-	$(PY) -m fusionlab fusion=ours corruption=rot3
+	$(PY) -m fusionlab -m experiment=demo
 
 # each script appends its row to benchmarks/results/; docs/benchmarks.md is rendered from them
 bench: $(STAMP)

@@ -1,0 +1,23 @@
+# @package _global_
+# The first run (make demo): LiDAR-only beside the paper's fusion step, clean and misaligned, at
+# a demo budget that finishes in minutes on two CPU cores (docs/guide.md, *The demo*). The
+# streams and the fusion model train far short of the study's protocol, so the numbers show
+# what a grid reports, not what the study finds: for that, run the protocol
+# (python -m fusionlab fusion=ours corruption=rot3, hours).
+#   python -m fusionlab -m experiment=demo
+data:
+  splits: {train: 320, val: 100}   # the first 100 of the study's 800 val samples
+  val_during_training: null        # no monitoring pass per epoch
+schedule:
+  lidar_pretrain_epochs: 4
+  camera_pretrain_epochs: 4
+  epochs: 2
+trainer:
+  num_threads: 2                   # one job at a time: both cores
+hydra:
+  sweep:
+    dir: ${paths.output_dir}/sweeps/demo
+  sweeper:
+    params:
+      method: lidar_only,ours
+      corruption: none,trans100,rot3
