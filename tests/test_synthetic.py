@@ -520,3 +520,22 @@ def test_road_reach_fills_a_wider_range_at_the_same_density_and_far_objects_get_
     assert beyond.sum() >= 6 * len(keys)  # the road's content reaches past the old range
     bands = [np.median(pts[(dist >= lo) & (dist < hi)]) for lo, hi in ((0, 16), (16, 32), (32, 48))]
     assert bands[0] > bands[1] > bands[2] > 0
+
+
+def test_the_camera_rig_changes_the_images_only():
+    """CAMERA_FIELDS change no LiDAR point and no box (the LiDAR stream's cache key leaves them
+    out), and they do change the images."""
+    from fusionlab.data.synthetic.params import CAMERA_FIELDS, WORLD_FIELDS
+
+    assert set(CAMERA_FIELDS) <= set(WORLD_FIELDS)
+    rig = {"num_cameras": 3, "camera_hfov_deg": 130.0, "image_hw": [64, 192], "camera_height": 1.7,
+           "camera_offset": 0.3, "camera_pitch_deg": 2.0, "camera_yaws_deg": [0.0, 120.0, 240.0],
+           "image_noise": 0.0}
+    assert set(rig) == set(CAMERA_FIELDS)
+    key = "synthetic-train-000003"
+    a, b = SyntheticReader().load(key), SyntheticReader(**rig).load(key)
+    assert len(a.sweeps) == len(b.sweeps)
+    assert all(np.array_equal(x.points, y.points) for x, y in zip(a.sweeps, b.sweeps))
+    for field in ("center", "size", "yaw", "velocity", "label", "num_pts"):
+        assert np.array_equal(getattr(a.boxes, field), getattr(b.boxes, field))
+    assert a.images.shape != b.images.shape

@@ -10,6 +10,7 @@ from pathlib import Path
 import lightning.pytorch as pl
 import pytest
 import torch
+from conftest import run_cli
 
 from fusionlab import experiment
 from fusionlab.corrupt import build_augment
@@ -269,6 +270,39 @@ def test_what_no_model_reads_is_not_in_the_cache_key(compose_cfg):
 
     assert key("+data.reader.depth=true") == key()
     assert key("data.reader.num_sweeps=2") != key()
+
+
+CAMERA_RIG = ("data.reader.num_cameras=3", "data.reader.camera_hfov_deg=130.0",
+              "data.reader.image_hw=[64,192]", "backbone.image_size=[64,192]",
+              "data.reader.image_noise=0.0")
+
+
+def test_a_camera_rig_keeps_the_lidar_streams_key(compose_cfg):
+    """The camera rig changes no LiDAR input: a model without a camera keeps its key under any
+    rig (so a rig change reuses the trained LiDAR stream), every model with one does not, and a
+    LiDAR setting still changes the LiDAR stream's key."""
+    def key(name, *overrides):
+        cfg = compose_cfg(*overrides)
+        return model_key(cfg, name, cfg.augment)
+
+    assert key("lidar_only", *CAMERA_RIG) == key("lidar_only")
+    for name in ("camera_only", "conv_se"):
+        assert key(name, *CAMERA_RIG) != key(name)
+    assert key("lidar_only", "data.reader.range_noise=0.05") != key("lidar_only")
+
+
+@pytest.mark.slow
+def test_the_lidar_stream_trains_the_same_weights_under_any_camera_rig(tmp_path):
+    """What makes sharing its key sound: smoke-sized, the LiDAR stream trained with another
+    camera rig has bit for bit the same weights."""
+    weights = []
+    for name, rig in (("default", ()), ("rig", CAMERA_RIG)):
+        out = tmp_path / name
+        run_cli(["experiment=smoke", "fusion=lidar_only", *rig, f"hydra.run.dir={out / 'job'}"], out)
+        record = json.loads((out / "job" / "metrics.json").read_text())
+        weights.append(torch.load(record["checkpoint"], map_location="cpu", weights_only=False)["state_dict"])
+    assert weights[0].keys() == weights[1].keys()
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
 
 
 def test_val_split_size_is_not_in_the_cache_key(compose_cfg):

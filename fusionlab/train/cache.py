@@ -19,7 +19,7 @@ import re
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from pathlib import Path
 
 from filelock import FileLock, Timeout
@@ -107,6 +107,25 @@ def _reads_camera(cfg: DictConfig, fusion: str) -> bool:
         return True
 
 
+def _default_camera_rig(data: dict, backbone: dict, backbone_name: str) -> None:
+    """For a model without a camera: the synthetic camera rig (``data.reader``'s camera fields
+    and ``backbone.image_size``) as its defaults in the key. The rig changes no LiDAR input, so
+    a new rig reuses the trained LiDAR stream, and every key made before keeps its value."""
+    from ..data.synthetic.params import CAMERA_FIELDS, WorldParams
+
+    reader = data.get("reader") or {}
+    if not str(reader.get("_target_", "")).endswith("SyntheticReader"):
+        return
+    default = {f.name: f.default for f in fields(WorldParams)}  # as declared, as the YAML sets them
+    for name in CAMERA_FIELDS:
+        if name in reader:
+            value = default[name]
+            reader[name] = list(value) if isinstance(value, tuple) else value
+    own = Path(CONFIG_DIR) / "backbone" / f"{backbone_name}.yaml"
+    if "image_size" in backbone and own.is_file():
+        backbone["image_size"] = list(OmegaConf.load(own).get("image_size", backbone["image_size"]))
+
+
 def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -> dict:
     """The part of the config that determines a trained model (the cache key's content)."""
     data = OmegaConf.to_container(cfg.data, resolve=True)
@@ -136,8 +155,11 @@ def training_payload(cfg: DictConfig, fusion: str, augment: DictConfig | dict) -
     backbone = OmegaConf.to_container(cfg.backbone, resolve=True)
     for key in DECODING_ONLY_BACKBONE_KEYS:
         backbone.pop(key, None)
+    reads_camera = _reads_camera(cfg, fusion)
+    if not reads_camera:
+        _default_camera_rig(data, backbone, str(cfg.backbone.get("name")))
     camera = backbone.get("camera") or {}
-    if not camera.get("depth_supervision") or not _reads_camera(cfg, fusion):
+    if not camera.get("depth_supervision") or not reads_camera:
         # a loss weight added after the keys: off (or a model without a camera) keeps its key
         camera.pop("depth_supervision", None)
     payload = {

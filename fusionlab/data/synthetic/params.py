@@ -214,6 +214,12 @@ class WorldParams:
 
 
 WORLD_FIELDS = tuple(f.name for f in fields(WorldParams))
+CAMERA_FIELDS = (
+    "num_cameras", "image_hw", "camera_hfov_deg", "camera_height", "camera_offset",
+    "camera_pitch_deg", "camera_yaws_deg", "image_noise",
+)
+"""The camera rig's fields: they change the images only, never a LiDAR point, box or draw of
+any other field (tests/test_synthetic.py), so a model without a camera does not key on them."""
 _ADDED_OFF = {"lookalike_parts": 0.0, "road_reach": 32.0}
 """Fields added after the first world, with the value that generates as before they existed."""
 
