@@ -7,7 +7,7 @@
 #   python -m fusionlab -m experiment=demo
 data:
   splits: {train: 320, val: 100}   # the first 100 of the study's 800 val samples
-  val_during_training: null        # no monitoring pass per epoch
+  val_during_training: 20          # a short monitoring pass per epoch (null would score all 100)
 schedule:
   lidar_pretrain_epochs: 4
   camera_pretrain_epochs: 4
