@@ -26,7 +26,7 @@ test-fast: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check fusionlab tests benchmarks
 
-# LiDAR-only beside fusion=ours, clean and misaligned, at a demo budget (conf/experiment/demo.yaml)
+# LiDAR-only beside fusion=conv_se, clean and misaligned, at a demo budget (conf/experiment/demo.yaml)
 demo: $(STAMP)
 	$(PY) -m fusionlab -m experiment=demo
 
