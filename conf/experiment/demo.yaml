@@ -1,6 +1,6 @@
 # @package _global_
 # The first run (make demo): LiDAR-only beside a fusion model (conv_se), clean and misaligned, at
-# a demo budget that finishes in minutes on two CPU cores (docs/guide.md, *The demo*). The
+# a demo budget sized for minutes on two CPU cores (docs/guide.md, *The demo*). The
 # streams and the fusion model train far short of the study's protocol, so the numbers show
 # what a grid reports, not what the study finds: for that, run the protocol
 # (python -m fusionlab fusion=ours corruption=rot3, hours).
@@ -19,5 +19,5 @@ hydra:
     dir: ${paths.output_dir}/sweeps/demo
   sweeper:
     params:
-      method: lidar_only,conv_se      # ours trains about 4 times slower per sample
+      method: lidar_only,conv_se      # ours took 5 min per demo epoch where the LiDAR took 1.4 (docs/guide.md)
       corruption: none,trans100,rot3
