@@ -49,7 +49,7 @@ def matmul_gflops(n: int = 2048, reps: int = 10, dtype=torch.float32) -> float:
     return 2 * n**3 * reps / (time.perf_counter() - t) / 1e9
 
 
-def profile_table(step, batch, rows: int = 12) -> str:
+def profile_table(step, batch, rows: int = 25) -> str:
     """The step's operators by self CPU time (one profiled step after the warm-up)."""
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         step(batch)

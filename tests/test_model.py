@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F  # noqa: N812
 import yaml
 
 from fusionlab.data.batch import collate
@@ -744,6 +745,30 @@ def test_pillar_max_gradient_goes_to_each_pillars_max_point():
             expected[best, torch.arange(4)] = upstream[p]
     assert torch.equal(h.grad, expected)
     assert torch.isinf(out[7:]).all() and (out[7:] < 0).all()  # empty pillars: -inf
+
+
+@pytest.mark.parametrize("rows", [3, 5000, 8193, 8192 * 2 + 15])
+def test_the_point_linear_is_f_linear(rows):
+    """The pillar net's blocked linear layer gives F.linear's outputs and input gradients bit for
+    bit (a remainder of 1-3 rows would take another kernel: it joins the block before it), and
+    its weight gradient as exactly as F.linear's (the sum over points is taken in another order)."""
+    from fusionlab.model.lidar import point_linear
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(rows, 10, generator=g, requires_grad=True)
+    w = torch.randn(32, 10, generator=g, requires_grad=True)
+    upstream = torch.randn(rows, 32, generator=g)
+    grads = []
+    for f in (F.linear, point_linear):
+        out = f(x, w)
+        out.backward(upstream)
+        grads.append((out.detach(), x.grad, w.grad))
+        x.grad = w.grad = None
+    (ref, ref_x, ref_w), (got, got_x, got_w) = grads
+    assert torch.equal(got, ref) and torch.equal(got_x, ref_x)
+    exact = (upstream.double().t() @ x.detach().double()).float()
+    worst = (ref_w - exact).abs().max()  # F.linear's own rounding of the sum over points
+    assert (got_w - exact).abs().max() <= 2 * worst + 1e-6
 
 
 def depth_supervised(name: str, weight: float = 1.0):

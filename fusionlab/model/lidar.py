@@ -70,10 +70,68 @@ class _PillarMax(torch.autograd.Function):
     def backward(ctx, grad: torch.Tensor):
         h, pid, out = ctx.saved_tensors
         # index_select: the same gather as grad[pid], whose advanced indexing took 31 ms per
-        # (262k, 32) gather in a profiled training step (bench_train.py --profile); where() takes
-        # the gradient or 0 in one pass, where a float mask times the gradient took two
-        at_max = h == out.index_select(0, pid)
-        return torch.where(at_max, grad.index_select(0, pid), 0.0), None, None
+        # (262k, 32) gather in a profiled training step (bench_train.py --profile). The gathered
+        # gradient overwrites the gathered maxima and is zeroed off the max in place: one (P, C)
+        # buffer instead of three, each value that of where(h == max, grad, 0) (NaN included)
+        gathered = out.index_select(0, pid)
+        off_max = h != gathered
+        torch.index_select(grad, 0, pid, out=gathered)
+        return gathered.masked_fill_(off_max, 0.0), None, None
+
+
+POINT_BLOCK = 8192
+"""Rows per matrix product in ``_PointLinear``: a block's inputs and outputs stay in cache."""
+POINT_BLOCK_MIN = 16
+"""Fewer rows than this join the block before them: a product of 1-3 rows takes another kernel,
+whose sums round differently from the same rows' in a larger product."""
+
+
+def _point_blocks(n: int) -> list[slice]:
+    """Row blocks of ``POINT_BLOCK`` covering ``n`` rows, the last at least ``POINT_BLOCK_MIN``
+    long unless ``n`` is."""
+    starts = list(range(0, n, POINT_BLOCK))
+    if len(starts) > 1 and n - starts[-1] < POINT_BLOCK_MIN:
+        starts.pop()
+    return [slice(a, b) for a, b in zip(starts, [*starts[1:], n])]
+
+
+class _PointLinear(torch.autograd.Function):
+    """``F.linear(x, w)`` without bias for (P, K) point features with P in the 100,000s and K ~10.
+
+    The same products, arranged for the CPU: one (P, K) x (K, C) product took some 10x longer than
+    the same rows in blocks of ``POINT_BLOCK`` (each output row is one K-long dot product either
+    way, so the forward is bit for bit ``F.linear``'s), and the weight's gradient as
+    ``x^T`` (contiguous) times the gradient some 10x less than ``grad^T x`` (``benchmarks/
+    bench_train.py --profile`` lists ``aten::mm``). Under autocast the layer takes ``F.linear``.
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        out = x.new_empty(x.shape[0], w.shape[0])
+        wt = w.t()
+        for rows in _point_blocks(x.shape[0]):
+            torch.mm(x[rows], wt, out=out[rows])
+        ctx.save_for_backward(x, w)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        x, w = ctx.saved_tensors
+        grad_x = grad_w = None
+        if ctx.needs_input_grad[0]:
+            grad_x = grad.new_empty(x.shape)
+            for rows in _point_blocks(x.shape[0]):
+                torch.mm(grad[rows], w, out=grad_x[rows])
+        if ctx.needs_input_grad[1]:
+            grad_w = (x.t().contiguous() @ grad.contiguous()).t()
+        return grad_x, grad_w
+
+
+def point_linear(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """(P, K) x (C, K) weight -> (P, C), as ``F.linear(x, w)`` (``_PointLinear``)."""
+    if torch.is_autocast_enabled(x.device.type):
+        return F.linear(x, w)
+    return _PointLinear.apply(x, w)
 
 
 class PillarFeatureNet(nn.Module):
@@ -264,7 +322,7 @@ class PillarFeatureNet(nn.Module):
         own = [xyz, points[:, 4:5], points[:, 5:6]] if self.use_intensity else [xyz, points[:, 5:6]]
         feats = torch.cat([*own, xyz - mean, xyz - centre], 1) * self.feature_scale.to(xyz.dtype)
 
-        h = self.linear(feats)
+        h = point_linear(feats, self.linear.weight)
         if self.training and len(h) < 2:
             # BN cannot take batch statistics of fewer than two points; use the running ones.
             h = F.batch_norm(
