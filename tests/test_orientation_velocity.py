@@ -301,6 +301,20 @@ def test_error_breakdown_separates_a_floor_on_still_objects_from_the_moving_erro
     assert car["vel_err"] == pytest.approx(0.5 * len(still) / len(cars))
 
 
+def test_error_breakdown_counts_flips_among_still_and_moving_objects_apart():
+    """Every still car flipped, every moving one right: all still flips, no moving ones."""
+    gt, pred = _records(lambda y: y, lambda v: v)
+    (key,) = gt
+    cars = np.flatnonzero(np.asarray(gt[key]["name"]) == "car")
+    still = cars[::2]
+    gt[key]["velocity"][cars] = [3.0, 0.0]
+    gt[key]["velocity"][still] = 0.0
+    pred[key]["yaw"][still] += np.pi
+    car = error_breakdown(gt, pred, CLASSES)["car"]
+    assert car["yaw_flip_still"] == 1.0 and car["yaw_flip_moving"] == 0.0
+    assert car["yaw_flip"] == pytest.approx(len(still) / len(cars))
+
+
 def test_dense_regression_rows_point_at_the_same_box_and_nearer_centre_wins():
     """With regression_radius 1 every cell of the 3x3 window regresses the object's own box: its
     offset target puts the decoded centre where the box is, whichever of the cells the peak is

@@ -7,6 +7,9 @@ ranges are not applied), and for each class:
 
 - ``yaw_flip``: the share of matches whose heading is off by more than 3/4 pi (front/back
   confusion), ``yaw_good`` the share within pi/8, ``yaw_median`` the median error (radians);
+  ``yaw_flip_still`` and ``yaw_flip_moving``, the flips among still and moving objects (a
+  labelled speed of at most 0.2 m/s, over 1 m/s): motion tells a moving object's front, only
+  its shape and appearance a parked one's;
 - for matches with a finite labelled velocity: ``vel_slope``, the least-squares b in
   pred ~ b * gt (1 = right scale, 0 = regression to zero, < 0 = sign error); and the mean velocity
   error (m/s) as predicted (``vel_err``), negated (``vel_err_negated``), with x/y swapped
@@ -70,11 +73,16 @@ def error_breakdown(gt: dict, pred: dict, classes: list[str], dist: float = 2.0)
         if pairs:
             dyaw = np.array([g["yaw"][i] - p["yaw"][j] for g, i, p, j in pairs])
             err = np.abs((dyaw + np.pi) % (2 * np.pi) - np.pi)
-            row.update(yaw_median=float(np.median(err)), yaw_flip=float(np.mean(err > 0.75 * np.pi)),
+            flip = err > 0.75 * np.pi
+            row.update(yaw_median=float(np.median(err)), yaw_flip=float(np.mean(flip)),
                        yaw_good=float(np.mean(err < np.pi / 8)))
             gv = np.array([g["velocity"][i] for g, i, _, _ in pairs], float)
             pv = np.array([p["velocity"][j] for _, _, p, j in pairs], float)
-            ok = np.isfinite(gv).all(1) & np.isfinite(pv).all(1)
+            labelled = np.isfinite(gv).all(1)
+            speed = np.linalg.norm(np.where(labelled[:, None], gv, 0.0), axis=1)
+            for name, of in (("still", labelled & (speed <= STILL)), ("moving", speed > MOVING)):
+                row[f"yaw_flip_{name}"] = float(np.mean(flip[of])) if of.any() else None
+            ok = labelled & np.isfinite(pv).all(1)
             gv, pv = gv[ok], pv[ok]
             if len(gv):
                 denom = float((gv * gv).sum())
@@ -106,14 +114,15 @@ def format_breakdown(name: str, metrics: dict) -> str:
 
     lines = [f"### {name}: mAP {metrics['mAP']:.4f}, NDS {metrics['NDS']:.4f}, "
              f"mAOE {metrics['mAOE']:.3f}, mAVE {metrics['mAVE']:.3f}", "",
-             "| class | AP | AOE | AVE | matches | yaw flips | yaw < pi/8 | vel slope | vel err | "
+             "| class | AP | AOE | AVE | matches | yaw flips | still | moving | yaw < pi/8 | vel slope | vel err | "
              "negated | swapped | zero | still share | still err | still speed | moving err |",
-             "|---|" + "---:|" * 15]
+             "|---|" + "---:|" * 17]
     for cls, row in metrics["per_class"].items():
         e = metrics["errors"].get(cls, {})
         lines.append(
             f"| {cls} | {f(row['AP'], 3)} | {f(row.get('AOE'))} | {f(row.get('AVE'))} | {e.get('n', 0)} | "
-            f"{f(e.get('yaw_flip'))} | {f(e.get('yaw_good'))} | {f(e.get('vel_slope'))} | "
+            f"{f(e.get('yaw_flip'))} | {f(e.get('yaw_flip_still'))} | {f(e.get('yaw_flip_moving'))} | "
+            f"{f(e.get('yaw_good'))} | {f(e.get('vel_slope'))} | "
             f"{f(e.get('vel_err'))} | {f(e.get('vel_err_negated'))} | {f(e.get('vel_err_swapped'))} | "
             f"{f(e.get('vel_err_zero'))} | {f(e.get('still_share'))} | {f(e.get('vel_err_still'))} | "
             f"{f(e.get('still_speed_median'))} | {f(e.get('vel_err_moving'))} |")
