@@ -357,14 +357,19 @@ class PillarFeatureNet(nn.Module):
                 motion = [self._motion(points, px, py, batch_size, s, *highs[s])
                           for s in self.motion_strides]
             canvas = torch.cat([canvas, *[m.to(canvas.dtype) for m in motion]], -1)
-        canvas = canvas.permute(0, 3, 1, 2)
+        canvas = canvas.permute(0, 3, 1, 2)  # channels-last in memory
+        # the cues joined in the canvas's layout: a cat of mixed layouts comes out contiguous,
+        # and its conversion to channels-last took 3 times the cat (bench_train.py --profile)
+        cues = []
         if self.shift_windows:
             with torch.no_grad():
-                shift = self._shift(points, pid, batch_size, ends)
-            canvas = torch.cat([canvas, shift.to(canvas.dtype)], 1)
+                cues.append(self._shift(points, pid, batch_size, ends))
         if self.correlation:
-            corr = self._correlation(points, pid, batch_size, ends)
-            canvas = torch.cat([canvas, corr.to(canvas.dtype)], 1)
+            cues.append(self._correlation(points, pid, batch_size, ends))
+        if cues:
+            canvas = torch.cat(
+                [canvas, *(c.to(canvas.dtype).contiguous(memory_format=torch.channels_last)
+                           for c in cues)], 1)
         return canvas
 
     def _high(self, points, b, px, py, batch_size: int, stride: int):
