@@ -101,7 +101,7 @@ class _PointLinear(torch.autograd.Function):
     The same products, arranged for the CPU: one (P, K) x (K, C) product took some 10x longer than
     the same rows in blocks of ``POINT_BLOCK`` (each output row is one K-long dot product either
     way, so the forward is bit for bit ``F.linear``'s), and the weight's gradient as
-    ``x^T`` (contiguous) times the gradient some 10x less than ``grad^T x`` (``benchmarks/
+    ``x^T`` times the gradient some 10x less than ``grad^T x`` (``benchmarks/
     bench_train.py --profile`` lists ``aten::mm``). Under autocast the layer takes ``F.linear``.
     """
 
@@ -123,7 +123,7 @@ class _PointLinear(torch.autograd.Function):
             for rows in _point_blocks(x.shape[0]):
                 torch.mm(grad[rows], w, out=grad_x[rows])
         if ctx.needs_input_grad[1]:
-            grad_w = (x.t().contiguous() @ grad.contiguous()).t()
+            grad_w = (x.t() @ grad.contiguous()).t()
         return grad_x, grad_w
 
 
