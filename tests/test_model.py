@@ -421,7 +421,7 @@ def test_sweep_correlation_is_the_pooled_formula_bit_for_bit(stride, radius):
 
 def test_correlation_reads_a_moving_cluster_and_ignores_the_ground():
     """backbone.lidar.correlation: with the 1x1 conv the identity, the PFN's correlation channels
-    are the matches themselves; a cluster moving 2 pillars in +x and 1 in -y over the sweeps'
+    are the matches themselves, in the canvas's channels-last layout; a cluster moving 2 pillars in +x and 1 in -y over the sweeps'
     0.45 s peaks at that displacement (its static ground, which would peak at 0, is left out), a
     static one at 0, and a sample with one sweep has none."""
     grid = BEVGrid(-8, -8, 8, 8, -3, 3, 1.0)  # 0.5 m pillars
@@ -434,6 +434,8 @@ def test_correlation_reads_a_moving_cluster_and_ignores_the_ground():
     v = np.array([1.0 / 0.45, -0.5 / 0.45])  # (+1 m, -0.5 m) in 0.45 s: 2 pillars, -1 pillar
     with torch.no_grad():
         out = pfn(torch.tensor(moving_cluster_points(v), dtype=torch.float32), 2)
+    # the cues join the canvas in its channels-last layout: no conversion before SECOND
+    assert out.is_contiguous(memory_format=torch.channels_last)
     out = out[:, -(2 * r + 1) ** 2:]
 
     def best(b, x, y):  # (dy, dx) in pillars of the strongest match at the pillar of (x, y)
