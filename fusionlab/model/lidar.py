@@ -359,7 +359,7 @@ class PillarFeatureNet(nn.Module):
             canvas = torch.cat([canvas, *[m.to(canvas.dtype) for m in motion]], -1)
         canvas = canvas.permute(0, 3, 1, 2)  # channels-last in memory
         # the cues joined in the canvas's layout: a cat of mixed layouts comes out contiguous,
-        # and its conversion to channels-last took 3 times the cat (bench_train.py --profile)
+        # and its conversion to channels-last took 2.5 times the cat (a microbenchmark)
         cues = []
         if self.shift_windows:
             with torch.no_grad():
