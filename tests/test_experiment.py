@@ -134,12 +134,12 @@ def test_saved_predictions_rescore_to_the_record_exactly(all_fusions, tmp_path):
     saved = rec["predictions"]
     assert saved["gt"] == "gt.json.gz" and saved["pred"] == "predictions.json.gz"
     assert saved["bytes"] == sum((job / saved[k]).stat().st_size for k in ("gt", "pred"))
-    assert saved["metric"]["name"] == "synthetic" and saved["mAP_key"] == "mAP"
+    assert saved["metric"]["name"] == "synthetic48" and saved["mAP_key"] == "mAP"
     again = json.loads(json.dumps(strict_json(rescore(job))))
     assert again == rec["metrics"]  # every number, per class and the error breakdown included
     out = tmp_path / "m.json"
     proc = subprocess.run([sys.executable, "-m", "fusionlab.eval", "--gt", str(job / "gt.json.gz"),
-                           "--pred", str(job / "predictions.json.gz"), "--preset", "synthetic",
+                           "--pred", str(job / "predictions.json.gz"), "--preset", "synthetic48",
                            "--out", str(out)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     cli = json.loads(out.read_text())

@@ -792,7 +792,7 @@ def test_depth_targets_are_the_nearest_keyframe_return_per_feature_cell():
             [0, 30.0, 0, 1.5, 0, 0.0],   # behind it in the same cell
             [0, 6.0, 0, 1.5, 0, 0.05],   # nearer, but an earlier sweep
             [0, 20.0, 15.0, 1.5, 0, 0.0],  # another cell
-            [0, 60.0, -40.0, 1.5, 0, 0.0]]  # past the depth range (45 m)
+            [0, 90.0, -60.0, 1.5, 0, 0.0]]  # past the depth range (68.2 m)
     target = cam.depth_targets(torch.tensor(rows), l2i, HW, (fh, fw))
     assert target.shape == (2, fh * fw)
     from fusionlab.model.camera import project_to_cells

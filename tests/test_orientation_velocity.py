@@ -6,6 +6,7 @@ the kind of error."""
 from __future__ import annotations
 
 import json
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -25,7 +26,7 @@ from fusionlab.train.evaluation import NuScenesStyleEvaluator, gt_boxes_of
 from fusionlab.viz import project_points
 
 CLASSES = ["car", "truck", "pedestrian", "bicycle", "traffic_cone", "barrier"]
-GRID = BEVGrid(-32, -32, 32, 32, -5, 3, 1.0)
+GRID = BEVGrid(-48, -48, 48, 48, -5, 3, 1.0)  # the default world's, at backbone=small's cells
 
 
 def perfect_maps(head: CenterHead, boxes: list[torch.Tensor], labels: list[torch.Tensor]):
@@ -43,7 +44,7 @@ def round_trip(samples: list[Sample], classes: list[str], grid: BEVGrid) -> dict
     head = CenterHead(8, grid, classes)
     batch = collate(samples)
     preds = head.decode_maps(*perfect_maps(head, batch.gt_boxes, batch.gt_labels))
-    ev = NuScenesStyleEvaluator("synthetic", classes)
+    ev = NuScenesStyleEvaluator("synthetic48", classes)
     gt = {s.key: ev.gt_of(s) for s in samples}
     pred = {s.key: ev.pred_of(p) for s, p in zip(samples, preds)}
     return ev(gt, pred)
@@ -94,9 +95,15 @@ def test_half_turn_classes_get_one_yaw_target_for_both_ends():
 
 
 def test_round_trip_on_the_worlds_samples(compose_cfg):
-    """The real frames, axis order and wrapping: only boxes sharing a 1 m cell can be lost."""
+    """The real frames, axis order and wrapping: only boxes sharing a 1 m cell can be lost. The
+    boxes are those the metric scores: a box that no LiDAR point hits is no ground truth, and a
+    perfect prediction of it would count as a false positive."""
     reader = SyntheticReader()
-    samples = [reader.load(f"synthetic-train-{i:06d}") for i in range(2)]
+    samples = []
+    for i in range(4):  # every class has ground truth in these four (none would score 0 AP)
+        s = reader.load(f"synthetic-train-{i:06d}")
+        hit = s.boxes.num_pts > 0
+        samples.append(replace(s, boxes=Boxes(*(getattr(s.boxes, f.name)[hit] for f in fields(Boxes)))))
     m = round_trip(samples, list(reader.classes), GRID)
     assert m["mAP"] > 0.9
     assert m["mAOE"] < 1e-4 and m["mAVE"] < 1e-4 and m["mATE"] < 1e-4

@@ -30,8 +30,11 @@ def settle_batch_norm(model: torch.nn.Module, batch, passes: int = 3) -> None:
 
 @pytest.mark.slow
 def test_overfit_two_scenes(compose_cfg, tmp_path):
-    # tiny channels but the small model's 1 m cells, so cones and pedestrians get their own cells
-    cfg = compose_cfg("experiment=smoke", "backbone.bev_cell=1.0", "data.max_samples.train=2")
+    # tiny channels but the small model's 1 m cells, so cones and pedestrians get their own cells;
+    # the first world's 32 m square, where two scenes fit the tiny model in 300 steps
+    cfg = compose_cfg("experiment=smoke", "backbone.bev_cell=1.0", "data.max_samples.train=2",
+                      "data.bev_range=[-32,-32,32,32]", "data.reader.road_reach=32.0",
+                      "data.eval=synthetic")
     ctx = experiment.make_context(cfg, tmp_path)
     torch.manual_seed(0)
     det = new_detector(ctx, "lidar_only")

@@ -74,12 +74,12 @@ def test_preview_cli_writes_pictures(tmp_path):
 
     proc = run_cli(["experiment=smoke", "+preview.samples=2"], tmp_path, module="fusionlab.preview")
     printed = [Path(line) for line in proc.stdout.split() if line.endswith(".png")]
-    assert len(printed) == 2 * 6 and all(p.is_file() for p in printed)
+    assert len(printed) == 2 * 8 and all(p.is_file() for p in printed)  # 6 cameras, mosaic, BEV
     folder = printed[0].parent
     pics = pngs(folder)
     cam = pics["synthetic-val-000000_cam0.png"]
     assert cam.shape == (96 * 3, 256 * 3, 3)
-    assert pics["synthetic-val-000000_cameras.png"].shape == (2 * 96 * 3, 2 * 256 * 3, 3)
+    assert pics["synthetic-val-000000_cameras.png"].shape == (3 * 96 * 3, 2 * 256 * 3, 3)
     assert pics["synthetic-val-000001_bev.png"].shape == (640, 640, 3)
     assert not any("rot3" in name for name in pics)
 

@@ -488,7 +488,8 @@ def test_export_config_composes_for_both_formats(tmp_path):
             "data.reader.azimuth_res_deg=3.0", "progress=false"])
         man = export.run(cfg)
         assert man["keys"] == {"synthetic-train-000000": "train", "synthetic-val-000000": "val"}
-        assert man["cameras"] == ["CAM_FRONT", "CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT"]
+        assert man["cameras"] == ["CAM_FRONT", "CAM_FRONT_LEFT", "CAM_BACK_LEFT", "CAM_BACK",
+                                  "CAM_BACK_RIGHT", "CAM_FRONT_RIGHT"]
         r = nus_reader(tmp_path / "nus", cameras=man["cameras"])
         assert r.keys("val") == ["synthetic-val-000000"]
         for data in ("nuscenes", "kitti"):

@@ -62,7 +62,7 @@ def test_readme_is_short_in_order_and_points_nowhere_outside():
     assert titles == SECTIONS
     assert not re.findall(r"\b(?=[0-9a-f]*[a-f])(?=[0-9a-f]*[0-9])[0-9a-f]{7,40}\b", README)  # hashes
     assert not re.search(r"\bissues? ?#?\d", README, re.IGNORECASE)
-    for needed in (".venv/bin/python", "source .venv/bin/activate", "1.9 GB", "1.6 GB", "near\nzero"):
+    for needed in (".venv/bin/python", "source .venv/bin/activate", "4.2 GB", "1.6 GB", "near\nzero"):
         assert needed in README, needed
     assert "docs/recipe.md" in README.split("## Quick start", 1)[0]  # the departures, linked
 

@@ -38,6 +38,14 @@ ATTRIBUTES = {
 }
 
 
+FIRST_WORLD = {
+    "bev_range": [-32, -32, 32, 32], "road_reach": 32.0, "lookalike_parts": 0.0,
+    "num_cameras": 4, "camera_hfov_deg": 100.0,
+}
+"""The first world's values where the calibrated defaults differ (docs/world.md): the world of
+every record made before the calibration."""
+
+
 @pytest.fixture(scope="module")
 def reader():
     return SyntheticReader()
@@ -46,6 +54,12 @@ def reader():
 @pytest.fixture(scope="module")
 def renders(reader):
     return [reader.render(k) for k in KEYS]
+
+
+@pytest.fixture(scope="module")
+def first_renders():
+    first = SyntheticReader(**FIRST_WORLD)
+    return [first.render(k) for k in KEYS]
 
 
 def arrays(sample) -> list[np.ndarray]:
@@ -81,22 +95,23 @@ def render_digest(render) -> str:
     return h.hexdigest()
 
 
-# A handful of samples of the default world and of two others (more cameras and objects, no
-# look-alikes; few cameras at set yaws and pitch, no noise, fewer classes), as generated at
-# GENERATOR_VERSION 4. Any change to generation changes these: bump GENERATOR_VERSION then (the
+# A handful of samples of the default (calibrated) world, of the first world and of two others
+# built on the first (more cameras and objects, no look-alikes; few cameras at set yaws and
+# pitch, no noise, fewer classes), as generated at GENERATOR_VERSION 4. Any change to generation changes these: bump GENERATOR_VERSION then (the
 # cache keys on it) and record the new digests. Recorded with numpy 1.26 on x86-64, the same
 # under OpenBLAS's AVX2 (Haswell, Zen) and AVX-512 (SkylakeX, SapphireRapids) kernels
 # (OPENBLAS_CORETYPE) once the calibration is rounded (``digest``); another numpy may round some
 # float differently.
 GOLDEN_WORLDS = {
     "default": ({}, KEYS),
+    "first": (FIRST_WORLD, KEYS),
     "six_cameras": (
-        {"num_cameras": 6, "density": 2.0, "lookalikes": 0, "seed": 3},
+        {**FIRST_WORLD, "num_cameras": 6, "density": 2.0, "lookalikes": 0, "seed": 3},
         ["synthetic-train-000001"],
     ),
     "three_cameras": (
         {
-            "seed": 7, "num_sweeps": 2, "sweep_interval": 0.3, "range_noise": 0.0,
+            **FIRST_WORLD, "seed": 7, "num_sweeps": 2, "sweep_interval": 0.3, "range_noise": 0.0,
             "image_noise": 0.0, "num_cameras": 3, "camera_yaws_deg": [10.0, 100.0, 200.0],
             "camera_pitch_deg": 4.0, "image_hw": [40, 120], "azimuth_res_deg": 1.0,
             "density": 0.4, "lookalikes": 3.0, "elevation_jitter_deg": 0.0,
@@ -107,10 +122,16 @@ GOLDEN_WORLDS = {
 }
 GOLDEN_DIGESTS = {
     ("default", "synthetic-val-000000"):
-        "1bef7f1674e029806f68eaa84b7081913cf3b17e699643263bee92a6c0da6d6e",
+        "bdbdca79de73e96029e0010e5d6e2792756a232c72cb6e1b02e513de1ac47ff2",
     ("default", "synthetic-val-000001"):
-        "fc44252cdb77f381f7b013d1a44c992ed5a364714053fa33fe0eaca253a82cae",
+        "d02c62ae2f7a859c77716090e037865e80495e74168958193edea19b97371da9",
     ("default", "synthetic-val-000002"):
+        "5fa3febd5a7009420f38644476c290c96e19e90e9ebbbcaafcf7d8c580aff38a",
+    ("first", "synthetic-val-000000"):
+        "1bef7f1674e029806f68eaa84b7081913cf3b17e699643263bee92a6c0da6d6e",
+    ("first", "synthetic-val-000001"):
+        "fc44252cdb77f381f7b013d1a44c992ed5a364714053fa33fe0eaca253a82cae",
+    ("first", "synthetic-val-000002"):
         "c1a44dcd1a2cb6f421b25db521b7a9bba6ab8ba6bbc7e3c280d5858fdf975fee",
     ("six_cameras", "synthetic-train-000001"):
         "74a1fadef74725be040a6b8bd3bc762b02266fcf13065d3fcf2eac95529b3f94",
@@ -119,16 +140,21 @@ GOLDEN_DIGESTS = {
 }
 
 
-def test_samples_hash_as_recorded(renders):
+def test_samples_hash_as_recorded(renders, first_renders):
     got = {("default", r.sample.key): render_digest(r) for r in renders}
+    got.update({("first", r.sample.key): render_digest(r) for r in first_renders})
     for name, (kwargs, keys) in GOLDEN_WORLDS.items():
-        if name != "default":
+        if name not in ("default", "first"):
             reader = SyntheticReader(**kwargs)
             got.update({(name, k): render_digest(reader.render(k)) for k in keys})
+    assert set(got) == set(GOLDEN_DIGESTS)
     changed = sorted(k for k in GOLDEN_DIGESTS if got[k] != GOLDEN_DIGESTS[k])
     assert not changed, f"generated samples changed: {changed}"
-    # The cache key of the default world (version and parameters), so cached samples stay valid.
-    assert SyntheticReader().fingerprint() == "synthetic-a949db211414021b"
+    # The cache keys of the default and the first world (version and parameters), so cached
+    # samples stay valid; the first's also says that fields added since, at their off values,
+    # hash as before they existed.
+    assert SyntheticReader().fingerprint() == "synthetic-7f2177d8752328e1"
+    assert SyntheticReader(**FIRST_WORLD).fingerprint() == "synthetic-a949db211414021b"
 
 
 def test_same_key_gives_identical_arrays_other_keys_differ(reader, renders):
@@ -167,15 +193,15 @@ def test_sample_follows_the_contract(reader, renders):
     assert isinstance(reader, Reader)
     assert reader.classes == list(CLASSES)
     assert reader.keys("train")[17] == "synthetic-train-000017"
-    assert len(reader.keys("train")) == 400 and len(reader.keys("val")) == 100
+    assert len(reader.keys("train")) == 1600 and len(reader.keys("val")) == 800
     with pytest.raises(ValueError, match="no split 'test'"):
         reader.keys("test")
     with pytest.raises(KeyError, match="not a synthetic sample key"):
         reader.load("nuscenes-123")
     for r in renders:
         s = r.sample
-        assert s.images.shape == (4, 96, 256, 3) and s.images.dtype == np.uint8
-        assert s.K.shape == (4, 3, 3) and s.lidar2cam.shape == (4, 4, 4) and s.K.dtype == np.float64
+        assert s.images.shape == (6, 96, 256, 3) and s.images.dtype == np.uint8
+        assert s.K.shape == (6, 3, 3) and s.lidar2cam.shape == (6, 4, 4) and s.K.dtype == np.float64
         assert [sw.dt for sw in s.sweeps] == [0.0, 0.225, 0.45]
         assert np.array_equal(s.sweeps[0].sensor2key, np.eye(4))
         for sw in s.sweeps:
@@ -186,7 +212,7 @@ def test_sample_follows_the_contract(reader, renders):
         b = s.boxes
         assert 8 <= len(b) <= 60
         assert b.label.dtype == np.int64 and b.num_pts.dtype == np.int64
-        assert np.all((b.center[:, :2] > -32) & (b.center[:, :2] < 32))
+        assert np.all((b.center[:, :2] > -48) & (b.center[:, :2] < 48))
         assert np.allclose(b.center[:, 2] - b.size[:, 2] / 2, -1.84)  # standing on the ground
         assert np.all(b.center[:, 2] + b.size[:, 2] / 2 < 3)
         assert np.all(np.abs(b.yaw) <= np.pi)
@@ -318,12 +344,13 @@ def test_moving_objects_and_ego_move_between_sweeps(renders):
     assert max(shifts) > 0.5  # the ego drove ~v * 0.45 s
 
 
-def test_walking_pedestrians_move_between_sweeps(renders):
+def test_walking_pedestrians_move_between_sweeps(first_renders):
     """Slow movers too (pedestrian velocity went unlearned: docs/history.md): the centroid of a walking
-    pedestrian's points in the key sweep sits v * 0.45 s (0.3-0.8 m) ahead of the earliest's."""
+    pedestrian's points in the key sweep sits v * 0.45 s (0.3-0.8 m) ahead of the earliest's (the
+    first world's keys, where the walkers are near and unoccluded enough to show it)."""
     ped = CLASSES.index("pedestrian")
     errors = []
-    for r in renders:
+    for r in first_renders:
         s = r.sample
         b = s.boxes
         key, last = s.sweeps[0], s.sweeps[-1]
@@ -426,7 +453,7 @@ def test_world_params_check_and_normalise_themselves():
     assert p.bev_range == (-32.0, -32.0, 32.0, 32.0) and type(p.max_range) is float
     assert p.image_hw == (96, 256) and p.camera_yaws_deg == (0.0, 120.0, 240.0)
     assert p.record()["elevation_jitter"] == math.radians(p.elevation_jitter_deg)
-    reader = SyntheticReader(num_cameras=3)
+    reader = SyntheticReader(bev_range=[-32, -32, 32, 32], num_cameras=3)
     assert reader.params == p and pickle.loads(pickle.dumps(reader)).params == p
 
 
@@ -488,7 +515,7 @@ def test_lookalikes_built_from_class_parts_have_the_class_shape_in_other_paint()
         return out
 
     keys = [f"synthetic-train-{i:06d}" for i in range(6)]
-    boxes = [lookalike_parts(WorldParams(), k) for k in keys]
+    boxes = [lookalike_parts(WorldParams(lookalike_parts=0.0), k) for k in keys]
     shaped = [lookalike_parts(WorldParams(lookalike_parts=1.0), k) for k in keys]
     assert all(n == 1 for d in boxes for ns in d.values() for n in ns)  # one box each
     cars = [n for d in shaped for n in d.get("lookalike_car", [])]
@@ -496,26 +523,25 @@ def test_lookalikes_built_from_class_parts_have_the_class_shape_in_other_paint()
     assert any(n > 2 for d in shaped for n in d.get("lookalike_pedestrian", []))
     with pytest.raises(ValueError, match="data.reader.lookalike_parts"):
         WorldParams(lookalike_parts=1.5)
-    assert SyntheticReader(lookalike_parts=0.0).fingerprint() == SyntheticReader().fingerprint()
 
 
 def test_road_reach_fills_a_wider_range_at_the_same_density_and_far_objects_get_fewer_points():
     """road_reach 48 with a [-48, 48] m range labels objects out to 48 m, about 1.5 times as
     many per scene as the 32 m world (the same content per metre of road), and the LiDAR's
-    returns per object keep falling with distance there; at 32 nothing changes."""
-    wide = {"bev_range": [-48, -48, 48, 48], "road_reach": 48.0}
+    returns per object keep falling with distance there (the calibrated world against the same
+    world at 32 m)."""
     keys = [f"synthetic-train-{i:06d}" for i in range(8)]
-    default, far = SyntheticReader(), SyntheticReader(**wide)
-    assert SyntheticReader(road_reach=32.0).fingerprint() == default.fingerprint()
-    assert SyntheticReader(bev_range=[-48, -48, 48, 48]).fingerprint() != far.fingerprint()
-    n_default = sum(len(default.load(k).boxes) for k in keys)
+    near, far = SyntheticReader(bev_range=[-32, -32, 32, 32], road_reach=32.0), SyntheticReader()
+    assert far.params.road_reach == 48.0 and far.params.bev_range == (-48.0, -48.0, 48.0, 48.0)
+    assert SyntheticReader(road_reach=32.0).fingerprint() != far.fingerprint()
+    n_near = sum(len(near.load(k).boxes) for k in keys)
     dist, pts = [], []
     for k in keys:
         b = far.load(k).boxes
         dist += list(np.hypot(b.center[:, 0], b.center[:, 1]))
         pts += list(b.num_pts)
     dist, pts = np.array(dist), np.array(pts)
-    assert 1.35 * n_default < len(dist) < 1.7 * n_default
+    assert 1.35 * n_near < len(dist) < 1.7 * n_near
     beyond = np.abs(np.array([c for k in keys for c in far.load(k).boxes.center[:, 0]])) > 34
     assert beyond.sum() >= 6 * len(keys)  # the road's content reaches past the old range
     bands = [np.median(pts[(dist >= lo) & (dist < hi)]) for lo, hi in ((0, 16), (16, 32), (32, 48))]

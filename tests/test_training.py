@@ -291,6 +291,37 @@ def test_a_camera_rig_keeps_the_lidar_streams_key(compose_cfg):
     assert key("lidar_only", "data.reader.range_noise=0.05") != key("lidar_only")
 
 
+FIRST_WORLD = (
+    "data.bev_range=[-32,-32,32,32]", "data.reader.road_reach=32.0", "data.eval=synthetic",
+    "data.splits.train=400", "data.reader.num_cameras=4", "data.reader.camera_hfov_deg=100.0",
+    "data.reader.lookalike_parts=0.0", "schedule.lidar_pretrain_epochs=36", "schedule.epochs=6",
+    "backbone.camera.depth=[1.0,45.8,1.4]", "backbone.camera.depth_supervision=0",
+)
+"""The first world's protocol as overrides of the calibrated defaults (docs/world.md)."""
+
+
+def test_the_default_protocol_keys_the_calibrated_worlds_models(compose_cfg):
+    """The default config keys the streams and conv_se as the calibrated world's first records
+    were trained, with its values given as overrides before they were the defaults
+    (docs/world.md): a default that drifts from them (``48.0`` for ``48`` in a YAML, the default
+    camera rig in a LiDAR key) would retrain every model of the study instead of reusing it."""
+    def key(name, *overrides):
+        cfg = compose_cfg(f"fusion={name}", *overrides)
+        return model_key(cfg, name, cfg.augment)
+
+    assert {name: key(name) for name in ("lidar_only", "camera_only", "conv_se")} == {
+        "lidar_only": "lidar_only-4edd6e6ae781d770",
+        "camera_only": "camera_only-5a92a3a4553b4685",
+        "conv_se": "conv_se-03b403dae4fac82f",
+    }
+    # and the first world's values (docs/world.md) key its models as they were keyed before
+    assert {name: key(name, *FIRST_WORLD) for name in ("lidar_only", "camera_only", "conv_se")} == {
+        "lidar_only": "lidar_only-09a71f563c127320",
+        "camera_only": "camera_only-0c4288b3d967d134",
+        "conv_se": "conv_se-0c4b75149a1dc9cb",
+    }
+
+
 @pytest.mark.slow
 def test_the_lidar_stream_trains_the_same_weights_under_any_camera_rig(tmp_path):
     """What makes sharing its key sound: smoke-sized, the LiDAR stream trained with another

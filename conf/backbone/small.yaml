@@ -1,8 +1,9 @@
 # The CPU default: the paper's model (backbone=paper) scaled down.
 # Cl = 3 x 64 = 192 (SECOND 32/64/128 + FPN 64 each, half the paper's widths; at a quarter,
 # 16/32/64 + 32, it underfitted: the same mAP and mAVE on its training samples as on val;
-# docs/history.md, "Orientation and velocity"), Cc = 64; 1 m BEV cells (64x64 over the
-# synthetic [-32, 32] m square), 0.5 m pillars; four 96x256 cameras. Speed and FLOPs per step:
+# docs/history.md, "Orientation and velocity"), Cc = 64; 1 m BEV cells (96x96 over the
+# synthetic [-48, 48] m square; 1.5 m cells flipped a third of the parked cars, docs/world.md),
+# 0.5 m pillars; 96x256 images. Speed and FLOPs per step:
 # benchmarks/bench_train.py.
 name: small
 bev_cell: 1.0
@@ -40,7 +41,10 @@ camera:
   image_channels: [16, 32, 64, 128]   # stages at strides 2, 4, 8, 16
   image_blocks: [0, 1, 1, 1]          # extra 3x3 CBRs per stage
   neck_channels: 64                   # stride-8 features
-  depth: [1.0, 45.8, 1.4]             # 32 depth bins out to the square's corners
+  depth: [1.0, 68.2, 2.1]             # 32 depth bins out to the square's corners (67.9 m)
+  # The depth distribution also trained on the LiDAR's depth, BEVDepth-style (not the paper's;
+  # docs/model.md), with this loss weight; 0 is off. Training samples only.
+  depth_supervision: 1.0
   z_bins: 8
   context_channels: 16                # 8 z bins x 16 = 128 channels into the BEV stack
   bev_channels: [64, 64]              # 3x3 CBRs; the last is Cc

@@ -1,4 +1,4 @@
-# For tests only: 4 m cells (16x16 over the synthetic square), a handful of channels, 32x88 images.
+# For tests only: 4 m cells (24x24 over the synthetic square), a handful of channels, 32x88 images.
 name: tiny
 bev_cell: 4.0
 image_size: [32, 88]
@@ -18,7 +18,7 @@ camera:
   image_channels: [8, 8, 16]
   image_blocks: [0, 0, 1]
   neck_channels: 16
-  depth: [1.0, 45.0, 4.0]
+  depth: [1.0, 69.0, 4.0]
   z_bins: 2
   context_channels: 4
   bev_channels: [16]

@@ -3,10 +3,12 @@
 # below are the fields of fusionlab.data.synthetic.WorldParams (plus splits), which checks them.
 name: synthetic
 classes: [car, truck, pedestrian, bicycle, traffic_cone, barrier]
-bev_range: [-32, -32, 32, 32]   # x_min, y_min, x_max, y_max (m): labelled objects lie inside
+# The calibrated world (docs/world.md, *The calibrated world*): 48 m of road each way, six 70°
+# cameras, look-alikes only the camera tells apart; the first world's values are listed there.
+bev_range: [-48, -48, 48, 48]   # x_min, y_min, x_max, y_max (m): labelled objects lie inside
 z_range: [-5, 3]                # m, LiDAR frame (ground at -lidar_height)
-eval: synthetic                 # metric preset (class ranges etc.)
-splits: {train: 400, val: 800}  # samples per split; val 800: conv_se clean mAP ±0.86 (95 % bootstrap, docs/statistics.md)
+eval: synthetic48               # metric preset: the class ranges of the 32 m world x 1.5
+splits: {train: 1600, val: 800} # samples per split (val 800: docs/statistics.md gives the intervals; 400 training scenes starved the camera, docs/world.md)
 max_samples: {train: null, val: null}   # truncate the key lists (smoke runs)
 val_during_training: 100        # first val samples a training scores each epoch (monitoring only)
 num_workers: 2                  # processes generating / loading samples
@@ -31,9 +33,9 @@ reader:
   range_dropout: 1.5            # x (1 - reflectivity) x (range / max_range)^2: dark, far surfaces return less
   elevation_jitter_deg: 0.05    # per-ray elevation noise (stays inside the beam's bin)
   # cameras (evenly spaced yaws unless camera_yaws_deg is given; 0 = forward, 90 = left)
-  num_cameras: 4
+  num_cameras: 6                # six 70° cameras: 183 px focal length (four at 100° gave 107)
   image_hw: [96, 256]
-  camera_hfov_deg: 100.0
+  camera_hfov_deg: 70.0
   camera_height: 1.5            # m above the ground
   camera_offset: 0.5            # m from the LiDAR axis, along each camera's yaw
   camera_pitch_deg: 0.0
@@ -42,5 +44,5 @@ reader:
   # scene content
   density: 1.0                  # scales the number of labelled objects
   lookalikes: 10.0              # mean number of unlabelled LiDAR look-alikes per scene (every class)
-  lookalike_parts: 0.0          # share of them built from their class's own parts: the LiDAR sees the class's shape, only the camera tells them apart (docs/world.md)
-  road_reach: 32.0              # m of road each way that the content fills (extents and counts scale with it; set it with data.bev_range, docs/world.md)
+  lookalike_parts: 1.0          # share of them built from their class's own parts: the LiDAR sees the class's shape, only the camera tells them apart (docs/world.md)
+  road_reach: 48                # m of road each way that the content fills (extents and counts scale with it; set it with data.bev_range, docs/world.md)

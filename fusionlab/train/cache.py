@@ -19,7 +19,7 @@ import re
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 
 from filelock import FileLock, Timeout
@@ -108,18 +108,17 @@ def _reads_camera(cfg: DictConfig, fusion: str) -> bool:
 
 
 def _default_camera_rig(data: dict, backbone: dict, backbone_name: str) -> None:
-    """For a model without a camera: the synthetic camera rig (``data.reader``'s camera fields
-    and ``backbone.image_size``) as its defaults in the key. The rig changes no LiDAR input, so
-    a new rig reuses the trained LiDAR stream, and every key made before keeps its value."""
-    from ..data.synthetic.params import CAMERA_FIELDS, WorldParams
+    """For a model without a camera: one fixed synthetic camera rig (``data.reader``'s camera
+    fields, ``KEY_CAMERA_RIG``, and the backbone's own ``image_size``) in the key. The rig changes
+    no LiDAR input, so a new rig reuses the trained LiDAR stream, and every key made before keeps
+    its value."""
+    from ..data.synthetic.params import KEY_CAMERA_RIG
 
     reader = data.get("reader") or {}
     if not str(reader.get("_target_", "")).endswith("SyntheticReader"):
         return
-    default = {f.name: f.default for f in fields(WorldParams)}  # as declared, as the YAML sets them
-    for name in CAMERA_FIELDS:
+    for name, value in KEY_CAMERA_RIG.items():
         if name in reader:
-            value = default[name]
             reader[name] = list(value) if isinstance(value, tuple) else value
     own = Path(CONFIG_DIR) / "backbone" / f"{backbone_name}.yaml"
     if "image_size" in backbone and own.is_file():

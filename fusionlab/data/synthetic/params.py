@@ -23,8 +23,10 @@ _KEY = "data.reader"  # where the YAML sets these (classes and the ranges come f
 class WorldParams:
     """Everything that determines a sample (the cache fingerprint hashes ``record()``)."""
 
+    # The defaults are the calibrated world; docs/world.md, *The calibrated world*, lists the
+    # first world's values, with which every record before it was made.
     classes: tuple[str, ...] = CLASSES
-    bev_range: tuple[float, float, float, float] = (-32.0, -32.0, 32.0, 32.0)
+    bev_range: tuple[float, float, float, float] = (-48.0, -48.0, 48.0, 48.0)
     z_range: tuple[float, float] = (-5.0, 3.0)
     seed: int = 0
     num_sweeps: int = 3
@@ -37,9 +39,9 @@ class WorldParams:
     dropout: float = 0.02
     range_dropout: float = 1.5
     elevation_jitter_deg: float = 0.05
-    num_cameras: int = 4
+    num_cameras: int = 6
     image_hw: tuple[int, int] = (96, 256)
-    camera_hfov_deg: float = 100.0
+    camera_hfov_deg: float = 70.0
     camera_height: float = 1.5
     camera_offset: float = 0.5
     camera_pitch_deg: float = 0.0
@@ -47,8 +49,8 @@ class WorldParams:
     image_noise: float = 3.0
     density: float = 1.0
     lookalikes: float = 10.0
-    lookalike_parts: float = 0.0
-    road_reach: float = 32.0  # m of road each way of the ego that the scene's content fills
+    lookalike_parts: float = 1.0
+    road_reach: float = 48.0  # m of road each way of the ego that the scene's content fills
 
     def __post_init__(self):
         self._check_frame()
@@ -214,19 +216,22 @@ class WorldParams:
 
 
 WORLD_FIELDS = tuple(f.name for f in fields(WorldParams))
-CAMERA_FIELDS = (
-    "num_cameras", "image_hw", "camera_hfov_deg", "camera_height", "camera_offset",
-    "camera_pitch_deg", "camera_yaws_deg", "image_noise",
-)
-"""The camera rig's fields: they change the images only, never a LiDAR point, box or draw of
-any other field (tests/test_synthetic.py), so a model without a camera does not key on them."""
+KEY_CAMERA_RIG = {
+    "num_cameras": 4, "image_hw": (96, 256), "camera_hfov_deg": 100.0, "camera_height": 1.5,
+    "camera_offset": 0.5, "camera_pitch_deg": 0.0, "camera_yaws_deg": None, "image_noise": 3.0,
+}
+"""The camera rig's fields, which change the images only, never a LiDAR point, box or draw of
+any other field (tests/test_synthetic.py). A model without a camera keys on these values (the
+first world's rig) whatever the rig is, so every rig reuses its trained LiDAR stream, and the
+keys made before the calibrated world's six cameras keep their values."""
+CAMERA_FIELDS = tuple(KEY_CAMERA_RIG)
 _ADDED_OFF = {"lookalike_parts": 0.0, "road_reach": 32.0}
 """Fields added after the first world, with the value that generates as before they existed."""
 
 
 def check_splits(splits) -> dict[str, int]:
     """Samples per split (``data.splits``): named in lower case, at least one sample each."""
-    splits = dict(splits if splits is not None else {"train": 400, "val": 100})
+    splits = dict(splits if splits is not None else {"train": 1600, "val": 800})
     _check(len(splits) > 0, "data.splits must name at least one split")
     out = {}
     for name, n in splits.items():
