@@ -45,4 +45,4 @@ reader:
   density: 1.0                  # scales the number of labelled objects
   lookalikes: 10.0              # mean number of unlabelled LiDAR look-alikes per scene (every class)
   lookalike_parts: 1.0          # share of them built from their class's own parts: the LiDAR sees the class's shape, only the camera tells them apart (docs/world.md)
-  road_reach: 48                # m of road each way that the content fills (extents and counts scale with it; set it with data.bev_range, docs/world.md)
+  road_reach: 48                # m of road each way that the content fills (extents and counts scale with it; set it with data.bev_range, docs/world.md); 48 as written keys the calibrated records (tests/test_training.py)
