@@ -97,8 +97,9 @@ def render_digest(render) -> str:
 
 # A handful of samples of the default (calibrated) world, of the first world and of two others
 # built on the first (more cameras and objects, no look-alikes; few cameras at set yaws and
-# pitch, no noise, fewer classes), as generated at GENERATOR_VERSION 4. Any change to generation changes these: bump GENERATOR_VERSION then (the
-# cache keys on it) and record the new digests. Recorded with numpy 1.26 on x86-64, the same
+# pitch, no noise, fewer classes), as generated at GENERATOR_VERSION 4. Any change to
+# generation changes these: bump GENERATOR_VERSION then (the cache keys on it) and record the
+# new digests. Recorded with numpy 1.26 on x86-64, the same
 # under OpenBLAS's AVX2 (Haswell, Zen) and AVX-512 (SkylakeX, SapphireRapids) kernels
 # (OPENBLAS_CORETYPE) once the calibration is rounded (``digest``); another numpy may round some
 # float differently.
